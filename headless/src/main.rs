@@ -1,1 +1,115 @@
-fn main(){}
+//! `sonodojo-headless`: runs scans without a window, as fast as the CPU allows.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+use sono_sim::subject::Split;
+use sonodojo_headless::scan::{ScanOptions, run_scan};
+use sonodojo_headless::scenario::{Scenario, SubjectChoice};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "sonodojo-headless",
+    version,
+    about = "Headless robotic ultrasound scans"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Run a scenario from assets/scenarios/ (by name) or a scenario file; writes summary.json and trace.csv.
+    Scan {
+        /// Scenario name or path.
+        #[arg(default_value = "default")]
+        scenario: String,
+        /// Output folder.
+        #[arg(long, default_value = "out/scan")]
+        out: PathBuf,
+        /// Episode seed (sensor noise and bias); overrides the scenario's.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Use a generated subject from this split instead of the scenario's subject.
+        #[arg(long, value_parser = ["train", "val", "unseen"], requires = "subject_seed")]
+        split: Option<String>,
+        /// Seed of the generated subject (with --split).
+        #[arg(long, requires = "split")]
+        subject_seed: Option<u64>,
+        /// Hold duration (s); overrides the scenario's.
+        #[arg(long)]
+        hold_s: Option<f64>,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Scan {
+            scenario,
+            out,
+            seed,
+            split,
+            subject_seed,
+            hold_s,
+            quiet,
+        } => {
+            let mut scenario = Scenario::find(&scenario)?;
+            if let Some(seed) = seed {
+                scenario.seed = seed;
+            }
+            if let (Some(split), Some(subject_seed)) = (split, subject_seed) {
+                let split: Split = split.parse()?;
+                scenario.subject = SubjectChoice::Generated {
+                    split,
+                    seed: subject_seed,
+                };
+            }
+            if let Some(h) = hold_s {
+                anyhow::ensure!(h >= 0.0, "--hold-s must be >= 0");
+                scenario.routine.hold_s = h;
+            }
+            let options = ScanOptions {
+                out_dir: Some(out.clone()),
+                progress: !quiet && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+            };
+            let s = run_scan(&scenario, &options)?;
+            println!(
+                "scan {}: subject {} seed {}: {:.1} s simulated in {:.2} s (x{:.1} real time); \
+                 hold force {:.2} +- {:.2} N (max {:.2}, target {:.1}); max penetration {:.1} mm",
+                s.scenario,
+                s.subject,
+                s.seed,
+                s.sim_time_s,
+                s.wall_time_s,
+                s.real_time_factor,
+                s.contact_force_n.mean,
+                s.contact_force_n.std,
+                s.contact_force_n.max,
+                s.target_force_n,
+                s.max_penetration_mm
+            );
+            println!(
+                "wrote {}/summary.json and {}/trace.csv",
+                out.display(),
+                out.display()
+            );
+            Ok(())
+        }
+    }
+}

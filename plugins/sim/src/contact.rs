@@ -71,7 +71,10 @@ pub struct ContactField {
 
 impl ContactField {
     pub fn max_penetration_m(&self) -> f64 {
-        self.elements.iter().map(|e| e.penetration_m).fold(0.0, f64::max)
+        self.elements
+            .iter()
+            .map(|e| e.penetration_m)
+            .fold(0.0, f64::max)
     }
 
     pub fn contact_fraction(&self) -> f64 {

@@ -44,7 +44,10 @@ impl Wrench {
     }
 
     pub fn is_finite(&self) -> bool {
-        self.force_n.iter().chain(self.torque_nm.iter()).all(|v| v.is_finite())
+        self.force_n
+            .iter()
+            .chain(self.torque_nm.iter())
+            .all(|v| v.is_finite())
     }
 
     pub fn as_array(&self) -> [f64; 6] {
@@ -109,8 +112,9 @@ pub struct FtSensor {
 impl FtSensor {
     pub fn new(config: FtSensorConfig, seed: u64) -> Result<Self, SimError> {
         let normal = |std: f64, what: &str| {
-            Normal::new(0.0, std)
-                .map_err(|_| SimError::invalid(format!("F/T sensor {what} must be >= 0, got {std}")))
+            Normal::new(0.0, std).map_err(|_| {
+                SimError::invalid(format!("F/T sensor {what} must be >= 0, got {std}"))
+            })
         };
         let force_noise = normal(config.force_noise_std_n, "force_noise_std_n")?;
         let torque_noise = normal(config.torque_noise_std_nm, "torque_noise_std_nm")?;
@@ -173,7 +177,11 @@ pub struct PayloadMotion {
 
 /// What an ideal sensor reads: contact wrench (sensor frame, about the sensor origin) plus the payload's
 /// weight and inertial reaction.
-pub fn ideal_reading(payload: &LinkInertia, motion: &PayloadMotion, contact_sensor: &Wrench) -> Wrench {
+pub fn ideal_reading(
+    payload: &LinkInertia,
+    motion: &PayloadMotion,
+    contact_sensor: &Wrench,
+) -> Wrench {
     let m = payload.mass_kg;
     let c = payload.com_m;
     let inertial_force = m * (motion.gravity_sensor - motion.com_accel_sensor);
@@ -220,7 +228,8 @@ pub fn estimate_payload(samples: &[(Vector3<f64>, Wrench)]) -> Result<PayloadEst
     let mut a = DMatrix::zeros(3 * n, 4);
     let mut b = DVector::zeros(3 * n);
     for (k, (g, w)) in samples.iter().enumerate() {
-        a.fixed_view_mut::<3, 3>(3 * k, 0).copy_from(&Matrix3::identity());
+        a.fixed_view_mut::<3, 3>(3 * k, 0)
+            .copy_from(&Matrix3::identity());
         a.fixed_view_mut::<3, 1>(3 * k, 3).copy_from(g);
         b.fixed_rows_mut::<3>(3 * k).copy_from(&w.force_n);
     }
@@ -229,9 +238,11 @@ pub fn estimate_payload(samples: &[(Vector3<f64>, Wrench)]) -> Result<PayloadEst
     let mut a = DMatrix::zeros(3 * n, 6);
     let mut b = DVector::zeros(3 * n);
     for (k, (g, w)) in samples.iter().enumerate() {
-        a.fixed_view_mut::<3, 3>(3 * k, 0).copy_from(&Matrix3::identity());
+        a.fixed_view_mut::<3, 3>(3 * k, 0)
+            .copy_from(&Matrix3::identity());
         // c x (m g) = -(m g) x c = -skew(m g) c
-        a.fixed_view_mut::<3, 3>(3 * k, 3).copy_from(&(-(mass_kg * g).cross_matrix()));
+        a.fixed_view_mut::<3, 3>(3 * k, 3)
+            .copy_from(&(-(mass_kg * g).cross_matrix()));
         b.fixed_rows_mut::<3>(3 * k).copy_from(&w.torque_nm);
     }
     let torque_fit = solve_least_squares(a, b, "torque")?;
@@ -245,7 +256,11 @@ pub fn estimate_payload(samples: &[(Vector3<f64>, Wrench)]) -> Result<PayloadEst
     })
 }
 
-fn solve_least_squares(a: DMatrix<f64>, b: DVector<f64>, what: &str) -> Result<DVector<f64>, SimError> {
+fn solve_least_squares(
+    a: DMatrix<f64>,
+    b: DVector<f64>,
+    what: &str,
+) -> Result<DVector<f64>, SimError> {
     let svd = a.svd(true, true);
     let s = &svd.singular_values;
     let (max, min) = (s.max(), s.min());
@@ -254,7 +269,8 @@ fn solve_least_squares(a: DMatrix<f64>, b: DVector<f64>, what: &str) -> Result<D
             "payload calibration ({what}): orientations too alike to separate bias from payload"
         )));
     }
-    svd.solve(&b, 1e-12).map_err(|e| SimError::invalid(e.to_string()))
+    svd.solve(&b, 1e-12)
+        .map_err(|e| SimError::invalid(e.to_string()))
 }
 
 #[cfg(test)]
@@ -270,8 +286,16 @@ mod tests {
         };
         let mut sensor = FtSensor::new(FtSensorConfig::default(), 7).unwrap();
         let mut samples = Vec::new();
-        for (rx, ry) in [(0.0, 0.0), (0.6, 0.0), (-0.6, 0.0), (0.0, 0.7), (0.0, -0.7), (1.2, 0.5)] {
-            let world_from_sensor = UnitQuaternion::from_euler_angles(rx + std::f64::consts::PI, ry, 0.3);
+        for (rx, ry) in [
+            (0.0, 0.0),
+            (0.6, 0.0),
+            (-0.6, 0.0),
+            (0.0, 0.7),
+            (0.0, -0.7),
+            (1.2, 0.5),
+        ] {
+            let world_from_sensor =
+                UnitQuaternion::from_euler_angles(rx + std::f64::consts::PI, ry, 0.3);
             let g = world_from_sensor.inverse() * Vector3::new(0.0, 0.0, -9.81);
             let motion = PayloadMotion {
                 gravity_sensor: g,

@@ -34,6 +34,8 @@ pub struct ProbeSpec {
     pub centre_frequency_hz: f64,
     /// From the sensor's measuring frame to the face centre, along the sensor's z (m).
     pub mount_to_face_m: f64,
+    /// Rotation of the probe about the sensor's z axis in its holder (deg): where its array points.
+    pub mount_yaw_deg: f64,
     /// Probe and holder: everything the sensor carries.
     pub mass_kg: f64,
     /// Centre of mass in the mount (sensor) frame (m).
@@ -67,7 +69,9 @@ impl ProbeSpec {
             if v > 0.0 && v.is_finite() {
                 Ok(())
             } else {
-                Err(SimError::invalid(format!("{what} must be positive, got {v}")))
+                Err(SimError::invalid(format!(
+                    "{what} must be positive, got {v}"
+                )))
             }
         };
         match self.face {
@@ -103,11 +107,11 @@ impl ProbeSpec {
         Ok(())
     }
 
-    /// `mount_from_probe`: the face centre, probe axes aligned with the mount's.
+    /// `mount_from_probe`: the face centre on the sensor's z axis, turned by `mount_yaw_deg` about it.
     pub fn mount_from_probe(&self) -> Isometry3<f64> {
         Isometry3::from_parts(
             Translation3::new(0.0, 0.0, self.mount_to_face_m),
-            UnitQuaternion::identity(),
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), self.mount_yaw_deg.to_radians()),
         )
     }
 
@@ -194,6 +198,7 @@ mod tests {
             elements: 128,
             centre_frequency_hz: 7.5e6,
             mount_to_face_m: 0.12,
+            mount_yaw_deg: 0.0,
             mass_kg: 0.25,
             com_in_mount_m: [0.0, 0.0, 0.05],
             inertia_com_kg_m2: [3e-4, 3e-4, 5e-5],
@@ -207,7 +212,10 @@ mod tests {
         assert_eq!(els.len(), 95);
         let area: f64 = els.iter().map(|e| e.area_m2).sum();
         assert!((area - 0.038 * 0.010).abs() < 1e-12);
-        let max_x = els.iter().map(|e| e.position_probe_m.x).fold(f64::MIN, f64::max);
+        let max_x = els
+            .iter()
+            .map(|e| e.position_probe_m.x)
+            .fold(f64::MIN, f64::max);
         assert!((max_x - 0.019 * 18.0 / 19.0).abs() < 1e-12);
     }
 
@@ -220,10 +228,14 @@ mod tests {
             elevation_m: 0.013,
         };
         let els = p.face_elements();
-        let centre = els.iter().map(|e| e.position_probe_m.z).fold(f64::MIN, f64::max);
+        let centre = els
+            .iter()
+            .map(|e| e.position_probe_m.z)
+            .fold(f64::MIN, f64::max);
         assert!(centre <= 0.0 && centre > -1e-3, "face centre at z = 0");
         for e in &els {
-            let from_centre = e.position_probe_m.coords - Vector3::new(0.0, e.position_probe_m.y, -0.0496);
+            let from_centre =
+                e.position_probe_m.coords - Vector3::new(0.0, e.position_probe_m.y, -0.0496);
             assert!((from_centre.norm() - 0.0496).abs() < 1e-12);
             assert!((from_centre.normalize() - e.normal_probe).norm() < 1e-12);
         }

@@ -193,10 +193,15 @@ impl Subject {
         };
         let male = normal(0.0, 1.0, -9.0, 9.0) > 0.0;
         let sex = if male { Sex::Male } else { Sex::Female };
-        let height_m = if male { normal(1.76, 0.07, 1.55, 2.0) } else { normal(1.63, 0.065, 1.45, 1.85) };
+        let height_m = if male {
+            normal(1.76, 0.07, 1.55, 2.0)
+        } else {
+            normal(1.63, 0.065, 1.45, 1.85)
+        };
         let bmi = normal(26.0, 4.5, 17.5, 42.0);
         // Chandak 2018: 18.65 mm subcutaneous fat marks BMI 30; roughly proportional above BMI 15.
-        let subcutaneous_fat_mm = (18.65 * (bmi - 15.0) / 15.0 * normal(1.0, 0.15, 0.6, 1.5)).max(3.0);
+        let subcutaneous_fat_mm =
+            (18.65 * (bmi - 15.0) / 15.0 * normal(1.0, 0.15, 0.6, 1.5)).max(3.0);
         let scale = height_m / 1.70;
         let fatness = (bmi - 24.0) / 10.0;
         // Softer tissue with more fat; neck soft tissue 20-45 kPa (SCM shear-wave, reference-data.md).
@@ -212,7 +217,11 @@ impl Subject {
             (if male { 0.38 } else { 0.33 } + 0.012 * (bmi - 24.0)) * normal(1.0, 0.04, 0.85, 1.15);
         let neck_radius = neck_circumference_m / (2.0 * std::f64::consts::PI);
         let neck_length_m = normal(0.105, 0.012, 0.075, 0.14) * scale;
-        let cca = if male { normal(6.52, 0.98, 4.5, 9.0) } else { normal(6.10, 0.80, 4.5, 8.5) };
+        let cca = if male {
+            normal(6.52, 0.98, 4.5, 9.0)
+        } else {
+            normal(6.10, 0.80, 4.5, 8.5)
+        };
         let clavicle_x_m = 0.52 * scale;
         let xiphoid_x_m = clavicle_x_m - normal(0.20, 0.015, 0.16, 0.25) * scale;
         let navel_x_m = xiphoid_x_m - normal(0.17, 0.02, 0.12, 0.22) * scale;
@@ -241,12 +250,14 @@ impl Subject {
             },
             carotid: Carotid {
                 lateral_offset_m: neck_radius * normal(0.42, 0.05, 0.3, 0.55),
-                depth_m: (subcutaneous_fat_mm * 0.4e-3 + normal(0.016, 0.003, 0.010, 0.024)).min(0.035),
+                depth_m: (subcutaneous_fat_mm * 0.4e-3 + normal(0.016, 0.003, 0.010, 0.024))
+                    .min(0.035),
                 course_angle_deg: normal(4.0, 3.0, -4.0, 12.0),
                 cca_diameter_mm: cca,
                 ica_diameter_mm: normal(4.9, 0.4, 4.0, 6.0),
                 bulb_diameter_mm: normal(7.6, 0.8, 6.0, 9.5),
-                bifurcation_height_m: (normal(0.09, 0.012, 0.06, 0.12) * scale).min(neck_length_m * 0.9),
+                bifurcation_height_m: (normal(0.09, 0.012, 0.06, 0.12) * scale)
+                    .min(neck_length_m * 0.9),
                 ijv_width_mm: normal(15.5, 1.5, 11.0, 20.0),
             },
             torso: Torso {
@@ -280,8 +291,14 @@ impl Subject {
             }
         };
         check((10.0..=70.0).contains(&self.bmi), "bmi must be in [10, 70]")?;
-        check(self.breathing.rate_per_min > 0.0, "breathing.rate_per_min must be positive")?;
-        check(self.neck.circumference_m > 0.15, "neck.circumference_m must exceed 0.15")?;
+        check(
+            self.breathing.rate_per_min > 0.0,
+            "breathing.rate_per_min must be positive",
+        )?;
+        check(
+            self.neck.circumference_m > 0.15,
+            "neck.circumference_m must exceed 0.15",
+        )?;
         check(self.neck.length_m > 0.03, "neck.length_m must exceed 0.03")?;
         check(
             self.neck.axis_height_m > self.neck.circumference_m / (2.0 * std::f64::consts::PI),
@@ -292,15 +309,22 @@ impl Subject {
             ("chest", self.torso.chest_tissue),
             ("abdomen", self.torso.abdomen_tissue),
         ] {
-            check(t.youngs_modulus_kpa > 0.0, &format!("{name} tissue youngs_modulus_kpa must be positive"))?;
-            check(t.damping_s_per_m >= 0.0, &format!("{name} tissue damping_s_per_m must be >= 0"))?;
+            check(
+                t.youngs_modulus_kpa > 0.0,
+                &format!("{name} tissue youngs_modulus_kpa must be positive"),
+            )?;
+            check(
+                t.damping_s_per_m >= 0.0,
+                &format!("{name} tissue damping_s_per_m must be >= 0"),
+            )?;
             check(
                 (0.0..=2.0).contains(&t.friction_coefficient),
                 &format!("{name} tissue friction_coefficient must be in [0, 2]"),
             )?;
         }
         check(
-            self.torso.navel_x_m < self.torso.xiphoid_x_m && self.torso.xiphoid_x_m < self.torso.clavicle_x_m,
+            self.torso.navel_x_m < self.torso.xiphoid_x_m
+                && self.torso.xiphoid_x_m < self.torso.clavicle_x_m,
             "torso landmarks must be ordered navel < xiphoid < clavicle along x",
         )?;
         Ok(())
@@ -323,7 +347,7 @@ mod tests {
         let a = Subject::generate(Split::Train, 3);
         assert_eq!(a, Subject::generate(Split::Train, 3));
         let b = Subject::generate(Split::Unseen, 3);
-        assert_ne!(a.bmi, b.bmi);
+        assert!((a.bmi - b.bmi).abs() > 1e-9, "splits draw different people");
         assert_ne!(a, Subject::generate(Split::Train, 4));
     }
 

@@ -2,10 +2,11 @@
 //! advances the arm (a Rapier multibody in reduced coordinates), the breathing patient and the soft
 //! contact by `dt_s`, and produces the sensor readings of the new state. Bevy is not involved here.
 
-use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Vector3};
 use rapier3d::prelude::{
-    GenericJoint, GenericJointBuilder, IntegrationParameters, JointAxesMask, JointAxis, MassProperties,
-    MultibodyJointHandle, PhysicsWorld, RigidBodyBuilder, RigidBodyHandle,
+    GenericJoint, GenericJointBuilder, IntegrationParameters, JointAxesMask, JointAxis,
+    MassProperties, MultibodyJointHandle, PhysicsWorld, QueryFilter, Ray, RigidBodyBuilder,
+    RigidBodyHandle, Vector,
 };
 use serde::{Deserialize, Serialize};
 
@@ -17,7 +18,9 @@ use crate::patient::body::{PatientBody, region_collider};
 use crate::probe::{FaceElement, ProbeSpec};
 use crate::robot::actuation::{ActuationFlags, GazFriction, TorqueInterface};
 use crate::robot::config::LoadedRobot;
-use crate::robot::model::{GRAVITY_M_PER_S2, JointVector, LinkInertia, NDOF, RobotModel, ToolFrame};
+use crate::robot::model::{
+    GRAVITY_M_PER_S2, JointVector, LinkInertia, NDOF, RobotModel, ToolFrame,
+};
 use crate::subject::Subject;
 
 /// Name of the probe-face frame added to the robot model when the probe is mounted.
@@ -122,12 +125,19 @@ impl SimWorld {
         probe.validate()?;
         subject.validate()?;
         if !(config.dt_s > 0.0 && config.dt_s <= 0.01) {
-            return Err(SimError::invalid(format!("dt_s must be in (0, 0.01], got {}", config.dt_s)));
+            return Err(SimError::invalid(format!(
+                "dt_s must be in (0, 0.01], got {}",
+                config.dt_s
+            )));
         }
         let mut model = robot.model.clone();
         let mount_name = robot.config.mount_frame.clone();
         let payload = probe.inertia();
-        model.attach_tool(&mount_name, &payload, &[(PROBE_FRAME.to_string(), probe.mount_from_probe())])?;
+        model.attach_tool(
+            &mount_name,
+            &payload,
+            &[(PROBE_FRAME.to_string(), probe.mount_from_probe())],
+        )?;
         let probe_frame = model.frame(PROBE_FRAME)?.clone();
         let mount_frame = model.frame(&mount_name)?.clone();
         let world_from_base = config.world_from_base();
@@ -153,9 +163,15 @@ impl SimWorld {
                 vec_to_rapier(&link.inertia.com_m),
                 link.inertia.mass_kg as f32,
                 rapier3d::prelude::Matrix::from_cols_array(&[
-                    inertia[(0, 0)], inertia[(1, 0)], inertia[(2, 0)],
-                    inertia[(0, 1)], inertia[(1, 1)], inertia[(2, 1)],
-                    inertia[(0, 2)], inertia[(1, 2)], inertia[(2, 2)],
+                    inertia[(0, 0)],
+                    inertia[(1, 0)],
+                    inertia[(2, 0)],
+                    inertia[(0, 1)],
+                    inertia[(1, 1)],
+                    inertia[(2, 1)],
+                    inertia[(0, 2)],
+                    inertia[(1, 2)],
+                    inertia[(2, 2)],
                 ]),
             );
             let rb = builder
@@ -173,13 +189,16 @@ impl SimWorld {
             let generic = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
                 .local_frame1(frame1)
                 .local_frame2(frame2)
-                .limits(JointAxis::AngX, [joint.limits.q_min_rad as f32, joint.limits.q_max_rad as f32])
+                .limits(
+                    JointAxis::AngX,
+                    [joint.limits.q_min_rad as f32, joint.limits.q_max_rad as f32],
+                )
                 .contacts_enabled(false)
                 .build();
             joint_handle = physics.insert_multibody_joint(links[i], links[i + 1], generic);
         }
-        let joint_handle =
-            joint_handle.ok_or_else(|| SimError::invalid("Rapier refused the robot's multibody joints"))?;
+        let joint_handle = joint_handle
+            .ok_or_else(|| SimError::invalid("Rapier refused the robot's multibody joints"))?;
         {
             let colliders = &physics.colliders;
             for &h in &links[1..] {
@@ -253,7 +272,8 @@ impl SimWorld {
 
     /// Gravity in the sensor frame at the current state.
     pub fn gravity_in_sensor(&self) -> Vector3<f64> {
-        let world_from_sensor = self.world_from_base * self.model.frame_pose(&self.state.q_rad, &self.mount_frame);
+        let world_from_sensor =
+            self.world_from_base * self.model.frame_pose(&self.state.q_rad, &self.mount_frame);
         world_from_sensor.rotation.inverse() * Vector3::new(0.0, 0.0, -GRAVITY_M_PER_S2)
     }
 
@@ -284,7 +304,9 @@ impl SimWorld {
             .ok_or_else(|| SimError::invalid("robot multibody missing"))?;
         let mut disp = vec![0.0f32; mb.ndofs()];
         for i in 0..NDOF {
-            let link = mb.link(i + 1).ok_or_else(|| SimError::invalid("robot link missing"))?;
+            let link = mb
+                .link(i + 1)
+                .ok_or_else(|| SimError::invalid("robot link missing"))?;
             disp[link.assembly_id()] = (q[i] - current[i]) as f32;
         }
         mb.apply_displacements(&disp);
@@ -293,10 +315,11 @@ impl SimWorld {
         mb.update_rigid_bodies(&mut physics.bodies, true);
         for &h in &self.links[1..] {
             let rb = &mut physics.bodies[h];
-            rb.set_linvel(rapier3d::prelude::Vector::ZERO, false);
-            rb.set_angvel(rapier3d::prelude::Vector::ZERO, false);
+            rb.set_linvel(Vector::ZERO, false);
+            rb.set_angvel(Vector::ZERO, false);
         }
-        self.torque = TorqueInterface::new(self.torque.tau_max_nm, self.torque.tau_rate_max_nm_per_s);
+        self.torque =
+            TorqueInterface::new(self.torque.tau_max_nm, self.torque.tau_rate_max_nm_per_s);
         self.tau_request_nm = JointVector::zeros();
         self.prev_payload_vel = None;
         self.move_patient(self.state.time_s);
@@ -344,8 +367,9 @@ impl SimWorld {
 
         self.move_patient(self.state.time_s + dt);
         self.physics.step();
-        self.state.time_s += dt;
         self.state.step += 1;
+        // Time from the step count, not a running sum: exact and the same however it is reached.
+        self.state.time_s = self.state.step as f64 * dt;
         self.state.tau_commanded_nm = tau_cmd;
         self.state.actuation = flags;
         self.refresh_state();
@@ -353,7 +377,10 @@ impl SimWorld {
 
     fn joint_axes_world(&self, q: &JointVector) -> [Vector3<f64>; NDOF] {
         let poses = self.model.link_poses(q);
-        std::array::from_fn(|i| self.world_from_base.rotation * (poses[i + 1].rotation * self.model.joints[i].axis.into_inner()))
+        std::array::from_fn(|i| {
+            self.world_from_base.rotation
+                * (poses[i + 1].rotation * self.model.joints[i].axis.into_inner())
+        })
     }
 
     /// Kinematic patient regions to their breathing offset at `t_s`.
@@ -420,9 +447,13 @@ impl SimWorld {
         let world_from_sensor = world_from_link * self.mount_frame.link_from_frame;
         let sensor_from_world = world_from_sensor.rotation.inverse();
         let payload_com_world = world_from_sensor * Point3::from(self.payload.com_m);
-        let com_vel = vec_from_rapier(probe_rb.velocity_at_point(vec_to_rapier(&payload_com_world.coords)));
+        let com_vel =
+            vec_from_rapier(probe_rb.velocity_at_point(vec_to_rapier(&payload_com_world.coords)));
         let (com_acc, ang_acc) = match self.prev_payload_vel {
-            Some((v0, w0)) => ((com_vel - v0) / self.config.dt_s, (angvel - w0) / self.config.dt_s),
+            Some((v0, w0)) => (
+                (com_vel - v0) / self.config.dt_s,
+                (angvel - w0) / self.config.dt_s,
+            ),
             None => (Vector3::zeros(), Vector3::zeros()),
         };
         self.prev_payload_vel = Some((com_vel, angvel));
@@ -430,7 +461,8 @@ impl SimWorld {
         let contact_sensor = Wrench {
             force_n: sensor_from_world * self.state.contact.force_world_n,
             torque_nm: sensor_from_world
-                * (self.state.contact.torque_world_nm + (origin - sensor_origin).cross(&self.state.contact.force_world_n)),
+                * (self.state.contact.torque_world_nm
+                    + (origin - sensor_origin).cross(&self.state.contact.force_world_n)),
         };
         let motion = PayloadMotion {
             gravity_sensor: sensor_from_world * Vector3::new(0.0, 0.0, -GRAVITY_M_PER_S2),
@@ -442,9 +474,45 @@ impl SimWorld {
         self.state.ft_raw_sensor = self.sensor.measure(&ideal);
     }
 
-    /// `sensor_from_probe` rotation (identity for the shipped probes, kept general).
-    pub fn sensor_from_probe_rotation(&self) -> UnitQuaternion<f64> {
-        self.probe.mount_from_probe().rotation
+    /// Kinetic energy of the arm's links as Rapier integrates them (J).
+    pub fn arm_kinetic_energy_j(&self) -> f64 {
+        self.links[1..]
+            .iter()
+            .map(|h| f64::from(self.physics.bodies[*h].kinetic_energy()))
+            .sum()
+    }
+
+    /// Height of the patient's Rapier colliders under world (x, y), found by a ray cast straight down
+    /// (ground truth of the collision geometry; the contact model uses the same height maps).
+    pub fn collider_height_m(&self, x: f64, y: f64) -> Option<f64> {
+        let top = 2.0;
+        let ray = Ray::new(
+            vec_to_rapier(&Vector3::new(x, y, top)),
+            Vector::new(0.0, 0.0, -1.0),
+        );
+        let filter = QueryFilter::default();
+        self.physics
+            .cast_ray(&ray, 10.0, true, filter)
+            .map(|(_, toi)| top - f64::from(toi))
+    }
+
+    /// A hash of the full observable state's bits: equal hashes mean bit-identical runs.
+    pub fn state_bits_hash(&self, hasher: &mut impl std::hash::Hasher) {
+        let s = &self.state;
+        let p = s.world_from_probe.translation.vector;
+        let r = s.world_from_probe.rotation.quaternion();
+        for v in s
+            .q_rad
+            .iter()
+            .chain(s.qd_rad_per_s.iter())
+            .chain(s.tau_commanded_nm.iter())
+            .chain(p.iter())
+            .chain([r.w, r.i, r.j, r.k].iter())
+            .chain(s.ft_raw_sensor.as_array().iter())
+            .chain(s.true_contact_probe.as_array().iter())
+        {
+            hasher.write_u64(v.to_bits());
+        }
     }
 }
 

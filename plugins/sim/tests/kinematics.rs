@@ -41,7 +41,8 @@ fn model() -> RobotModel {
 
 fn configurations() -> Vec<JointVector> {
     vec![
-        JointVector::zeros().map(|_| 0.0) + JointVector::from_row_slice(&[0.0, 0.0, 0.0, -0.0698, 0.0, 0.0, 0.0]),
+        JointVector::zeros().map(|_| 0.0)
+            + JointVector::from_row_slice(&[0.0, 0.0, 0.0, -0.0698, 0.0, 0.0, 0.0]),
         JointVector::from_row_slice(&[0.0, -0.785, 0.0, -2.356, 0.0, 1.571, 0.785]),
         JointVector::from_row_slice(&[1.2, 0.4, -0.7, -1.9, 0.8, 2.4, -1.5]),
         JointVector::from_row_slice(&[-2.5, 1.5, 2.2, -0.5, -2.0, 0.3, 2.8]),
@@ -56,7 +57,10 @@ fn flange_pose_matches_dh_table() {
         let fk = m.frame_pose(&q, &flange).to_homogeneous();
         let dh = dh_flange(&q);
         let err = (fk - dh).abs().max();
-        assert!(err < 1e-9, "FK differs from DH by {err:e} at q = {q:?}\nFK {fk}\nDH {dh}");
+        assert!(
+            err < 1e-9,
+            "FK differs from DH by {err:e} at q = {q:?}\nFK {fk}\nDH {dh}"
+        );
     }
     // A known value: at q = 0 (joint 4 at its upper limit of about 0) the flange is 0.088 m forward and
     // 0.333 + 0.316 + 0.384 - 0.107 = 0.926 m up, facing down.
@@ -82,8 +86,14 @@ fn jacobian_matches_finite_differences() {
             let v = (xp.translation.vector - xm.translation.vector) / (2.0 * h);
             let w = (xp.rotation * xm.rotation.inverse()).scaled_axis() / (2.0 * h);
             let col = jac.column(i);
-            assert!((col.fixed_rows::<3>(0) - v).norm() < 1e-6, "linear column {i} at {q:?}");
-            assert!((col.fixed_rows::<3>(3) - w).norm() < 1e-6, "angular column {i} at {q:?}");
+            assert!(
+                (col.fixed_rows::<3>(0) - v).norm() < 1e-6,
+                "linear column {i} at {q:?}"
+            );
+            assert!(
+                (col.fixed_rows::<3>(3) - w).norm() < 1e-6,
+                "angular column {i} at {q:?}"
+            );
         }
         let _ = x0;
     }
@@ -109,7 +119,10 @@ fn model_kinematics_match_rapier_link_poses_while_moving() {
         let dp = (model_world.translation.vector - rapier[i].translation.vector).norm();
         let da = model_world.rotation.angle_to(&rapier[i].rotation);
         // Rapier integrates in f32: agreement to about 1e-5.
-        assert!(dp < 2e-5 && da < 5e-5, "link {i}: {dp:e} m, {da:e} rad apart");
+        assert!(
+            dp < 2e-5 && da < 5e-5,
+            "link {i}: {dp:e} m, {da:e} rad apart"
+        );
     }
 }
 
@@ -124,16 +137,24 @@ fn gravity_compensated_arm_holds_its_pose_and_uncompensated_sags() {
     }
     let drift_m = (world.state().world_from_probe.translation.vector - p0).norm();
     let dq = (world.state().q_rad - q0).amax();
-    assert!(drift_m < 1e-3, "probe drifted {drift_m} m in 2 s with zero command");
+    assert!(
+        drift_m < 1e-3,
+        "probe drifted {drift_m} m in 2 s with zero command"
+    );
     assert!(dq < 2e-3, "joints drifted {dq} rad");
 
     // Cancelling the compensation from the command side must let the arm fall: proves the test can fail.
     let mut world = shipped_world("linear_l11_5", "default", 2).unwrap();
     for _ in 0..500 {
-        let g = world.model.gravity_torques(&world.state().q_rad, &world.gravity_in_base());
+        let g = world
+            .model
+            .gravity_torques(&world.state().q_rad, &world.gravity_in_base());
         world.command_torque(&(-g));
         world.step();
     }
     let sag = (world.state().world_from_probe.translation.vector - p0).norm();
-    assert!(sag > 0.05, "without compensation the probe moved only {sag} m");
+    assert!(
+        sag > 0.05,
+        "without compensation the probe moved only {sag} m"
+    );
 }

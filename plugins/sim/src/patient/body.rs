@@ -65,7 +65,10 @@ pub struct PatientBody {
 
 fn superellipse_height(half_width: f64, height: f64, y: f64) -> f64 {
     let u = (y.abs() / half_width).min(1.0);
-    height * (1.0 - u.powf(TORSO_SUPERELLIPSE_EXPONENT)).max(0.0).powf(1.0 / TORSO_SUPERELLIPSE_EXPONENT)
+    height
+        * (1.0 - u.powf(TORSO_SUPERELLIPSE_EXPONENT))
+            .max(0.0)
+            .powf(1.0 / TORSO_SUPERELLIPSE_EXPONENT)
 }
 
 impl PatientBody {
@@ -134,7 +137,9 @@ impl PatientBody {
     pub fn region_offset(&self, region: &BodyRegion, t_s: f64) -> (Vector3<f64>, Vector3<f64>) {
         let h = 1e-4;
         let level = breathing_level(&self.breathing, t_s);
-        let rate = (breathing_level(&self.breathing, t_s + h) - breathing_level(&self.breathing, t_s - h)) / (2.0 * h);
+        let rate = (breathing_level(&self.breathing, t_s + h)
+            - breathing_level(&self.breathing, t_s - h))
+            / (2.0 * h);
         (
             Vector3::new(0.0, 0.0, region.rise_m * level),
             Vector3::new(0.0, 0.0, region.rise_m * rate),
@@ -147,19 +152,19 @@ impl PatientBody {
         for r in &self.regions {
             let (offset, vel) = self.region_offset(r, t_s);
             let local = p_world - offset;
-            if let Some((d, surface)) = r.map.signed_distance(&local) {
-                if best.is_none_or(|b| d < b.signed_distance_m) {
-                    best = Some(SurfaceHit {
-                        region: r.region,
-                        signed_distance_m: d,
-                        surface: SurfaceSample {
-                            height_m: surface.height_m + offset.z,
-                            normal: surface.normal,
-                        },
-                        surface_velocity_m_per_s: vel,
-                        tissue: r.tissue,
-                    });
-                }
+            if let Some((d, surface)) = r.map.signed_distance(&local)
+                && best.is_none_or(|b| d < b.signed_distance_m)
+            {
+                best = Some(SurfaceHit {
+                    region: r.region,
+                    signed_distance_m: d,
+                    surface: SurfaceSample {
+                        height_m: surface.height_m + offset.z,
+                        normal: surface.normal,
+                    },
+                    surface_velocity_m_per_s: vel,
+                    tissue: r.tissue,
+                });
             }
         }
         best
@@ -209,9 +214,14 @@ mod tests {
     fn body_is_under_the_landmarks() {
         let s = Subject::generate(Split::Train, 1);
         let body = PatientBody::from_subject(&s);
-        let neck_top = body.surface_height_m(s.torso.clavicle_x_m + 0.03, 0.0, 0.0).unwrap();
+        let neck_top = body
+            .surface_height_m(s.torso.clavicle_x_m + 0.03, 0.0, 0.0)
+            .unwrap();
         let r = s.neck.circumference_m / (2.0 * std::f64::consts::PI);
-        assert!((neck_top - (s.neck.axis_height_m + r)).abs() < 5e-4, "grid interpolation only");
+        assert!(
+            (neck_top - (s.neck.axis_height_m + r)).abs() < 5e-4,
+            "grid interpolation only"
+        );
         let navel = body.surface_height_m(s.torso.navel_x_m, 0.0, 0.0).unwrap();
         assert!((navel - s.torso.abdomen_height_m).abs() < 1e-3);
         assert!(body.surface_height_m(2.0, 0.0, 0.0).is_none());

@@ -33,7 +33,10 @@ mod tests {
             liver_shift_mm: 13.0,
         };
         assert!(breathing_level(&b, 0.0).abs() < 1e-12);
-        assert!((breathing_level(&b, 2.0) - 1.0).abs() < 1e-12, "peak at half the 4 s period");
+        assert!(
+            (breathing_level(&b, 2.0) - 1.0).abs() < 1e-12,
+            "peak at half the 4 s period"
+        );
         assert!(breathing_level(&b, 4.0).abs() < 1e-12);
         assert!(is_inspiration(&b, 1.0) && !is_inspiration(&b, 3.0));
     }

@@ -3,4 +3,5 @@
 
 pub mod body;
 pub mod breathing;
+pub mod landmarks;
 pub mod surface;

@@ -30,7 +30,10 @@ impl HeightMap {
         let mut heights_m = Vec::with_capacity(nx * ny);
         for ix in 0..nx {
             for iy in 0..ny {
-                heights_m.push(f(x[0] + ix as f64 * spacing_m, y[0] + iy as f64 * spacing_m));
+                heights_m.push(f(
+                    x[0] + ix as f64 * spacing_m,
+                    y[0] + iy as f64 * spacing_m,
+                ));
             }
         }
         Self {
@@ -62,7 +65,10 @@ impl HeightMap {
         let (tx, ty) = (fx - ix as f64, fy - iy as f64);
         let (h00, h10) = (self.at(ix, iy), self.at(ix + 1, iy));
         let (h01, h11) = (self.at(ix, iy + 1), self.at(ix + 1, iy + 1));
-        let height_m = h00 * (1.0 - tx) * (1.0 - ty) + h10 * tx * (1.0 - ty) + h01 * (1.0 - tx) * ty + h11 * tx * ty;
+        let height_m = h00 * (1.0 - tx) * (1.0 - ty)
+            + h10 * tx * (1.0 - ty)
+            + h01 * (1.0 - tx) * ty
+            + h11 * tx * ty;
         let dhdx = ((h10 - h00) * (1.0 - ty) + (h11 - h01) * ty) / self.spacing_m;
         let dhdy = ((h01 - h00) * (1.0 - tx) + (h11 - h10) * tx) / self.spacing_m;
         Some(SurfaceSample {
@@ -92,7 +98,9 @@ mod tests {
 
     #[test]
     fn plane_is_reproduced_exactly() {
-        let map = HeightMap::from_fn([0.0, 0.1], [-0.05, 0.05], 0.002, |x, y| 0.1 + 0.2 * x - 0.3 * y);
+        let map = HeightMap::from_fn([0.0, 0.1], [-0.05, 0.05], 0.002, |x, y| {
+            0.1 + 0.2 * x - 0.3 * y
+        });
         let s = map.sample(0.0371, 0.0123).unwrap();
         assert!((s.height_m - (0.1 + 0.2 * 0.0371 - 0.3 * 0.0123)).abs() < 1e-12);
         let n = Vector3::new(-0.2, 0.3, 1.0).normalize();

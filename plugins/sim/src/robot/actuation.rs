@@ -59,6 +59,10 @@ impl TorqueInterface {
     }
 
     /// Limits `desired` for one step of `dt_s`; a non-finite command is replaced by the last one.
+    #[expect(
+        clippy::float_cmp,
+        reason = "a clamp either returns its input unchanged or not: exact by design"
+    )]
     pub fn limit(&mut self, desired_nm: &JointVector, dt_s: f64) -> (JointVector, ActuationFlags) {
         let mut flags = ActuationFlags::default();
         let mut out = *desired_nm;
@@ -87,7 +91,9 @@ mod tests {
         GazFriction {
             p1: [0.54615, 0.87224, 0.64068, 1.2794, 0.83904, 0.30301, 0.56489],
             p2: [5.1181, 9.0657, 10.136, 5.5903, 8.3469, 17.133, 10.336],
-            p3: [0.039533, 0.025882, -0.04607, 0.036194, 0.026226, -0.021047, 0.0035526],
+            p3: [
+                0.039533, 0.025882, -0.04607, 0.036194, 0.026226, -0.021047, 0.0035526,
+            ],
         }
     }
 

@@ -40,7 +40,9 @@ impl RobotConfig {
         let config: RobotConfig = read_toml(path)?;
         let urdf = path.parent().unwrap_or(Path::new(".")).join(&config.urdf);
         let model = RobotModel::from_urdf_file(&urdf)?;
-        model.frame(&config.mount_frame).map_err(|e| e.in_file(path))?;
+        model
+            .frame(&config.mount_frame)
+            .map_err(|e| e.in_file(path))?;
         if !(config.torque_rate_limit_nm_per_s > 0.0) {
             return Err(SimError::InFile {
                 path: path.to_owned(),

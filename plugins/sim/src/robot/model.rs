@@ -7,9 +7,7 @@
 
 use std::path::Path;
 
-use nalgebra::{
-    Isometry3, Matrix3, SMatrix, SVector, Translation3, Unit, UnitQuaternion, Vector3,
-};
+use nalgebra::{Isometry3, Matrix3, SMatrix, SVector, Translation3, Unit, UnitQuaternion, Vector3};
 
 use crate::error::SimError;
 
@@ -49,7 +47,9 @@ impl LinkInertia {
         let com = (self.com_m * self.mass_kg + other_com * other.mass_kg) / m;
         let rot = self_from_other.rotation.to_rotation_matrix();
         let other_inertia = rot.matrix() * other.inertia_com_kg_m2 * rot.matrix().transpose();
-        let shift = |mass: f64, d: Vector3<f64>| mass * (Matrix3::identity() * d.dot(&d) - d * d.transpose());
+        let shift = |mass: f64, d: Vector3<f64>| {
+            mass * (Matrix3::identity() * d.dot(&d) - d * d.transpose())
+        };
         let inertia = self.inertia_com_kg_m2
             + shift(self.mass_kg, self.com_m - com)
             + other_inertia
@@ -123,7 +123,11 @@ impl RobotModel {
         let robot = urdf_rs::read_from_string(text)
             .map_err(|e| SimError::invalid(format!("not valid URDF: {e}")))?;
         let children_of = |link: &str| -> Vec<&urdf_rs::Joint> {
-            robot.joints.iter().filter(|j| j.parent.link == link).collect()
+            robot
+                .joints
+                .iter()
+                .filter(|j| j.parent.link == link)
+                .collect()
         };
         let root = robot
             .links
@@ -131,16 +135,21 @@ impl RobotModel {
             .find(|l| !robot.joints.iter().any(|j| j.child.link == l.name))
             .ok_or_else(|| SimError::invalid("URDF has no root link (every link is a child)"))?;
         let link_inertia = |name: &str| -> Result<LinkInertia, SimError> {
-            let link = robot
-                .links
-                .iter()
-                .find(|l| l.name == name)
-                .ok_or_else(|| SimError::invalid(format!("joint names unknown link `{name}`")))?;
+            let link =
+                robot.links.iter().find(|l| l.name == name).ok_or_else(|| {
+                    SimError::invalid(format!("joint names unknown link `{name}`"))
+                })?;
             let i = &link.inertial;
             let inertia = Matrix3::new(
-                i.inertia.ixx, i.inertia.ixy, i.inertia.ixz, //
-                i.inertia.ixy, i.inertia.iyy, i.inertia.iyz, //
-                i.inertia.ixz, i.inertia.iyz, i.inertia.izz,
+                i.inertia.ixx,
+                i.inertia.ixy,
+                i.inertia.ixz, //
+                i.inertia.ixy,
+                i.inertia.iyy,
+                i.inertia.iyz, //
+                i.inertia.ixz,
+                i.inertia.iyz,
+                i.inertia.izz,
             );
             let link_from_inertial = urdf_pose(&i.origin);
             let body = LinkInertia {
@@ -186,8 +195,9 @@ impl RobotModel {
                     urdf_rs::JointType::Fixed => {
                         let body_from_child = body_from_link * origin;
                         let child_inertia = link_inertia(&joint.child.link)?;
-                        let merged =
-                            model.links[body].inertia.combined(&child_inertia, &body_from_child);
+                        let merged = model.links[body]
+                            .inertia
+                            .combined(&child_inertia, &body_from_child);
                         model.links[body].inertia = merged;
                         model.frames.push(ToolFrame {
                             name: joint.child.link.clone(),
@@ -197,7 +207,8 @@ impl RobotModel {
                         stack.push((joint.child.link.clone(), body, body_from_child));
                     }
                     urdf_rs::JointType::Revolute => {
-                        let axis = Vector3::new(joint.axis.xyz[0], joint.axis.xyz[1], joint.axis.xyz[2]);
+                        let axis =
+                            Vector3::new(joint.axis.xyz[0], joint.axis.xyz[1], joint.axis.xyz[2]);
                         let axis = Unit::try_new(axis, 1e-9).ok_or_else(|| {
                             SimError::invalid(format!("joint `{}` has a zero axis", joint.name))
                         })?;
@@ -223,7 +234,11 @@ impl RobotModel {
                             name: joint.child.link.clone(),
                             inertia: link_inertia(&joint.child.link)?,
                         });
-                        stack.push((joint.child.link.clone(), model.links.len() - 1, Isometry3::identity()));
+                        stack.push((
+                            joint.child.link.clone(),
+                            model.links.len() - 1,
+                            Isometry3::identity(),
+                        ));
                     }
                     ref other => {
                         return Err(SimError::invalid(format!(
@@ -278,7 +293,9 @@ impl RobotModel {
         let mut poses = [Isometry3::identity(); NDOF + 1];
         for (i, joint) in self.joints.iter().enumerate() {
             let rot = UnitQuaternion::from_axis_angle(&joint.axis, q[i]);
-            poses[i + 1] = poses[i] * joint.parent_from_joint * Isometry3::from_parts(Translation3::identity(), rot);
+            poses[i + 1] = poses[i]
+                * joint.parent_from_joint
+                * Isometry3::from_parts(Translation3::identity(), rot);
         }
         poses
     }
@@ -311,7 +328,9 @@ impl RobotModel {
     /// Geometric Jacobian of a named frame's origin, (v; omega) rows in the base frame.
     pub fn frame_jacobian(&self, q: &JointVector, frame: &ToolFrame) -> Jacobian {
         let poses = self.link_poses(q);
-        let p = (poses[frame.link] * frame.link_from_frame).translation.vector;
+        let p = (poses[frame.link] * frame.link_from_frame)
+            .translation
+            .vector;
         Self::point_jacobian(&poses, &self.joints, frame.link, &p)
     }
 

@@ -1,0 +1,4 @@
+//! The headless runner: the same plugins as the app on `MinimalPlugins`, stepped by hand.
+
+pub mod scan;
+pub mod scenario;

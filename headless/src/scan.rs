@@ -1,0 +1,424 @@
+//! `scan`: one scenario run on `MinimalPlugins`, stepped by hand as fast as the CPU allows, with a
+//! per-step trace and a summary.
+
+use std::fs::File;
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, bail};
+use bevy::MinimalPlugins;
+use bevy::app::{App, FixedUpdate};
+use bevy::ecs::prelude::*;
+use bevy::time::TimeUpdateStrategy;
+use serde::Serialize;
+use sono_control::impedance::ImpedanceController;
+use sono_control::joint::JointImpedanceGains;
+use sono_control::kinematics::ArmKinematics;
+use sono_control::plugin::{ActiveRoutine, ContactEstimate, ControlPlugin, Controllers};
+use sono_control::routine::{ContactRoutine, Phase};
+use sono_sim::plugin::{Sim, SimPlugin, SimSystems};
+use sono_sim::probe::ProbeSpec;
+use sono_sim::robot::config::RobotConfig;
+use sono_sim::subject::Subject;
+use sono_sim::world::SimWorld;
+
+use crate::scenario::Scenario;
+
+/// Wall-clock-free options of a run.
+#[derive(Clone, Debug, Default)]
+pub struct ScanOptions {
+    /// Folder for `summary.json` and `trace.csv`; nothing is written when `None`.
+    pub out_dir: Option<PathBuf>,
+    /// Show a progress bar on stderr.
+    pub progress: bool,
+}
+
+/// Running statistics of a scalar.
+#[derive(Clone, Copy, Debug, Default, Serialize)]
+pub struct Stats {
+    pub mean: f64,
+    pub max: f64,
+    pub std: f64,
+    #[serde(skip)]
+    n: u64,
+    #[serde(skip)]
+    m2: f64,
+}
+
+impl Stats {
+    pub fn push(&mut self, x: f64) {
+        if self.n == 0 {
+            self.max = x;
+        }
+        self.n += 1;
+        let d = x - self.mean;
+        self.mean += d / self.n as f64;
+        self.m2 += d * (x - self.mean);
+        self.max = self.max.max(x);
+        self.std = if self.n > 1 {
+            (self.m2 / self.n as f64).sqrt()
+        } else {
+            0.0
+        };
+    }
+
+    pub fn count(&self) -> u64 {
+        self.n
+    }
+}
+
+/// `summary.json`.
+#[derive(Clone, Debug, Serialize)]
+pub struct Summary {
+    pub scenario: String,
+    pub subject: String,
+    pub split: String,
+    pub seed: u64,
+    pub probe: String,
+    pub sim_time_s: f64,
+    pub wall_time_s: f64,
+    pub real_time_factor: f64,
+    pub steps: u64,
+    /// True pressing force during the hold phase (N).
+    pub contact_force_n: Stats,
+    /// The same as the controller sensed it (compensated F/T reading) (N).
+    pub sensed_contact_force_n: Stats,
+    pub target_force_n: f64,
+    /// RMS of (true pressing force - target) during the hold (N).
+    pub hold_force_error_rms_n: f64,
+    pub max_penetration_mm: f64,
+    pub contact_time_s: Option<f64>,
+    pub hold_duration_s: f64,
+    /// Payload calibration result: estimated probe mass (kg) against the true mass.
+    pub calibrated_payload_kg: Option<f64>,
+    pub true_payload_kg: f64,
+    pub final_phase: Phase,
+    /// Hash of every step's state bits: equal for bit-identical runs.
+    pub state_hash: String,
+}
+
+/// The trace writer and the running metrics, filled in `Record`.
+#[derive(Resource)]
+struct Recorder {
+    trace: Option<BufWriter<File>>,
+    trace_path: Option<PathBuf>,
+    write_error: Option<String>,
+    force: Stats,
+    sensed_force: Stats,
+    sq_error_sum: f64,
+    max_penetration_m: f64,
+    hold_s: f64,
+    dt_s: f64,
+    target_force_n: f64,
+    hasher: std::hash::DefaultHasher,
+}
+
+pub const TRACE_HEADER: &str = "time_s,phase,q1_rad,q2_rad,q3_rad,q4_rad,q5_rad,q6_rad,q7_rad,\
+probe_x_m,probe_y_m,probe_z_m,probe_qw,probe_qx,probe_qy,probe_qz,\
+ft_raw_fx_n,ft_raw_fy_n,ft_raw_fz_n,ft_raw_tx_nm,ft_raw_ty_nm,ft_raw_tz_nm,\
+sensed_fx_n,sensed_fy_n,sensed_fz_n,sensed_tx_nm,sensed_ty_nm,sensed_tz_nm,\
+true_fx_n,true_fy_n,true_fz_n,true_tx_nm,true_ty_nm,true_tz_nm,\
+max_penetration_m,contact_fraction";
+
+fn record(
+    sim: Res<Sim>,
+    routine: Res<ActiveRoutine>,
+    estimate: Res<ContactEstimate>,
+    mut rec: ResMut<Recorder>,
+) {
+    let s = sim.0.state();
+    let phase = routine.routine.phase();
+    let sensed = estimate.0.unwrap_or_default();
+    if phase == Phase::Hold {
+        let f = s.true_pressing_force_n();
+        rec.force.push(f);
+        rec.sensed_force.push(-sensed.force_n.z);
+        let e = f - rec.target_force_n;
+        rec.sq_error_sum += e * e;
+        rec.hold_s += rec.dt_s;
+    }
+    rec.max_penetration_m = rec.max_penetration_m.max(s.contact.max_penetration_m());
+    sim.0.state_bits_hash(&mut rec.hasher);
+    if rec.write_error.is_some() {
+        return;
+    }
+    let Some(w) = rec.trace.as_mut() else { return };
+    let p = s.world_from_probe.translation.vector;
+    let r = s.world_from_probe.rotation.quaternion();
+    let mut line = format!("{:.3},{:?}", s.time_s, phase);
+    for v in s
+        .q_rad
+        .iter()
+        .chain(p.iter())
+        .chain([r.w, r.i, r.j, r.k].iter())
+        .chain(s.ft_raw_sensor.as_array().iter())
+        .chain(sensed.as_array().iter())
+        .chain(s.true_contact_probe.as_array().iter())
+        .chain([s.contact.max_penetration_m(), s.contact.contact_fraction()].iter())
+    {
+        line.push(',');
+        line.push_str(&format!("{v:.9e}"));
+    }
+    line.push('\n');
+    if let Err(e) = w.write_all(line.as_bytes()) {
+        let path = rec.trace_path.clone().unwrap_or_default();
+        rec.write_error = Some(format!("{}: {e}", path.display()));
+    }
+}
+
+/// A scan in progress: the Bevy app with every plugin and resource in place, stepped by hand.
+pub struct ScanApp {
+    pub app: App,
+    scenario: Scenario,
+    expected_s: f64,
+    true_payload_kg: f64,
+    subject_id: String,
+    split: String,
+    probe_name: String,
+}
+
+impl ScanApp {
+    /// Builds the world and the app for `scenario`; opens the trace in `out_dir` if given.
+    pub fn new(scenario: &Scenario, out_dir: Option<&Path>) -> Result<Self> {
+        Self::with_subject(scenario, scenario.subject.resolve()?, out_dir)
+    }
+
+    /// As [`ScanApp::new`], with this subject in place of the scenario's.
+    pub fn with_subject(
+        scenario: &Scenario,
+        subject: Subject,
+        out_dir: Option<&Path>,
+    ) -> Result<Self> {
+        let robot = RobotConfig::load(&sono_sim::assets::robot())?;
+        let probe = ProbeSpec::load(&sono_sim::assets::probe(&scenario.probe))?;
+        let world = SimWorld::new(&robot, probe, subject, scenario.sim.clone(), scenario.seed)?;
+        let skin = scenario.landmark.skin_point(&world.subject, &world.body)?;
+        let kin = ArmKinematics::of(&world);
+        let q0 = world.state().q_rad;
+        let dt_s = world.config.dt_s;
+        let true_payload_kg = world.probe.mass_kg;
+        let (subject_id, split, probe_name) = (
+            world.subject.id.clone(),
+            world.subject.split.as_str().to_string(),
+            world.probe.name.clone(),
+        );
+        let (trace, trace_path) = match out_dir {
+            Some(dir) => {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("cannot create {}", dir.display()))?;
+                let path = dir.join("trace.csv");
+                let mut f = BufWriter::new(
+                    File::create(&path)
+                        .with_context(|| format!("cannot create {}", path.display()))?,
+                );
+                writeln!(f, "{TRACE_HEADER}")
+                    .with_context(|| format!("cannot write {}", path.display()))?;
+                (Some(f), Some(path))
+            }
+            None => (None, None),
+        };
+
+        let mut app = App::new();
+        app.add_plugins(MinimalPlugins)
+            .add_plugins((
+                SimPlugin {
+                    rate_hz: 1.0 / dt_s,
+                },
+                ControlPlugin,
+            ))
+            .insert_resource(TimeUpdateStrategy::ManualDuration(Duration::from_millis(
+                10,
+            )))
+            .insert_resource(Controllers {
+                kin,
+                impedance: ImpedanceController::new(scenario.gains.clone(), q0),
+                joint_gains: JointImpedanceGains::default(),
+                dt_s,
+            })
+            .insert_resource(ActiveRoutine {
+                routine: ContactRoutine::new(scenario.routine.clone(), skin, q0),
+                command: None,
+                error: None,
+            })
+            .insert_resource(Recorder {
+                trace,
+                trace_path,
+                write_error: None,
+                force: Stats::default(),
+                sensed_force: Stats::default(),
+                sq_error_sum: 0.0,
+                max_penetration_m: 0.0,
+                hold_s: 0.0,
+                dt_s,
+                target_force_n: scenario.routine.target_force_n,
+                hasher: std::hash::DefaultHasher::new(),
+            })
+            .insert_resource(Sim(world))
+            .add_systems(FixedUpdate, record.in_set(SimSystems::Record));
+        app.finish();
+        app.cleanup();
+        let r = &scenario.routine;
+        let expected_s = sono_control::calibration::PayloadCalibration::duration_s()
+            + r.approach_duration_s
+            + 0.5
+            + r.standoff_m / r.descend_speed_m_per_s
+            + r.target_force_n / r.ramp_rate_n_per_s
+            + r.hold_s;
+        Ok(Self {
+            app,
+            scenario: scenario.clone(),
+            expected_s,
+            true_payload_kg,
+            subject_id,
+            split,
+            probe_name,
+        })
+    }
+
+    /// Simulated seconds a nominal run of this scenario takes.
+    pub fn expected_duration_s(&self) -> f64 {
+        self.expected_s
+    }
+
+    pub fn sim(&self) -> &SimWorld {
+        &self.app.world().resource::<Sim>().0
+    }
+
+    pub fn routine(&self) -> &ContactRoutine {
+        &self.app.world().resource::<ActiveRoutine>().routine
+    }
+
+    pub fn routine_mut(&mut self) -> Mut<'_, ActiveRoutine> {
+        self.app.world_mut().resource_mut::<ActiveRoutine>()
+    }
+
+    /// The compensated contact wrench the controller sees (probe frame), once calibrated.
+    pub fn sensed_contact(&self) -> Option<sono_sim::ft_sensor::Wrench> {
+        self.app.world().resource::<ContactEstimate>().0
+    }
+
+    /// Advances 10 ms (ten 1 kHz steps) and checks for failure.
+    pub fn update(&mut self) -> Result<()> {
+        self.app.update();
+        let world = self.app.world();
+        if let Some(e) = &world.resource::<ActiveRoutine>().error {
+            bail!("scan `{}` failed: {e}", self.scenario.name);
+        }
+        if let Some(e) = &world.resource::<Recorder>().write_error {
+            bail!("trace could not be written: {e}");
+        }
+        let state = world.resource::<Sim>().0.state();
+        if !state.q_rad.iter().all(|v| v.is_finite()) {
+            bail!(
+                "scan `{}`: the simulation diverged at t = {:.3} s",
+                self.scenario.name,
+                state.time_s
+            );
+        }
+        Ok(())
+    }
+
+    /// Runs until the routine is done (or fails, or takes twice as long as it should).
+    pub fn run_to_end(&mut self, progress: bool) -> Result<()> {
+        let limit_s = self.expected_s * 2.0 + 10.0;
+        let bar = progress.then(|| {
+            let bar = indicatif::ProgressBar::new((self.expected_s * 1000.0) as u64);
+            bar.set_style(
+                indicatif::ProgressStyle::with_template(
+                    "{prefix} [{bar:40}] {msg} ({elapsed} wall)",
+                )
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+            );
+            bar.set_prefix(format!("scan {}", self.scenario.name));
+            bar
+        });
+        loop {
+            self.update()?;
+            let (phase, t) = (self.routine().phase(), self.sim().state().time_s);
+            if let Some(bar) = &bar {
+                bar.set_position((t * 1000.0) as u64);
+                bar.set_message(format!("{phase:?} t={t:.1}s"));
+            }
+            if phase == Phase::Done {
+                break;
+            }
+            if t > limit_s {
+                bail!(
+                    "scan `{}` did not finish in {limit_s:.0} s of simulated time (stuck in {phase:?})",
+                    self.scenario.name
+                );
+            }
+        }
+        if let Some(bar) = bar {
+            bar.finish_and_clear();
+        }
+        Ok(())
+    }
+
+    /// Flushes the trace and summarises the run.
+    pub fn finish(mut self, wall_time_s: f64) -> Result<Summary> {
+        let routine = self.routine();
+        let (contact_time_s, calibrated_payload_kg, final_phase) = (
+            routine.contact_time_s,
+            routine.payload().map(|p| p.mass_kg),
+            routine.phase(),
+        );
+        let (sim_time_s, steps) = (self.sim().state().time_s, self.sim().state().step);
+        let mut rec = self.app.world_mut().resource_mut::<Recorder>();
+        if let Some(mut w) = rec.trace.take() {
+            let path = rec.trace_path.clone().unwrap_or_default();
+            w.flush()
+                .with_context(|| format!("cannot write {}", path.display()))?;
+        }
+        let n = rec.force.count().max(1) as f64;
+        Ok(Summary {
+            scenario: self.scenario.name.clone(),
+            subject: self.subject_id,
+            split: self.split,
+            seed: self.scenario.seed,
+            probe: self.probe_name,
+            sim_time_s,
+            wall_time_s,
+            real_time_factor: sim_time_s / wall_time_s.max(1e-9),
+            steps,
+            contact_force_n: rec.force,
+            sensed_contact_force_n: rec.sensed_force,
+            target_force_n: self.scenario.routine.target_force_n,
+            hold_force_error_rms_n: (rec.sq_error_sum / n).sqrt(),
+            max_penetration_mm: rec.max_penetration_m * 1e3,
+            contact_time_s,
+            hold_duration_s: rec.hold_s,
+            calibrated_payload_kg,
+            true_payload_kg: self.true_payload_kg,
+            final_phase,
+            state_hash: format!("{:016x}", std::hash::Hasher::finish(&rec.hasher)),
+        })
+    }
+}
+
+impl std::fmt::Debug for ScanApp {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("ScanApp")
+            .field("scenario", &self.scenario.name)
+            .field("subject", &self.subject_id)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Runs a scenario to completion; returns its summary (also written to `out_dir` with the trace).
+pub fn run_scan(scenario: &Scenario, options: &ScanOptions) -> Result<Summary> {
+    let mut scan = ScanApp::new(scenario, options.out_dir.as_deref())?;
+    let started = Instant::now();
+    scan.run_to_end(options.progress)?;
+    let summary = scan.finish(started.elapsed().as_secs_f64())?;
+    if let Some(dir) = &options.out_dir {
+        write_summary(&dir.join("summary.json"), &summary)?;
+    }
+    Ok(summary)
+}
+
+fn write_summary(path: &Path, summary: &Summary) -> Result<()> {
+    let text = serde_json::to_string_pretty(summary)?;
+    std::fs::write(path, text + "\n").with_context(|| format!("cannot write {}", path.display()))
+}

@@ -1,0 +1,108 @@
+//! Scenario files (`assets/scenarios/*.toml`): which subject, probe, start landmark and routine.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use serde::Deserialize;
+use sono_control::impedance::ImpedanceGains;
+use sono_control::routine::ContactRoutineConfig;
+use sono_sim::patient::body::PatientBody;
+use sono_sim::patient::landmarks::{SkinPoint, carotid_scan_start, skin_point};
+use sono_sim::subject::{Split, Subject};
+use sono_sim::world::SimConfig;
+
+/// Which patient: a preset by name, or a generated subject.
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(untagged)]
+pub enum SubjectChoice {
+    Preset(String),
+    Generated { split: Split, seed: u64 },
+}
+
+impl SubjectChoice {
+    pub fn resolve(&self) -> Result<Subject> {
+        Ok(match self {
+            SubjectChoice::Preset(name) => Subject::load(&sono_sim::assets::subject(name))?,
+            SubjectChoice::Generated { split, seed } => Subject::generate(*split, *seed),
+        })
+    }
+}
+
+/// Where the probe first touches the skin.
+#[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
+#[serde(rename_all = "snake_case")]
+pub enum Landmark {
+    /// Lower neck over the right common carotid artery.
+    CarotidLow,
+    /// The skin straight below a world (x, y) point (m).
+    SkinAbove { x_m: f64, y_m: f64 },
+}
+
+impl Landmark {
+    pub fn skin_point(self, subject: &Subject, body: &PatientBody) -> Result<SkinPoint> {
+        match self {
+            Landmark::CarotidLow => carotid_scan_start(subject, body).with_context(|| {
+                format!(
+                    "subject `{}` has no neck surface at the carotid start",
+                    subject.id
+                )
+            }),
+            Landmark::SkinAbove { x_m, y_m } => skin_point(body, x_m, y_m).with_context(|| {
+                format!(
+                    "subject `{}` has no body surface under ({x_m}, {y_m})",
+                    subject.id
+                )
+            }),
+        }
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    pub subject: SubjectChoice,
+    pub probe: String,
+    pub landmark: Landmark,
+    /// Episode seed: sensor noise and bias.
+    pub seed: u64,
+    #[serde(default)]
+    pub routine: ContactRoutineConfig,
+    #[serde(default)]
+    pub gains: ImpedanceGains,
+    #[serde(default)]
+    pub sim: SimConfig,
+}
+
+impl Scenario {
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read scenario {}", path.display()))?;
+        let scenario: Scenario = toml::from_str(&text)
+            .with_context(|| format!("{}: invalid scenario", path.display()))?;
+        if !(scenario.routine.target_force_n > 0.0 && scenario.routine.target_force_n <= 30.0) {
+            bail!(
+                "{}: routine.target_force_n must be in (0, 30] N, got {}",
+                path.display(),
+                scenario.routine.target_force_n
+            );
+        }
+        if !(scenario.routine.hold_s >= 0.0) {
+            bail!("{}: routine.hold_s must be >= 0", path.display());
+        }
+        Ok(scenario)
+    }
+
+    /// A scenario by name in `assets/scenarios/`, or a path to a file.
+    pub fn find(name_or_path: &str) -> Result<Self> {
+        let path = PathBuf::from(name_or_path);
+        if path.extension().is_some() || path.exists() {
+            return Self::load(&path);
+        }
+        Self::load(
+            &sono_sim::assets::dir()
+                .join("scenarios")
+                .join(format!("{name_or_path}.toml")),
+        )
+    }
+}

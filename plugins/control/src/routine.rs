@@ -1,0 +1,233 @@
+//! The scripted contact routine of the simulation core's default scan: calibrate the F/T sensor, approach
+//! a skin point, descend until touching, ramp the pressing force to its target, hold. A pure state
+//! machine: sensor values in, a [`ControlCommand`] out.
+
+use nalgebra::{Isometry3, Translation3, Vector3};
+use serde::{Deserialize, Serialize};
+use sono_sim::error::SimError;
+use sono_sim::ft_sensor::{PayloadEstimate, Wrench};
+use sono_sim::patient::landmarks::SkinPoint;
+use sono_sim::robot::model::JointVector;
+
+use crate::calibration::PayloadCalibration;
+use crate::impedance::{AxisMode, ImpedanceTarget};
+use crate::kinematics::ArmKinematics;
+use crate::wrench::pressing_force_n;
+
+/// What the active controller should do this step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ControlCommand {
+    /// Joint impedance toward these positions.
+    Joint(JointVector),
+    /// Cartesian impedance (with optional force along probe z).
+    Cartesian(ImpedanceTarget),
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct ContactRoutineConfig {
+    pub approach_duration_s: f64,
+    /// Distance above the skin, along its normal, where the approach ends (m).
+    pub standoff_m: f64,
+    pub descend_speed_m_per_s: f64,
+    /// Pressing force that counts as touching (N).
+    pub contact_threshold_n: f64,
+    pub target_force_n: f64,
+    /// Force ramp once touching (N/s).
+    pub ramp_rate_n_per_s: f64,
+    pub hold_s: f64,
+    /// World direction the probe's array (x) is kept closest to: world y gives transverse views of
+    /// structures running along the body axis.
+    pub array_axis_world: [f64; 3],
+}
+
+impl Default for ContactRoutineConfig {
+    fn default() -> Self {
+        Self {
+            approach_duration_s: 3.0,
+            standoff_m: 0.03,
+            descend_speed_m_per_s: 0.01,
+            contact_threshold_n: 0.5,
+            target_force_n: 5.0,
+            ramp_rate_n_per_s: 2.0,
+            hold_s: 20.0,
+            array_axis_world: [0.0, 1.0, 0.0],
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    Calibrate,
+    Approach,
+    Descend,
+    Ramp,
+    Hold,
+    Done,
+}
+
+/// Minimum-jerk interpolation factor for `s` in [0, 1].
+pub fn min_jerk(s: f64) -> f64 {
+    let s = s.clamp(0.0, 1.0);
+    s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
+}
+
+#[derive(Clone, Debug)]
+pub struct ContactRoutine {
+    pub config: ContactRoutineConfig,
+    pub skin: SkinPoint,
+    phase: Phase,
+    t_phase_s: f64,
+    calibration: PayloadCalibration,
+    payload: Option<PayloadEstimate>,
+    approach_from: Isometry3<f64>,
+    standoff: Isometry3<f64>,
+    hold_pose: Isometry3<f64>,
+    force_target_n: f64,
+    /// When the contact was made (s, routine time), for the summary.
+    pub contact_time_s: Option<f64>,
+    pub hold_started_s: Option<f64>,
+    time_s: f64,
+}
+
+impl ContactRoutine {
+    /// Starts from the arm at `q_start` (which the calibration returns to).
+    pub fn new(config: ContactRoutineConfig, skin: SkinPoint, q_start: JointVector) -> Self {
+        let orientation = skin.probe_orientation(&Vector3::from(config.array_axis_world));
+        let standoff = Isometry3::from_parts(
+            Translation3::from(skin.position_m.coords + skin.normal * config.standoff_m),
+            orientation,
+        );
+        Self {
+            config,
+            skin,
+            phase: Phase::Calibrate,
+            t_phase_s: 0.0,
+            calibration: PayloadCalibration::new(q_start),
+            payload: None,
+            approach_from: Isometry3::identity(),
+            standoff,
+            hold_pose: standoff,
+            force_target_n: 0.0,
+            contact_time_s: None,
+            hold_started_s: None,
+            time_s: 0.0,
+        }
+    }
+
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    pub fn payload(&self) -> Option<&PayloadEstimate> {
+        self.payload.as_ref()
+    }
+
+    /// Current desired pressing force (N), 0 before contact.
+    pub fn force_target_n(&self) -> f64 {
+        self.force_target_n
+    }
+
+    /// Changes the pressing force to hold; once holding, the target moves there at the ramp rate.
+    pub fn set_target_force_n(&mut self, force_n: f64) {
+        self.config.target_force_n = force_n;
+    }
+
+    /// The pose held once in contact (world frame).
+    pub fn hold_pose(&self) -> &Isometry3<f64> {
+        &self.hold_pose
+    }
+
+    fn enter(&mut self, phase: Phase) {
+        self.phase = phase;
+        self.t_phase_s = 0.0;
+    }
+
+    /// One step: `raw` is the F/T reading, `contact_probe` the compensated contact wrench (once calibrated).
+    pub fn update(
+        &mut self,
+        kin: &ArmKinematics,
+        dt_s: f64,
+        q: &JointVector,
+        raw: &Wrench,
+        contact_probe: Option<&Wrench>,
+    ) -> Result<ControlCommand, SimError> {
+        self.time_s += dt_s;
+        self.t_phase_s += dt_s;
+        let c = self.config.clone();
+        let pressing = contact_probe.map(pressing_force_n).unwrap_or(0.0);
+        let cartesian = |pose: Isometry3<f64>, z_mode| {
+            ControlCommand::Cartesian(ImpedanceTarget {
+                world_from_probe: pose,
+                z_mode,
+            })
+        };
+        Ok(match self.phase {
+            Phase::Calibrate => {
+                let target = self.calibration.joint_target();
+                if let Some(result) = self
+                    .calibration
+                    .update(dt_s, raw, &kin.gravity_in_sensor(q))
+                {
+                    self.payload = Some(result?);
+                    self.approach_from = kin.world_from_probe(q);
+                    self.enter(Phase::Approach);
+                }
+                ControlCommand::Joint(target)
+            }
+            Phase::Approach => {
+                let s = min_jerk(self.t_phase_s / c.approach_duration_s);
+                let pose = self.approach_from.lerp_slerp(&self.standoff, s);
+                if self.t_phase_s >= c.approach_duration_s + 0.5 {
+                    self.enter(Phase::Descend);
+                }
+                cartesian(pose, AxisMode::Position)
+            }
+            Phase::Descend => {
+                let depth = c.descend_speed_m_per_s * self.t_phase_s;
+                let mut pose = self.standoff;
+                pose.translation.vector -= self.skin.normal * depth;
+                if pressing > c.contact_threshold_n {
+                    self.contact_time_s = Some(self.time_s);
+                    self.hold_pose = pose;
+                    self.force_target_n = pressing;
+                    self.enter(Phase::Ramp);
+                } else if depth > c.standoff_m + 0.03 {
+                    return Err(SimError::invalid(format!(
+                        "no contact after descending {:.0} mm past the skin point: is the subject under the probe?",
+                        (depth - c.standoff_m) * 1e3
+                    )));
+                }
+                cartesian(pose, AxisMode::Position)
+            }
+            Phase::Ramp => {
+                self.force_target_n =
+                    (self.force_target_n + c.ramp_rate_n_per_s * dt_s).min(c.target_force_n);
+                if self.force_target_n >= c.target_force_n {
+                    self.hold_started_s = Some(self.time_s);
+                    self.enter(Phase::Hold);
+                }
+                cartesian(
+                    self.hold_pose,
+                    AxisMode::Force {
+                        pressing_force_n: self.force_target_n,
+                    },
+                )
+            }
+            Phase::Hold | Phase::Done => {
+                let step = c.ramp_rate_n_per_s * dt_s;
+                self.force_target_n += (c.target_force_n - self.force_target_n).clamp(-step, step);
+                if self.phase == Phase::Hold && self.t_phase_s >= c.hold_s {
+                    self.enter(Phase::Done);
+                }
+                cartesian(
+                    self.hold_pose,
+                    AxisMode::Force {
+                        pressing_force_n: self.force_target_n,
+                    },
+                )
+            }
+        })
+    }
+}
