@@ -38,10 +38,16 @@ impl ContactConfig {
     /// Static pressure at penetration `d_m` for modulus `e_pa` (no damping).
     pub fn static_pressure_pa(&self, e_pa: f64, d_m: f64) -> f64 {
         if d_m <= 0.0 {
-            0.0
-        } else {
-            e_pa * (d_m / self.indentation_scale_m).powf(self.exponent)
+            return 0.0;
         }
+        let x = d_m / self.indentation_scale_m;
+        // The Hertzian exponent without `powf`, which was a fifth of the contact model's cost.
+        let shape = if (self.exponent - 1.5).abs() < 1e-12 {
+            x * x.sqrt()
+        } else {
+            x.powf(self.exponent)
+        };
+        e_pa * shape
     }
 }
 
@@ -106,13 +112,14 @@ pub fn compute_contact(
     let origin = world_from_probe.translation.vector;
     let mut force = Vector3::zeros();
     let mut torque = Vector3::zeros();
+    let offsets = body.offsets_at(t_s);
     for (el, out) in face.iter().zip(field.elements.iter_mut()) {
         let p = world_from_probe * el.position_probe_m;
         *out = ElementContact {
             gap_m: f64::INFINITY,
             ..Default::default()
         };
-        let Some(hit) = body.query(&p, t_s) else {
+        let Some(hit) = body.query_with(&p, &offsets) else {
             continue;
         };
         out.gap_m = hit.signed_distance_m;

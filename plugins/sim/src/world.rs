@@ -146,6 +146,11 @@ impl SimWorld {
         physics.gravity = vec_to_rapier(&Vector3::new(0.0, 0.0, -GRAVITY_M_PER_S2));
         physics.integration_parameters = IntegrationParameters {
             dt: config.dt_s as f32,
+            // One solver substep per 1 ms step. Rapier's default of 4 substeps serves rigid contact
+            // stacks at 60 Hz; this world has no rigid contacts (the probe's contact is the soft model),
+            // only the arm's joint limits, and rebuilding the multibody mass matrix per substep was
+            // most of the step's cost.
+            num_solver_iterations: 1,
             ..IntegrationParameters::default()
         };
         let q0 = robot.home_q();

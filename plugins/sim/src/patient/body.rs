@@ -56,6 +56,13 @@ pub struct SurfaceHit {
     pub tissue: TissueMechanics,
 }
 
+/// Most regions a body has (neck, chest, abdomen).
+pub const MAX_REGIONS: usize = 3;
+
+/// Breathing offset and velocity of each region at one instant (world frame, m and m/s).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RegionOffsets(pub [(Vector3<f64>, Vector3<f64>); MAX_REGIONS]);
+
 /// All body surfaces of one subject.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PatientBody {
@@ -146,11 +153,24 @@ impl PatientBody {
         )
     }
 
+    /// Every region's breathing offset and velocity at `t_s`, for many queries at one instant.
+    pub fn offsets_at(&self, t_s: f64) -> RegionOffsets {
+        let mut out = RegionOffsets::default();
+        for (i, r) in self.regions.iter().enumerate().take(MAX_REGIONS) {
+            out.0[i] = self.region_offset(r, t_s);
+        }
+        out
+    }
+
     /// The deepest surface under `p_world` at time `t_s` over all regions, if any region covers it.
     pub fn query(&self, p_world: &Point3<f64>, t_s: f64) -> Option<SurfaceHit> {
+        self.query_with(p_world, &self.offsets_at(t_s))
+    }
+
+    /// [`PatientBody::query`] with the offsets of [`PatientBody::offsets_at`] computed once.
+    pub fn query_with(&self, p_world: &Point3<f64>, offsets: &RegionOffsets) -> Option<SurfaceHit> {
         let mut best: Option<SurfaceHit> = None;
-        for r in &self.regions {
-            let (offset, vel) = self.region_offset(r, t_s);
+        for (r, &(offset, vel)) in self.regions.iter().zip(offsets.0.iter()) {
             let local = p_world - offset;
             if let Some((d, surface)) = r.map.signed_distance(&local)
                 && best.is_none_or(|b| d < b.signed_distance_m)

@@ -1,0 +1,78 @@
+//! Step costs of the default scan, measured in contact (the 5 N hold on the breathing default subject):
+//! - `sim/step_in_contact`: one 1 kHz `SimWorld::step` (arm multibody, breathing patient, soft contact,
+//!   F/T sensor). Target: 25 us or less.
+//! - `sim/contact_model`: the contact model alone (95 face elements against the body surfaces).
+//! - `scan/app_update_10_steps`: one `App::update` of the headless scan: ten fixed steps through the ECS
+//!   with contact estimation, the routine, the controller and the recorder.
+
+use std::hint::black_box;
+use std::time::{Duration, Instant};
+
+use criterion::{Criterion, criterion_group, criterion_main};
+use sono_control::routine::Phase;
+use sono_sim::contact::{ContactField, compute_contact};
+use sono_sim::plugin::{JointTorqueCommand, Sim};
+use sonodojo_headless::scan::ScanApp;
+use sonodojo_headless::scenario::Scenario;
+
+fn scan_in_contact() -> ScanApp {
+    let mut scenario = Scenario::find("default").expect("default scenario");
+    scenario.routine.hold_s = 1.0e6;
+    let mut scan = ScanApp::new(&scenario, None).expect("scan builds");
+    while scan.routine().phase() != Phase::Hold {
+        scan.update().expect("scan runs");
+    }
+    scan
+}
+
+fn bench(c: &mut Criterion) {
+    let mut group = c.benchmark_group("sim");
+    let mut scan = scan_in_contact();
+    group.bench_function("step_in_contact", |b| {
+        b.iter_custom(|iters| {
+            let mut total = Duration::ZERO;
+            for _ in 0..iters {
+                // Keep the controller in the loop (untimed) so the probe stays in contact.
+                scan.app.update();
+                let world = scan.app.world_mut();
+                let torque = world.resource::<JointTorqueCommand>().0;
+                let mut sim = world.resource_mut::<Sim>();
+                sim.0.command_torque(&torque);
+                let t0 = Instant::now();
+                sim.0.step();
+                total += t0.elapsed();
+            }
+            total
+        })
+    });
+    let world = &scan.app.world().resource::<Sim>().0;
+    let state = world.state();
+    assert!(
+        state.contact.contact_fraction() > 0.9,
+        "benchmark must run in contact"
+    );
+    let mut field = ContactField::default();
+    group.bench_function("contact_model", |b| {
+        b.iter(|| {
+            compute_contact(
+                &world.config.contact,
+                &world.face,
+                &state.world_from_probe,
+                &state.probe_twist_world,
+                &world.body,
+                state.time_s,
+                &mut field,
+            );
+            black_box(field.force_world_n)
+        })
+    });
+    group.finish();
+
+    let mut group = c.benchmark_group("scan");
+    let mut scan = scan_in_contact();
+    group.bench_function("app_update_10_steps", |b| b.iter(|| scan.app.update()));
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
