@@ -45,6 +45,13 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Print a generated subject as a preset TOML (save it under assets/subjects/ to reuse it).
+    Subject {
+        #[arg(long, value_parser = ["train", "val", "unseen"], default_value = "train")]
+        split: String,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
 }
 
 fn main() -> ExitCode {
@@ -109,6 +116,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 out.display(),
                 out.display()
             );
+            Ok(())
+        }
+        Command::Subject { split, seed } => {
+            let subject = sono_sim::subject::Subject::generate(split.parse()?, seed);
+            print!("{}", toml::to_string(&subject)?);
             Ok(())
         }
     }

@@ -67,6 +67,11 @@ pub enum Phase {
     Done,
 }
 
+/// Height above the standoff point at which the approach traverses (m).
+pub const APPROACH_CLEARANCE_M: f64 = 0.08;
+/// Share of the approach spent traversing at height; the rest lowers onto the standoff point.
+pub const APPROACH_TRAVERSE_SHARE: f64 = 0.6;
+
 /// Minimum-jerk interpolation factor for `s` in [0, 1].
 pub fn min_jerk(s: f64) -> f64 {
     let s = s.clamp(0.0, 1.0);
@@ -177,8 +182,24 @@ impl ContactRoutine {
                 ControlCommand::Joint(target)
             }
             Phase::Approach => {
-                let s = min_jerk(self.t_phase_s / c.approach_duration_s);
-                let pose = self.approach_from.lerp_slerp(&self.standoff, s);
+                // Over at a safe height first (no sweeping through the body on the way), then down.
+                let mut above = self.standoff;
+                above.translation.vector.z = above
+                    .translation
+                    .vector
+                    .z
+                    .max(self.approach_from.translation.vector.z)
+                    .max(self.standoff.translation.vector.z + APPROACH_CLEARANCE_M);
+                let s = self.t_phase_s / c.approach_duration_s;
+                let pose = if s < APPROACH_TRAVERSE_SHARE {
+                    self.approach_from
+                        .lerp_slerp(&above, min_jerk(s / APPROACH_TRAVERSE_SHARE))
+                } else {
+                    above.lerp_slerp(
+                        &self.standoff,
+                        min_jerk((s - APPROACH_TRAVERSE_SHARE) / (1.0 - APPROACH_TRAVERSE_SHARE)),
+                    )
+                };
                 if self.t_phase_s >= c.approach_duration_s + 0.5 {
                     self.enter(Phase::Descend);
                 }
