@@ -125,18 +125,6 @@ impl ProbeSpec {
         }
     }
 
-    /// Lateral width of the face (m): the aperture, or the arc's chord.
-    pub fn lateral_extent_m(&self) -> f64 {
-        match self.face {
-            ProbeFace::Linear { aperture_m, .. } => aperture_m,
-            ProbeFace::Curvilinear {
-                radius_m,
-                sector_deg,
-                ..
-            } => 2.0 * radius_m * (sector_deg.to_radians() / 2.0).sin(),
-        }
-    }
-
     /// The face sampled as a `contact_grid` of elements, cell centres, in the probe frame.
     pub fn face_elements(&self) -> Vec<FaceElement> {
         let [nx, ny] = self.contact_grid;

@@ -9,7 +9,7 @@
 
 use std::path::Path;
 
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
@@ -328,13 +328,6 @@ impl Subject {
             "torso landmarks must be ordered navel < xiphoid < clavicle along x",
         )?;
         Ok(())
-    }
-
-    /// A draw used to pick a different subject deterministically (for sweeps).
-    pub fn seed_for_episode(base_seed: u64, episode: u64) -> u64 {
-        let mut rng = ChaCha8Rng::seed_from_u64(base_seed);
-        rng.set_stream(episode);
-        rng.random()
     }
 }
 

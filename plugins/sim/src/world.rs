@@ -275,13 +275,6 @@ impl SimWorld {
         self.sensor.true_bias()
     }
 
-    /// Gravity in the sensor frame at the current state.
-    pub fn gravity_in_sensor(&self) -> Vector3<f64> {
-        let world_from_sensor =
-            self.world_from_base * self.model.frame_pose(&self.state.q_rad, &self.mount_frame);
-        world_from_sensor.rotation.inverse() * Vector3::new(0.0, 0.0, -GRAVITY_M_PER_S2)
-    }
-
     /// Gravity in the robot base frame.
     pub fn gravity_in_base(&self) -> Vector3<f64> {
         self.world_from_base.rotation.inverse() * Vector3::new(0.0, 0.0, -GRAVITY_M_PER_S2)
@@ -444,9 +437,10 @@ impl SimWorld {
         );
         let probe_from_world = world_from_probe.rotation.inverse();
         self.state.true_contact_probe = Wrench {
-            force_n: probe_from_world * self.state.contact.force_world_n,
-            torque_nm: probe_from_world * self.state.contact.torque_world_nm,
-        };
+            force_n: self.state.contact.force_world_n,
+            torque_nm: self.state.contact.torque_world_nm,
+        }
+        .rotated(&probe_from_world);
 
         // The sensor: contact moved to the sensor origin, plus the payload's weight and inertia.
         let world_from_sensor = world_from_link * self.mount_frame.link_from_frame;
@@ -462,13 +456,13 @@ impl SimWorld {
             None => (Vector3::zeros(), Vector3::zeros()),
         };
         self.prev_payload_vel = Some((com_vel, angvel));
-        let sensor_origin = world_from_sensor.translation.vector;
-        let contact_sensor = Wrench {
-            force_n: sensor_from_world * self.state.contact.force_world_n,
-            torque_nm: sensor_from_world
-                * (self.state.contact.torque_world_nm
-                    + (origin - sensor_origin).cross(&self.state.contact.force_world_n)),
+        let contact_world_about_probe = Wrench {
+            force_n: self.state.contact.force_world_n,
+            torque_nm: self.state.contact.torque_world_nm,
         };
+        let contact_sensor = contact_world_about_probe
+            .about(&(world_from_sensor.translation.vector - origin))
+            .rotated(&sensor_from_world);
         let motion = PayloadMotion {
             gravity_sensor: sensor_from_world * Vector3::new(0.0, 0.0, -GRAVITY_M_PER_S2),
             com_accel_sensor: sensor_from_world * com_acc,

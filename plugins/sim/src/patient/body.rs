@@ -133,13 +133,6 @@ impl PatientBody {
         }
     }
 
-    pub fn region(&self, region: Region) -> &BodyRegion {
-        self.regions
-            .iter()
-            .find(|r| r.region == region)
-            .unwrap_or(&self.regions[0])
-    }
-
     /// World offset of a region at time `t_s` (breathing), and its velocity.
     pub fn region_offset(&self, region: &BodyRegion, t_s: f64) -> (Vector3<f64>, Vector3<f64>) {
         let h = 1e-4;
