@@ -1,4 +1,5 @@
 //! The headless runner: the same plugins as the app on `MinimalPlugins`, stepped by hand.
 
+pub mod metrics;
 pub mod scan;
 pub mod scenario;

@@ -12,17 +12,25 @@ use bevy::app::{App, FixedUpdate};
 use bevy::ecs::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use serde::Serialize;
-use sono_control::impedance::ImpedanceController;
+use sono_control::breathing::{BreathingDetector, PointCloudSource, SurfacePointCloud};
+use sono_control::force_impedance::ForceImpedanceController;
+use sono_control::force_position::ForcePositionController;
 use sono_control::joint::JointImpedanceGains;
 use sono_control::kinematics::ArmKinematics;
-use sono_control::plugin::{ActiveRoutine, ContactEstimate, ControlPlugin, Controllers};
+use sono_control::normal::probe_facets;
+use sono_control::plugin::{
+    ActiveRoutine, ContactEstimate, ControlPlugin, ControlStatus, Controllers, Safety,
+};
 use sono_control::routine::{ContactRoutine, Phase};
+use sono_control::safety::{SafetyEvent, SafetySupervisor};
+use sono_sim::patient::breathing::breathing_level;
 use sono_sim::plugin::{Sim, SimPlugin, SimSystems};
 use sono_sim::probe::ProbeSpec;
 use sono_sim::robot::config::RobotConfig;
 use sono_sim::subject::Subject;
 use sono_sim::world::SimWorld;
 
+use crate::metrics::{DetectionScore, SmoothnessMeter, Stats};
 use crate::scenario::Scenario;
 
 /// Wall-clock-free options of a run.
@@ -32,40 +40,6 @@ pub struct ScanOptions {
     pub out_dir: Option<PathBuf>,
     /// Show a progress bar on stderr.
     pub progress: bool,
-}
-
-/// Running statistics of a scalar.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
-pub struct Stats {
-    pub mean: f64,
-    pub max: f64,
-    pub std: f64,
-    #[serde(skip)]
-    n: u64,
-    #[serde(skip)]
-    m2: f64,
-}
-
-impl Stats {
-    pub fn push(&mut self, x: f64) {
-        if self.n == 0 {
-            self.max = x;
-        }
-        self.n += 1;
-        let d = x - self.mean;
-        self.mean += d / self.n as f64;
-        self.m2 += d * (x - self.mean);
-        self.max = self.max.max(x);
-        self.std = if self.n > 1 {
-            (self.m2 / self.n as f64).sqrt()
-        } else {
-            0.0
-        };
-    }
-
-    pub fn count(&self) -> u64 {
-        self.n
-    }
 }
 
 /// `summary.json`.
@@ -96,6 +70,28 @@ pub struct Summary {
     pub final_phase: Phase,
     /// Hash of every step's state bits: equal for bit-identical runs.
     pub state_hash: String,
+    /// Which controller ran the Cartesian phases.
+    pub controller: String,
+    /// RMS of (true pressing force - the controller's force target, boost included) over sweep and hold (N).
+    pub force_error_rms_n: f64,
+    /// Mean |dF/dt| of the sensed pressing force over 100 ms means, sweep and hold (N/s): UltraDP's
+    /// smoothness metric.
+    pub mean_abs_dfdt_n_per_s: f64,
+    /// Sweep: RMS and largest lateral deviation from the sweep line (mm), and the length covered (mm).
+    pub sweep_path_error_rms_mm: Option<f64>,
+    pub sweep_path_error_max_mm: Option<f64>,
+    pub sweep_length_mm: Option<f64>,
+    pub normal_alignment: bool,
+    /// Breathing detection against the truth (abdomen expanded: breathing level >= 0.5), when enabled.
+    pub breathing_detection: Option<BreathingSummary>,
+    pub safety_events: Vec<SafetyEvent>,
+}
+
+#[derive(Clone, Copy, Debug, Serialize)]
+pub struct BreathingSummary {
+    pub precision: f64,
+    pub recall: f64,
+    pub score: DetectionScore,
 }
 
 /// The trace writer and the running metrics, filled in `Record`.
@@ -107,6 +103,15 @@ struct Recorder {
     force: Stats,
     sensed_force: Stats,
     sq_error_sum: f64,
+    /// Force tracking over sweep and hold.
+    tracking_sq_sum: f64,
+    tracking_n: u64,
+    smoothness: SmoothnessMeter,
+    path_sq_sum: f64,
+    path_max: f64,
+    path_n: u64,
+    sweep_progress_m: f64,
+    breathing: DetectionScore,
     max_penetration_m: f64,
     hold_s: f64,
     dt_s: f64,
@@ -119,24 +124,48 @@ probe_x_m,probe_y_m,probe_z_m,probe_qw,probe_qx,probe_qy,probe_qz,\
 ft_raw_fx_n,ft_raw_fy_n,ft_raw_fz_n,ft_raw_tx_nm,ft_raw_ty_nm,ft_raw_tz_nm,\
 sensed_fx_n,sensed_fy_n,sensed_fz_n,sensed_tx_nm,sensed_ty_nm,sensed_tz_nm,\
 true_fx_n,true_fy_n,true_fz_n,true_tx_nm,true_ty_nm,true_tz_nm,\
-max_penetration_m,contact_fraction";
+max_penetration_m,contact_fraction,force_target_n,safety_state";
 
 fn record(
     sim: Res<Sim>,
     routine: Res<ActiveRoutine>,
     estimate: Res<ContactEstimate>,
+    status: Res<ControlStatus>,
+    safety: Res<Safety>,
     mut rec: ResMut<Recorder>,
 ) {
     let s = sim.0.state();
     let phase = routine.routine.phase();
     let sensed = estimate.0.unwrap_or_default();
+    let true_force = s.true_pressing_force_n();
+    let sensed_force = -sensed.force_n.z;
     if phase == Phase::Hold {
-        let f = s.true_pressing_force_n();
-        rec.force.push(f);
-        rec.sensed_force.push(-sensed.force_n.z);
-        let e = f - rec.target_force_n;
+        rec.force.push(true_force);
+        rec.sensed_force.push(sensed_force);
+        let e = true_force - rec.target_force_n;
         rec.sq_error_sum += e * e;
         rec.hold_s += rec.dt_s;
+    }
+    if matches!(phase, Phase::Sweep | Phase::Hold) {
+        let e = true_force - status.force_target_n;
+        rec.tracking_sq_sum += e * e;
+        rec.tracking_n += 1;
+        let dt = rec.dt_s;
+        rec.smoothness.push(sensed_force, dt);
+        if let Some(detected) = status.inspiration_detected {
+            let truth = breathing_level(&sim.0.body.breathing, s.time_s) >= 0.5;
+            rec.breathing.push(detected, truth);
+        }
+    }
+    if phase == Phase::Sweep
+        && let Some(line) = routine.routine.sweep_line()
+    {
+        let d = s.world_from_probe.translation.vector - line.start_m;
+        let lateral_m = d.dot(&line.lateral).abs();
+        rec.path_sq_sum += lateral_m * lateral_m;
+        rec.path_max = rec.path_max.max(lateral_m);
+        rec.path_n += 1;
+        rec.sweep_progress_m = rec.sweep_progress_m.max(d.dot(&line.direction));
     }
     rec.max_penetration_m = rec.max_penetration_m.max(s.contact.max_penetration_m());
     sim.0.state_bits_hash(&mut rec.hasher);
@@ -155,15 +184,35 @@ fn record(
         .chain(s.ft_raw_sensor.as_array().iter())
         .chain(sensed.as_array().iter())
         .chain(s.true_contact_probe.as_array().iter())
-        .chain([s.contact.max_penetration_m(), s.contact.contact_fraction()].iter())
+        .chain(
+            [
+                s.contact.max_penetration_m(),
+                s.contact.contact_fraction(),
+                status.force_target_n,
+            ]
+            .iter(),
+        )
     {
         line.push(',');
         line.push_str(&format!("{v:.9e}"));
     }
-    line.push('\n');
+    line.push_str(&format!(
+        ",{:?}\n",
+        safety_state_name(safety.supervisor.state())
+    ));
     if let Err(e) = w.write_all(line.as_bytes()) {
         let path = rec.trace_path.clone().unwrap_or_default();
         rec.write_error = Some(format!("{}: {e}", path.display()));
+    }
+}
+
+fn safety_state_name(s: &sono_control::safety::SafetyState) -> &'static str {
+    use sono_control::safety::SafetyState as S;
+    match s {
+        S::Normal => "normal",
+        S::Holding(_) => "holding",
+        S::Retracting { .. } => "retracting",
+        S::Stopped(_) => "stopped",
     }
 }
 
@@ -196,6 +245,19 @@ impl ScanApp {
         let skin = scenario.landmark.skin_point(&world.subject, &world.body)?;
         let kin = ArmKinematics::of(&world);
         let q0 = world.state().q_rad;
+        let facets = probe_facets(&world.probe, 16);
+        let breathing = scenario.breathing.enabled.then(|| {
+            let c = skin.position_m;
+            let mut camera = SurfacePointCloud::new(
+                &world.body,
+                [c.x - 0.1, c.x + 0.1],
+                [c.y - 0.1, c.y + 0.1],
+                scenario.seed,
+            );
+            BreathingDetector::new(scenario.breathing.clone(), &camera.points(0.0))
+        });
+        let gains = scenario.force_impedance_gains()?;
+        let force_position = scenario.force_position_config()?;
         let dt_s = world.config.dt_s;
         let true_payload_kg = world.probe.mass_kg;
         let (subject_id, split, probe_name) = (
@@ -232,15 +294,25 @@ impl ScanApp {
             )))
             .insert_resource(Controllers {
                 kin,
-                impedance: ImpedanceController::new(scenario.gains.clone(), q0),
+                active: scenario.controller,
+                force_impedance: ForceImpedanceController::new(gains.clone(), q0),
+                force_position: ForcePositionController::new(force_position, q0),
                 joint_gains: JointImpedanceGains::default(),
                 dt_s,
+                normal_alignment: scenario.normal_alignment,
+                facets,
+                breathing,
             })
-            .insert_resource(ActiveRoutine {
-                routine: ContactRoutine::new(scenario.routine.clone(), skin, q0),
-                command: None,
-                error: None,
+            .insert_resource(Safety {
+                supervisor: SafetySupervisor::new(scenario.safety.clone()),
+                hold: ForceImpedanceController::new(gains, q0),
+                log: Vec::new(),
             })
+            .insert_resource(ActiveRoutine::new(ContactRoutine::new(
+                scenario.routine.clone(),
+                skin,
+                q0,
+            )))
             .insert_resource(Recorder {
                 trace,
                 trace_path,
@@ -249,6 +321,14 @@ impl ScanApp {
                 sensed_force: Stats::default(),
                 sq_error_sum: 0.0,
                 max_penetration_m: 0.0,
+                tracking_sq_sum: 0.0,
+                tracking_n: 0,
+                smoothness: SmoothnessMeter::default(),
+                path_sq_sum: 0.0,
+                path_max: 0.0,
+                path_n: 0,
+                sweep_progress_m: 0.0,
+                breathing: DetectionScore::default(),
                 hold_s: 0.0,
                 dt_s,
                 target_force_n: scenario.routine.target_force_n,
@@ -264,6 +344,9 @@ impl ScanApp {
             + 0.5
             + r.standoff_m / r.descend_speed_m_per_s
             + r.target_force_n / r.ramp_rate_n_per_s
+            + r.sweep
+                .as_ref()
+                .map_or(0.0, |s| s.length_m / s.speed_m_per_s)
             + r.hold_s;
         Ok(Self {
             app,
@@ -293,6 +376,26 @@ impl ScanApp {
         self.app.world_mut().resource_mut::<ActiveRoutine>()
     }
 
+    pub fn safety(&self) -> &Safety {
+        self.app.world().resource::<Safety>()
+    }
+
+    pub fn safety_mut(&mut self) -> Mut<'_, Safety> {
+        self.app.world_mut().resource_mut::<Safety>()
+    }
+
+    pub fn controllers_mut(&mut self) -> Mut<'_, Controllers> {
+        self.app.world_mut().resource_mut::<Controllers>()
+    }
+
+    pub fn status(&self) -> &ControlStatus {
+        self.app.world().resource::<ControlStatus>()
+    }
+
+    pub fn sim_mut(&mut self) -> Mut<'_, Sim> {
+        self.app.world_mut().resource_mut::<Sim>()
+    }
+
     /// The compensated contact wrench the controller sees (probe frame), once calibrated.
     pub fn sensed_contact(&self) -> Option<sono_sim::ft_sensor::Wrench> {
         self.app.world().resource::<ContactEstimate>().0
@@ -303,7 +406,20 @@ impl ScanApp {
         self.app.update();
         let world = self.app.world();
         if let Some(e) = &world.resource::<ActiveRoutine>().error {
-            bail!("scan `{}` failed: {e}", self.scenario.name);
+            let events: Vec<String> = world
+                .resource::<Safety>()
+                .log
+                .iter()
+                .map(|e| format!("{:.2} s {:?}: {}", e.time_s, e.kind, e.message))
+                .collect();
+            if events.is_empty() {
+                bail!("scan `{}` failed: {e}", self.scenario.name);
+            }
+            bail!(
+                "scan `{}` failed: {e}; safety events: {}",
+                self.scenario.name,
+                events.join("; ")
+            );
         }
         if let Some(e) = &world.resource::<Recorder>().write_error {
             bail!("trace could not be written: {e}");
@@ -365,6 +481,14 @@ impl ScanApp {
             routine.phase(),
         );
         let (sim_time_s, steps) = (self.sim().state().time_s, self.sim().state().step);
+        let safety_events = self.safety().log.clone();
+        let controller = self
+            .app
+            .world()
+            .resource::<Controllers>()
+            .active
+            .as_str()
+            .to_string();
         let mut rec = self.app.world_mut().resource_mut::<Recorder>();
         if let Some(mut w) = rec.trace.take() {
             let path = rec.trace_path.clone().unwrap_or_default();
@@ -393,6 +517,20 @@ impl ScanApp {
             true_payload_kg: self.true_payload_kg,
             final_phase,
             state_hash: format!("{:016x}", std::hash::Hasher::finish(&rec.hasher)),
+            controller,
+            force_error_rms_n: (rec.tracking_sq_sum / rec.tracking_n.max(1) as f64).sqrt(),
+            mean_abs_dfdt_n_per_s: rec.smoothness.mean_abs_dfdt_n_per_s(),
+            sweep_path_error_rms_mm: (rec.path_n > 0)
+                .then(|| (rec.path_sq_sum / rec.path_n as f64).sqrt() * 1e3),
+            sweep_path_error_max_mm: (rec.path_n > 0).then(|| rec.path_max * 1e3),
+            sweep_length_mm: (rec.path_n > 0).then(|| rec.sweep_progress_m * 1e3),
+            normal_alignment: self.scenario.normal_alignment,
+            breathing_detection: self.scenario.breathing.enabled.then(|| BreathingSummary {
+                precision: rec.breathing.precision(),
+                recall: rec.breathing.recall(),
+                score: rec.breathing,
+            }),
+            safety_events,
         })
     }
 }

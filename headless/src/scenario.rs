@@ -4,8 +4,12 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use serde::Deserialize;
-use sono_control::impedance::ImpedanceGains;
+use sono_control::breathing::BreathingConfig;
+use sono_control::force_impedance::ForceImpedanceGains;
+use sono_control::force_position::ForcePositionConfig;
+use sono_control::plugin::ControllerKind;
 use sono_control::routine::ContactRoutineConfig;
+use sono_control::safety::SafetyConfig;
 use sono_sim::patient::body::PatientBody;
 use sono_sim::patient::landmarks::{SkinPoint, carotid_scan_start, skin_point};
 use sono_sim::subject::{Split, Subject};
@@ -68,8 +72,22 @@ pub struct Scenario {
     pub seed: u64,
     #[serde(default)]
     pub routine: ContactRoutineConfig,
+    /// Controller of the Cartesian phases.
     #[serde(default)]
-    pub gains: ImpedanceGains,
+    pub controller: ControllerKind,
+    /// Force-impedance gains; without them, `assets/controllers/force_impedance.toml`.
+    #[serde(default)]
+    pub gains: Option<ForceImpedanceGains>,
+    /// Force-position configuration; without it, `assets/controllers/force_position.toml`.
+    #[serde(default)]
+    pub force_position: Option<ForcePositionConfig>,
+    /// Align the probe with the contact normal estimated from the F/T wrench.
+    #[serde(default)]
+    pub normal_alignment: bool,
+    #[serde(default)]
+    pub breathing: BreathingConfig,
+    #[serde(default)]
+    pub safety: SafetyConfig,
     #[serde(default)]
     pub sim: SimConfig,
 }
@@ -91,6 +109,24 @@ impl Scenario {
             bail!("{}: routine.hold_s must be >= 0", path.display());
         }
         Ok(scenario)
+    }
+
+    pub fn force_impedance_gains(&self) -> Result<ForceImpedanceGains> {
+        match &self.gains {
+            Some(g) => Ok(g.clone()),
+            None => Ok(ForceImpedanceGains::load(
+                &sono_sim::assets::dir().join("controllers/force_impedance.toml"),
+            )?),
+        }
+    }
+
+    pub fn force_position_config(&self) -> Result<ForcePositionConfig> {
+        match &self.force_position {
+            Some(c) => Ok(c.clone()),
+            None => Ok(ForcePositionConfig::load(
+                &sono_sim::assets::dir().join("controllers/force_position.toml"),
+            )?),
+        }
     }
 
     /// A scenario by name in `assets/scenarios/`, or a path to a file.

@@ -7,22 +7,27 @@ use sono_sim::error::SimError;
 use sono_sim::ft_sensor::{PayloadEstimate, Wrench, estimate_payload};
 use sono_sim::robot::model::JointVector;
 
-/// Wrist offsets (joints 5, 6, 7; rad) from the start posture, one per calibration pose.
+/// Wrist offsets (joints 5, 6, 7; rad) from the start posture, one per calibration pose: gravity spans
+/// directions well apart in the sensor frame, and consecutive poses are close enough that the moves
+/// stay under the supervisor's probe speed limit.
 pub const CALIBRATION_WRIST_OFFSETS_RAD: [[f64; 3]; 6] = [
     [0.0, 0.0, 0.0],
-    [0.0, -0.6, 0.0],
-    [0.0, 0.5, 1.2],
-    [0.7, 0.0, -1.0],
-    [-0.7, -0.3, 0.6],
-    [0.5, 0.4, 2.0],
+    [0.0, -0.45, 0.0],
+    [0.4, -0.2, 1.2],
+    [0.4, 0.35, -0.8],
+    [-0.3, 0.35, 0.5],
+    [-0.3, -0.2, 2.0],
 ];
 
-/// Seconds to settle in each pose, then seconds to average.
-pub const SETTLE_S: f64 = 0.8;
-pub const AVERAGE_S: f64 = 0.2;
+/// Seconds to move to each pose (minimum jerk), to settle there, then to average.
+pub const MOVE_S: f64 = 1.2;
+pub const SETTLE_S: f64 = MOVE_S + 0.4;
+pub const AVERAGE_S: f64 = 0.3;
+/// Settling after the move back to the start posture.
+pub const RETURN_SETTLE_S: f64 = 0.3;
 
 /// Where the calibration stands.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct PayloadCalibration {
     start_q: JointVector,
     pose: usize,
@@ -31,6 +36,7 @@ pub struct PayloadCalibration {
     gravity_sum: Vector3<f64>,
     count: u32,
     samples: Vec<(Vector3<f64>, Wrench)>,
+    estimate: Option<Result<PayloadEstimate, SimError>>,
 }
 
 impl PayloadCalibration {
@@ -43,18 +49,20 @@ impl PayloadCalibration {
             gravity_sum: Vector3::zeros(),
             count: 0,
             samples: Vec::new(),
+            estimate: None,
         }
     }
 
-    /// Total duration (s).
+    /// Total duration (s): every pose, then the move back to the start posture.
     pub fn duration_s() -> f64 {
         CALIBRATION_WRIST_OFFSETS_RAD.len() as f64 * (SETTLE_S + AVERAGE_S)
+            + MOVE_S
+            + RETURN_SETTLE_S
     }
 
-    /// Joint target for the current pose (the start posture again when done).
-    pub fn joint_target(&self) -> JointVector {
+    fn pose_q(&self, pose: usize) -> JointVector {
         let mut q = self.start_q;
-        if let Some(off) = CALIBRATION_WRIST_OFFSETS_RAD.get(self.pose) {
+        if let Some(off) = CALIBRATION_WRIST_OFFSETS_RAD.get(pose) {
             q[4] += off[0];
             q[5] += off[1];
             q[6] += off[2];
@@ -62,22 +70,40 @@ impl PayloadCalibration {
         q
     }
 
+    /// Joint target now: on a minimum-jerk path from the previous pose to the current one, and at the
+    /// end back to the start posture.
+    pub fn joint_target(&self) -> JointVector {
+        let to = if self.is_collecting() {
+            self.pose_q(self.pose)
+        } else {
+            self.start_q
+        };
+        if self.pose == 0 {
+            return to;
+        }
+        let from = self.pose_q(self.pose - 1);
+        from + (to - from) * crate::routine::min_jerk(self.t_in_pose_s / MOVE_S)
+    }
+
     pub fn is_collecting(&self) -> bool {
         self.pose < CALIBRATION_WRIST_OFFSETS_RAD.len()
     }
 
     /// Feeds one step's reading and the gravity direction in the sensor frame (from the arm's kinematics).
-    /// Returns the estimate once every pose is measured.
+    /// Returns the estimate once every pose is measured and the arm is back at its start posture.
     pub fn update(
         &mut self,
         dt_s: f64,
         raw: &Wrench,
         gravity_sensor: &Vector3<f64>,
     ) -> Option<Result<PayloadEstimate, SimError>> {
+        self.t_in_pose_s += dt_s;
         if !self.is_collecting() {
+            if self.t_in_pose_s >= MOVE_S + RETURN_SETTLE_S {
+                return self.estimate.take();
+            }
             return None;
         }
-        self.t_in_pose_s += dt_s;
         if self.t_in_pose_s > SETTLE_S {
             self.sum = self.sum + *raw;
             self.gravity_sum += gravity_sensor;
@@ -98,7 +124,7 @@ impl PayloadCalibration {
             self.gravity_sum = Vector3::zeros();
             self.count = 0;
             if !self.is_collecting() {
-                return Some(estimate_payload(&self.samples));
+                self.estimate = Some(estimate_payload(&self.samples));
             }
         }
         None

@@ -1,24 +1,69 @@
 //! Bevy wrapping of the controllers: contact estimation in `Sense`, the scripted routine in `Decide`,
-//! the controllers in `Control`. The cores never see the ECS.
+//! the active controller in `Control`, the safety supervisor in `Safety`. The cores never see the ECS.
 
 use bevy::app::{App, FixedUpdate, Plugin};
+use bevy::ecs::message::{Message, MessageWriter};
 use bevy::ecs::prelude::*;
+use nalgebra::{Isometry3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
 use sono_sim::ft_sensor::{PayloadEstimate, Wrench};
 use sono_sim::plugin::{JointTorqueCommand, Sensors, SimSystems, publish_sensors};
 
-use crate::impedance::ImpedanceController;
+use crate::breathing::BreathingDetector;
+use crate::force_impedance::{AxisMode, ForceImpedanceController, ImpedanceTarget};
+use crate::force_position::ForcePositionController;
 use crate::joint::{JointImpedanceGains, joint_impedance};
 use crate::kinematics::ArmKinematics;
+use crate::normal::{ContactPointEstimate, Facet, estimate_contact_point};
 use crate::routine::{ContactRoutine, ControlCommand};
-use crate::wrench::contact_wrench_probe;
+use crate::safety::{SafetyEvent, SafetyInputs, SafetyState, SafetySupervisor};
+use crate::target::ProbeTarget;
+use crate::wrench::{contact_wrench_probe, pressing_force_n};
+
+/// Which controller turns Cartesian targets into torques.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ControllerKind {
+    /// UltraDP's hybrid force-impedance controller.
+    #[default]
+    ForceImpedance,
+    /// The abdominal system's hybrid force-position (PID + IK) controller.
+    ForcePosition,
+}
+
+impl ControllerKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ControllerKind::ForceImpedance => "force_impedance",
+            ControllerKind::ForcePosition => "force_position",
+        }
+    }
+}
 
 /// The controllers and what they know about the arm.
 #[derive(Resource, Debug)]
 pub struct Controllers {
     pub kin: ArmKinematics,
-    pub impedance: ImpedanceController,
+    pub active: ControllerKind,
+    pub force_impedance: ForceImpedanceController,
+    pub force_position: ForcePositionController,
     pub joint_gains: JointImpedanceGains,
     pub dt_s: f64,
+    /// Align the probe's z with the contact normal estimated from the F/T wrench.
+    pub normal_alignment: bool,
+    /// Probe face facets for the normal estimate.
+    pub facets: Vec<Facet>,
+    /// Breathing detection and the force boost during inspiration, when configured.
+    pub breathing: Option<BreathingDetector>,
+}
+
+/// What the controllers did this step, for the recorder and the UI.
+#[derive(Resource, Debug, Default, Clone)]
+pub struct ControlStatus {
+    /// The pressing force the controller aims at, boost included (N).
+    pub force_target_n: f64,
+    pub inspiration_detected: Option<bool>,
+    pub contact_point: Option<ContactPointEstimate>,
 }
 
 /// The calibrated payload, once known.
@@ -29,16 +74,44 @@ pub struct PayloadCompensation(pub Option<PayloadEstimate>);
 #[derive(Resource, Debug, Default)]
 pub struct ContactEstimate(pub Option<Wrench>);
 
-/// The scripted routine deciding targets, its latest command, and its failure if it failed.
+/// The decision maker of a scripted scan: its latest command, when it set it, and its failure if any.
 #[derive(Resource, Debug)]
 pub struct ActiveRoutine {
     pub routine: ContactRoutine,
     pub command: Option<ControlCommand>,
+    /// Simulation time at which `command` was set: the watchdog's input.
+    pub command_stamp_s: f64,
+    /// A paused routine stops sending targets (the watchdog then holds the pose).
+    pub paused: bool,
     pub error: Option<String>,
 }
 
-/// Adds contact estimation, the routine and the controllers to the fixed pipeline. The app inserts
-/// [`Controllers`] (and [`ActiveRoutine`] for a scripted scan).
+impl ActiveRoutine {
+    pub fn new(routine: ContactRoutine) -> Self {
+        Self {
+            routine,
+            command: None,
+            command_stamp_s: 0.0,
+            paused: false,
+            error: None,
+        }
+    }
+}
+
+/// A safety trigger, as a message for the UI (the [`SafetyLog`] keeps them all for the recorder).
+#[derive(Message, Debug, Clone)]
+pub struct SafetyMessage(pub SafetyEvent);
+
+/// The supervisor, its hold controller and every event so far.
+#[derive(Resource, Debug)]
+pub struct Safety {
+    pub supervisor: SafetySupervisor,
+    pub hold: ForceImpedanceController,
+    pub log: Vec<SafetyEvent>,
+}
+
+/// Adds contact estimation, the routine, the controllers and the supervisor to the fixed pipeline. The
+/// app inserts [`Controllers`] and [`Safety`] (and [`ActiveRoutine`] for a scripted scan).
 #[derive(Debug, Default, Clone)]
 pub struct ControlPlugin;
 
@@ -46,6 +119,8 @@ impl Plugin for ControlPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<PayloadCompensation>()
             .init_resource::<ContactEstimate>()
+            .init_resource::<ControlStatus>()
+            .add_message::<SafetyMessage>()
             .add_systems(
                 FixedUpdate,
                 estimate_contact
@@ -53,7 +128,8 @@ impl Plugin for ControlPlugin {
                     .after(publish_sensors),
             )
             .add_systems(FixedUpdate, run_routine.in_set(SimSystems::Decide))
-            .add_systems(FixedUpdate, run_controllers.in_set(SimSystems::Control));
+            .add_systems(FixedUpdate, run_controllers.in_set(SimSystems::Control))
+            .add_systems(FixedUpdate, supervise.in_set(SimSystems::Safety));
     }
 }
 
@@ -86,7 +162,7 @@ pub fn run_routine(
     let (Some(c), Some(mut r)) = (controllers, routine) else {
         return;
     };
-    if r.error.is_some() {
+    if r.error.is_some() || r.paused {
         return;
     }
     let result = r.routine.update(
@@ -97,7 +173,10 @@ pub fn run_routine(
         estimate.0.as_ref(),
     );
     match result {
-        Ok(cmd) => r.command = Some(cmd),
+        Ok(cmd) => {
+            r.command = Some(cmd);
+            r.command_stamp_s = sensors.time_s;
+        }
         Err(e) => r.error = Some(e.to_string()),
     }
     if payload.0.is_none() {
@@ -105,36 +184,154 @@ pub fn run_routine(
     }
 }
 
-/// `Control`: joint torques from the current command. Without a command, hold still (zero torque:
-/// the robot compensates gravity).
+/// The target orientation turned so that its z follows the estimated contact normal.
+fn aligned_to_normal(
+    target: &UnitQuaternion<f64>,
+    normal_world: &Vector3<f64>,
+) -> UnitQuaternion<f64> {
+    let z = target * Vector3::z();
+    UnitQuaternion::rotation_between(&z, normal_world).map_or(*target, |r| r * target)
+}
+
+/// `Control`: joint torques from the current command. Without a command, zero torque (the robot
+/// compensates gravity, so the arm stays where it is).
 pub fn run_controllers(
     controllers: Option<ResMut<Controllers>>,
     routine: Option<Res<ActiveRoutine>>,
     sensors: Res<Sensors>,
     estimate: Res<ContactEstimate>,
+    mut status: ResMut<ControlStatus>,
     mut torque: ResMut<JointTorqueCommand>,
 ) {
     let Some(mut c) = controllers else { return };
-    let command = routine.and_then(|r| r.command);
     let c = &mut *c;
+    let (q, qd) = (&sensors.q_rad, &sensors.qd_rad_per_s);
+    let contact = estimate.0.unwrap_or_default();
+    let world_from_probe = c.kin.world_from_probe(q);
+    status.contact_point = (c.normal_alignment && estimate.0.is_some())
+        .then(|| estimate_contact_point(&c.facets, &contact, 1.0))
+        .flatten();
+    status.inspiration_detected = c
+        .breathing
+        .as_ref()
+        .and_then(|b| b.is_inspiration(&world_from_probe, pressing_force_n(&contact)));
+    let command = routine.and_then(|r| r.command);
     torque.0 = match command {
         Some(ControlCommand::Joint(q_target)) => {
-            c.impedance.reset();
-            joint_impedance(
-                &c.joint_gains,
-                &sensors.q_rad,
-                &sensors.qd_rad_per_s,
-                &q_target,
-            )
+            c.force_impedance.reset();
+            c.force_position.reset();
+            status.force_target_n = 0.0;
+            joint_impedance(&c.joint_gains, q, qd, &q_target)
         }
-        Some(ControlCommand::Cartesian(target)) => c.impedance.torque(
-            &c.kin,
-            &sensors.q_rad,
-            &sensors.qd_rad_per_s,
-            &estimate.0.unwrap_or_default(),
-            &target,
-            c.dt_s,
-        ),
+        Some(ControlCommand::Cartesian(mut target)) => {
+            if let AxisMode::Force {
+                pressing_force_n: f,
+            } = &mut target.z_mode
+            {
+                if status.inspiration_detected == Some(true) {
+                    *f += c.breathing.as_ref().map_or(0.0, |b| b.config.force_boost_n);
+                }
+                status.force_target_n = *f;
+            } else {
+                status.force_target_n = 0.0;
+            }
+            if let Some(cp) = status.contact_point {
+                let normal_world = world_from_probe.rotation * cp.normal_probe;
+                target.world_from_probe.rotation =
+                    aligned_to_normal(&target.world_from_probe.rotation, &normal_world);
+            }
+            match c.active {
+                ControllerKind::ForceImpedance => c
+                    .force_impedance
+                    .torque(&c.kin, q, qd, &contact, &target, c.dt_s),
+                ControllerKind::ForcePosition => {
+                    let t = ProbeTarget {
+                        world_from_probe: target.world_from_probe,
+                        pressing_force_n: status.force_target_n,
+                        stamp_s: sensors.time_s,
+                    };
+                    c.force_position.torque(&c.kin, q, qd, &contact, &t, c.dt_s)
+                }
+            }
+        }
         None => Default::default(),
+    };
+}
+
+/// `Safety`: check this step and override the command when the supervisor is not in normal operation.
+pub fn supervise(
+    controllers: Option<Res<Controllers>>,
+    safety: Option<ResMut<Safety>>,
+    routine: Option<Res<ActiveRoutine>>,
+    sensors: Res<Sensors>,
+    estimate: Res<ContactEstimate>,
+    mut torque: ResMut<JointTorqueCommand>,
+    mut messages: MessageWriter<SafetyMessage>,
+) {
+    let (Some(c), Some(mut safety)) = (controllers, safety) else {
+        return;
+    };
+    let (q, qd) = (&sensors.q_rad, &sensors.qd_rad_per_s);
+    let (q_min, q_max) = c.kin.model.position_limits();
+    let world_from_probe = c.kin.world_from_probe(q);
+    let speed = (c.kin.probe_jacobian(q) * qd).fixed_rows::<3>(0).norm();
+    let target = routine.as_ref().and_then(|r| match r.command {
+        Some(ControlCommand::Cartesian(t)) => {
+            let p = t.world_from_probe;
+            let finite = p
+                .translation
+                .vector
+                .iter()
+                .chain(p.rotation.coords.iter())
+                .all(|v| v.is_finite());
+            Some((r.command_stamp_s, finite))
+        }
+        _ => None,
+    });
+    let inputs = SafetyInputs {
+        time_s: sensors.time_s,
+        dt_s: c.dt_s,
+        q_rad: q,
+        qd_rad_per_s: qd,
+        q_min_rad: &q_min,
+        q_max_rad: &q_max,
+        world_from_probe: &world_from_probe,
+        probe_speed_m_per_s: speed,
+        pressing_force_n: estimate.0.as_ref().map(pressing_force_n),
+        ft_finite: sensors.ft_raw_sensor.is_finite(),
+        target,
+    };
+    let safety = &mut *safety;
+    for event in safety.supervisor.check(&inputs) {
+        messages.write(SafetyMessage(event.clone()));
+        safety.log.push(event);
+    }
+    let contact = estimate.0.unwrap_or_default();
+    let mut hold_at = |pose: Isometry3<f64>| {
+        let target = ImpedanceTarget {
+            world_from_probe: pose,
+            z_mode: AxisMode::Position,
+        };
+        safety.hold.torque(&c.kin, q, qd, &contact, &target, c.dt_s)
+    };
+    torque.0 = match *safety.supervisor.state() {
+        SafetyState::Normal => {
+            safety.hold.reset();
+            return;
+        }
+        SafetyState::Holding(pose) => hold_at(pose),
+        SafetyState::Retracting {
+            from,
+            to,
+            elapsed_s,
+        } => {
+            let distance = (to.translation.vector - from.translation.vector)
+                .norm()
+                .max(1e-9);
+            let s =
+                (elapsed_s * safety.supervisor.config.retract_speed_m_per_s / distance).min(1.0);
+            hold_at(from.lerp_slerp(&to, s))
+        }
+        SafetyState::Stopped(q_stop) => joint_impedance(&c.joint_gains, q, qd, &q_stop),
     };
 }

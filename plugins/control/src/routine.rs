@@ -2,7 +2,7 @@
 //! a skin point, descend until touching, ramp the pressing force to its target, hold. A pure state
 //! machine: sensor values in, a [`ControlCommand`] out.
 
-use nalgebra::{Isometry3, Translation3, Vector3};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use sono_sim::error::SimError;
 use sono_sim::ft_sensor::{PayloadEstimate, Wrench};
@@ -10,7 +10,7 @@ use sono_sim::patient::landmarks::SkinPoint;
 use sono_sim::robot::model::JointVector;
 
 use crate::calibration::PayloadCalibration;
-use crate::impedance::{AxisMode, ImpedanceTarget};
+use crate::force_impedance::{AxisMode, ImpedanceTarget};
 use crate::kinematics::ArmKinematics;
 use crate::wrench::pressing_force_n;
 
@@ -36,6 +36,11 @@ pub struct ContactRoutineConfig {
     /// Force ramp once touching (N/s).
     pub ramp_rate_n_per_s: f64,
     pub hold_s: f64,
+    /// A sweep along the skin after the force is reached, before the hold.
+    pub sweep: Option<SweepConfig>,
+    /// Tilt of the probe about its elevation (y) axis relative to the skin normal (deg): a convex probe
+    /// then touches off its centre.
+    pub tilt_about_elevation_deg: f64,
     /// World direction the probe's array (x) is kept closest to: world y gives transverse views of
     /// structures running along the body axis.
     pub array_axis_world: [f64; 3],
@@ -52,8 +57,29 @@ impl Default for ContactRoutineConfig {
             ramp_rate_n_per_s: 2.0,
             hold_s: 20.0,
             array_axis_world: [0.0, 1.0, 0.0],
+            sweep: None,
+            tilt_about_elevation_deg: 0.0,
         }
     }
+}
+
+/// A straight sweep along the skin: the direction is projected onto the skin's tangent plane at the
+/// contact point.
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SweepConfig {
+    pub direction_world: [f64; 3],
+    pub length_m: f64,
+    pub speed_m_per_s: f64,
+}
+
+/// The line a sweep follows: start, unit direction and the unit lateral axis (normal x direction).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SweepLine {
+    pub start_m: Vector3<f64>,
+    pub direction: Vector3<f64>,
+    pub lateral: Vector3<f64>,
+    pub length_m: f64,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -63,6 +89,7 @@ pub enum Phase {
     Approach,
     Descend,
     Ramp,
+    Sweep,
     Hold,
     Done,
 }
@@ -71,6 +98,11 @@ pub enum Phase {
 pub const APPROACH_CLEARANCE_M: f64 = 0.08;
 /// Share of the approach spent traversing at height; the rest lowers onto the standoff point.
 pub const APPROACH_TRAVERSE_SHARE: f64 = 0.6;
+/// Peak speeds of the approach (well under the safety supervisor's default 0.25 m/s).
+pub const APPROACH_MAX_SPEED_M_PER_S: f64 = 0.1;
+pub const APPROACH_MAX_RATE_RAD_PER_S: f64 = 0.5;
+/// Peak over mean speed of a minimum-jerk move.
+pub const MIN_JERK_PEAK: f64 = 1.875;
 
 /// Minimum-jerk interpolation factor for `s` in [0, 1].
 pub fn min_jerk(s: f64) -> f64 {
@@ -78,7 +110,7 @@ pub fn min_jerk(s: f64) -> f64 {
     s * s * s * (10.0 - 15.0 * s + 6.0 * s * s)
 }
 
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct ContactRoutine {
     pub config: ContactRoutineConfig,
     pub skin: SkinPoint,
@@ -89,6 +121,7 @@ pub struct ContactRoutine {
     approach_from: Isometry3<f64>,
     standoff: Isometry3<f64>,
     hold_pose: Isometry3<f64>,
+    sweep_start: Isometry3<f64>,
     force_target_n: f64,
     /// When the contact was made (s, routine time), for the summary.
     pub contact_time_s: Option<f64>,
@@ -99,7 +132,11 @@ pub struct ContactRoutine {
 impl ContactRoutine {
     /// Starts from the arm at `q_start` (which the calibration returns to).
     pub fn new(config: ContactRoutineConfig, skin: SkinPoint, q_start: JointVector) -> Self {
-        let orientation = skin.probe_orientation(&Vector3::from(config.array_axis_world));
+        let orientation = skin.probe_orientation(&Vector3::from(config.array_axis_world))
+            * UnitQuaternion::from_axis_angle(
+                &Vector3::y_axis(),
+                config.tilt_about_elevation_deg.to_radians(),
+            );
         let standoff = Isometry3::from_parts(
             Translation3::from(skin.position_m.coords + skin.normal * config.standoff_m),
             orientation,
@@ -114,6 +151,7 @@ impl ContactRoutine {
             approach_from: Isometry3::identity(),
             standoff,
             hold_pose: standoff,
+            sweep_start: standoff,
             force_target_n: 0.0,
             contact_time_s: None,
             hold_started_s: None,
@@ -137,6 +175,21 @@ impl ContactRoutine {
     /// Changes the pressing force to hold; once holding, the target moves there at the ramp rate.
     pub fn set_target_force_n(&mut self, force_n: f64) {
         self.config.target_force_n = force_n;
+    }
+
+    /// The sweep's line, once in contact (when the routine sweeps).
+    pub fn sweep_line(&self) -> Option<SweepLine> {
+        let sweep = self.config.sweep.as_ref()?;
+        self.contact_time_s?;
+        let n = self.skin.normal;
+        let d = Vector3::from(sweep.direction_world);
+        let d = (d - n * d.dot(&n)).try_normalize(1e-9)?;
+        Some(SweepLine {
+            start_m: self.sweep_start.translation.vector,
+            direction: d,
+            lateral: n.cross(&d),
+            length_m: sweep.length_m,
+        })
     }
 
     /// The pose held once in contact (world frame).
@@ -182,7 +235,8 @@ impl ContactRoutine {
                 ControlCommand::Joint(target)
             }
             Phase::Approach => {
-                // Over at a safe height first (no sweeping through the body on the way), then down.
+                // Over at a safe height first (no sweeping through the body on the way), then down;
+                // each leg slow enough that its minimum-jerk peak speed stays under the caps.
                 let mut above = self.standoff;
                 above.translation.vector.z = above
                     .translation
@@ -190,17 +244,22 @@ impl ContactRoutine {
                     .z
                     .max(self.approach_from.translation.vector.z)
                     .max(self.standoff.translation.vector.z + APPROACH_CLEARANCE_M);
-                let s = self.t_phase_s / c.approach_duration_s;
-                let pose = if s < APPROACH_TRAVERSE_SHARE {
-                    self.approach_from
-                        .lerp_slerp(&above, min_jerk(s / APPROACH_TRAVERSE_SHARE))
-                } else {
-                    above.lerp_slerp(
-                        &self.standoff,
-                        min_jerk((s - APPROACH_TRAVERSE_SHARE) / (1.0 - APPROACH_TRAVERSE_SHARE)),
-                    )
+                let leg_s = |from: &Isometry3<f64>, to: &Isometry3<f64>, share: f64| {
+                    let d = (to.translation.vector - from.translation.vector).norm();
+                    let a = from.rotation.angle_to(&to.rotation);
+                    (share * c.approach_duration_s)
+                        .max(MIN_JERK_PEAK * d / APPROACH_MAX_SPEED_M_PER_S)
+                        .max(MIN_JERK_PEAK * a / APPROACH_MAX_RATE_RAD_PER_S)
                 };
-                if self.t_phase_s >= c.approach_duration_s + 0.5 {
+                let t1 = leg_s(&self.approach_from, &above, APPROACH_TRAVERSE_SHARE);
+                let t2 = leg_s(&above, &self.standoff, 1.0 - APPROACH_TRAVERSE_SHARE);
+                let t = self.t_phase_s;
+                let pose = if t < t1 {
+                    self.approach_from.lerp_slerp(&above, min_jerk(t / t1))
+                } else {
+                    above.lerp_slerp(&self.standoff, min_jerk((t - t1) / t2))
+                };
+                if t >= t1 + t2 + 0.5 {
                     self.enter(Phase::Descend);
                 }
                 cartesian(pose, AxisMode::Position)
@@ -226,6 +285,31 @@ impl ContactRoutine {
                 self.force_target_n =
                     (self.force_target_n + c.ramp_rate_n_per_s * dt_s).min(c.target_force_n);
                 if self.force_target_n >= c.target_force_n {
+                    if c.sweep.is_some() {
+                        self.sweep_start = self.hold_pose;
+                        self.enter(Phase::Sweep);
+                    } else {
+                        self.hold_started_s = Some(self.time_s);
+                        self.enter(Phase::Hold);
+                    }
+                }
+                cartesian(
+                    self.hold_pose,
+                    AxisMode::Force {
+                        pressing_force_n: self.force_target_n,
+                    },
+                )
+            }
+            Phase::Sweep => {
+                let line = self.sweep_line();
+                let (Some(line), Some(sweep)) = (line, c.sweep.as_ref()) else {
+                    return Err(SimError::invalid(
+                        "sweep direction lies along the skin normal",
+                    ));
+                };
+                let travelled = (sweep.speed_m_per_s * self.t_phase_s).min(line.length_m);
+                self.hold_pose.translation.vector = line.start_m + line.direction * travelled;
+                if travelled >= line.length_m {
                     self.hold_started_s = Some(self.time_s);
                     self.enter(Phase::Hold);
                 }

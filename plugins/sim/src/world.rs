@@ -108,6 +108,7 @@ pub struct SimWorld {
     sensor: FtSensor,
     friction: GazFriction,
     tau_request_nm: JointVector,
+    hand_wrench_world: Wrench,
     prev_payload_vel: Option<(Vector3<f64>, Vector3<f64>)>,
     state: SimState,
 }
@@ -238,6 +239,7 @@ impl SimWorld {
             sensor,
             friction: robot.config.friction.clone(),
             tau_request_nm: JointVector::zeros(),
+            hand_wrench_world: Wrench::ZERO,
             prev_payload_vel: None,
             state: SimState::default(),
         };
@@ -330,6 +332,13 @@ impl SimWorld {
         self.tau_request_nm = *tau_nm;
     }
 
+    /// An operator's hand on the probe holder (world frame, about the probe-face origin), applied every
+    /// step until changed. The hand grips the holder above the F/T sensor, so the sensor does not feel it:
+    /// only its effect on the contact.
+    pub fn set_hand_wrench(&mut self, wrench_world: Wrench) {
+        self.hand_wrench_world = wrench_world;
+    }
+
     /// Advances the world by one `dt_s`.
     pub fn step(&mut self) {
         let dt = self.config.dt_s;
@@ -358,8 +367,10 @@ impl SimWorld {
         let rb = &mut self.physics.bodies[probe_link];
         let com = vec_from_rapier(rb.center_of_mass());
         let origin = self.state.world_from_probe.translation.vector;
-        let f = self.state.contact.force_world_n;
-        let torque_about_com = self.state.contact.torque_world_nm + (origin - com).cross(&f);
+        let f = self.state.contact.force_world_n + self.hand_wrench_world.force_n;
+        let torque_about_com = self.state.contact.torque_world_nm
+            + self.hand_wrench_world.torque_nm
+            + (origin - com).cross(&f);
         rb.add_force(vec_to_rapier(&f), false);
         rb.add_torque(vec_to_rapier(&torque_about_com), false);
 

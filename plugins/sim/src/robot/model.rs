@@ -348,6 +348,23 @@ impl RobotModel {
         tau
     }
 
+    /// Joint-space inertia matrix `M(q)` (kg m^2), from the links' mass properties: the sum over links of
+    /// `Jv^T m Jv + Jw^T R I R^T Jw` at each centre of mass.
+    pub fn mass_matrix(&self, q: &JointVector) -> SMatrix<f64, NDOF, NDOF> {
+        let poses = self.link_poses(q);
+        let mut m = SMatrix::<f64, NDOF, NDOF>::zeros();
+        for (l, link) in self.links.iter().enumerate().skip(1) {
+            let com = poses[l].transform_point(&link.inertia.com_m.into()).coords;
+            let jac = Self::point_jacobian(&poses, &self.joints, l, &com);
+            let jv = jac.fixed_rows::<3>(0);
+            let jw = jac.fixed_rows::<3>(3);
+            let r = poses[l].rotation.to_rotation_matrix().into_inner();
+            let inertia_base = r * link.inertia.inertia_com_kg_m2 * r.transpose();
+            m += jv.transpose() * jv * link.inertia.mass_kg + jw.transpose() * inertia_base * jw;
+        }
+        m
+    }
+
     /// Joint limits as vectors (min, max) in rad.
     pub fn position_limits(&self) -> (JointVector, JointVector) {
         (

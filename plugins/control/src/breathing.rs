@@ -1,0 +1,185 @@
+//! Breathing ("ballooning") detection of the abdominal system: a height map from the depth camera's
+//! point cloud (voxel filter, then the mean height per cell), and the rule that the probe's height plus
+//! the indentation its force causes rising above the mapped surface by more than `epsilon` means the
+//! abdomen is expanded (inspiration). During inspiration the desired force rises by a set amount.
+//!
+//! Until the camera lands, [`SurfacePointCloud`] stands in for the overhead depth camera by sampling the
+//! patient's surfaces with depth noise and dropped pixels, behind the same [`PointCloudSource`] trait.
+//! The paper's epsilon is garbled in the text; 2.5 mm is our default. The indentation is estimated with a
+//! nominal tissue model (the robot does not know the subject's stiffness): `d = L (F / (A E_nom))^(2/3)`.
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Isometry3, Point3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+use sono_sim::patient::body::PatientBody;
+
+/// Anything that yields a point cloud of the patient in the world frame.
+pub trait PointCloudSource {
+    fn points(&mut self, t_s: f64) -> Vec<Point3<f64>>;
+}
+
+/// Stand-in for the overhead depth camera: the body surfaces on a grid, with noise and dropouts.
+#[derive(Debug)]
+pub struct SurfacePointCloud<'a> {
+    pub body: &'a PatientBody,
+    pub x_range_m: [f64; 2],
+    pub y_range_m: [f64; 2],
+    pub spacing_m: f64,
+    pub depth_noise_m: f64,
+    pub dropout: f64,
+    rng: ChaCha8Rng,
+}
+
+impl<'a> SurfacePointCloud<'a> {
+    pub fn new(body: &'a PatientBody, x_range_m: [f64; 2], y_range_m: [f64; 2], seed: u64) -> Self {
+        Self {
+            body,
+            x_range_m,
+            y_range_m,
+            spacing_m: 0.002,
+            depth_noise_m: 0.001,
+            dropout: 0.05,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+}
+
+impl PointCloudSource for SurfacePointCloud<'_> {
+    fn points(&mut self, t_s: f64) -> Vec<Point3<f64>> {
+        let noise = Normal::new(0.0, self.depth_noise_m.max(0.0))
+            .unwrap_or(Normal::new(0.0, 0.0).expect("zero"));
+        let mut out = Vec::new();
+        let nx = ((self.x_range_m[1] - self.x_range_m[0]) / self.spacing_m) as usize;
+        let ny = ((self.y_range_m[1] - self.y_range_m[0]) / self.spacing_m) as usize;
+        for i in 0..=nx {
+            for j in 0..=ny {
+                let x = self.x_range_m[0] + i as f64 * self.spacing_m;
+                let y = self.y_range_m[0] + j as f64 * self.spacing_m;
+                if rand::Rng::random::<f64>(&mut self.rng) < self.dropout {
+                    continue;
+                }
+                if let Some(h) = self.body.surface_height_m(x, y, t_s) {
+                    out.push(Point3::new(x, y, h + noise.sample(&mut self.rng)));
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Mean height per (x, y) cell of a voxel-filtered point cloud.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CellHeightMap {
+    pub cell_m: f64,
+    cells: BTreeMap<(i64, i64), f64>,
+}
+
+impl CellHeightMap {
+    /// Voxel filter (one centroid per `voxel_m` cube), then the mean z of the centroids in each cell.
+    pub fn from_points(points: &[Point3<f64>], voxel_m: f64, cell_m: f64) -> Self {
+        let key = |v: f64, s: f64| (v / s).floor() as i64;
+        let mut voxels: BTreeMap<(i64, i64, i64), (Point3<f64>, u32)> = BTreeMap::new();
+        for p in points {
+            let e = voxels
+                .entry((key(p.x, voxel_m), key(p.y, voxel_m), key(p.z, voxel_m)))
+                .or_insert((Point3::origin(), 0));
+            e.0 += p.coords;
+            e.1 += 1;
+        }
+        let mut sums: BTreeMap<(i64, i64), (f64, u32)> = BTreeMap::new();
+        for (sum, n) in voxels.values() {
+            let c = sum / f64::from(*n);
+            let e = sums
+                .entry((key(c.x, cell_m), key(c.y, cell_m)))
+                .or_insert((0.0, 0));
+            e.0 += c.z;
+            e.1 += 1;
+        }
+        Self {
+            cell_m,
+            cells: sums
+                .into_iter()
+                .map(|(k, (s, n))| (k, s / f64::from(n)))
+                .collect(),
+        }
+    }
+
+    pub fn height_m(&self, x: f64, y: f64) -> Option<f64> {
+        let k = (
+            (x / self.cell_m).floor() as i64,
+            (y / self.cell_m).floor() as i64,
+        );
+        self.cells.get(&k).copied()
+    }
+}
+
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(default, deny_unknown_fields)]
+pub struct BreathingConfig {
+    pub enabled: bool,
+    /// Rise above the mapped surface that means inspiration (m).
+    pub epsilon_m: f64,
+    /// Extra pressing force during inspiration (N).
+    pub force_boost_n: f64,
+    pub voxel_m: f64,
+    pub cell_m: f64,
+    /// Nominal tissue model for the indentation compensation: modulus (Pa), length scale (m), face area (m^2).
+    pub nominal_modulus_pa: f64,
+    pub nominal_length_scale_m: f64,
+    pub nominal_face_area_m2: f64,
+}
+
+impl Default for BreathingConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            epsilon_m: 0.0025,
+            force_boost_n: 2.0,
+            voxel_m: 0.003,
+            cell_m: 0.01,
+            nominal_modulus_pa: 20e3,
+            nominal_length_scale_m: 0.0106,
+            nominal_face_area_m2: 0.0496 * 75f64.to_radians() * 0.013,
+        }
+    }
+}
+
+/// The detector: a height map taken once, then the rule every step.
+#[derive(Clone, Debug)]
+pub struct BreathingDetector {
+    pub config: BreathingConfig,
+    map: CellHeightMap,
+}
+
+impl BreathingDetector {
+    pub fn new(config: BreathingConfig, cloud: &[Point3<f64>]) -> Self {
+        let map = CellHeightMap::from_points(cloud, config.voxel_m, config.cell_m);
+        Self { config, map }
+    }
+
+    /// Indentation the pressing force causes under the nominal tissue model (m).
+    pub fn indentation_m(&self, pressing_force_n: f64) -> f64 {
+        let c = &self.config;
+        if pressing_force_n <= 0.0 {
+            return 0.0;
+        }
+        c.nominal_length_scale_m
+            * (pressing_force_n / (c.nominal_face_area_m2 * c.nominal_modulus_pa)).powf(2.0 / 3.0)
+    }
+
+    /// Whether the abdomen is expanded now; `None` where the map has no cell under the probe.
+    pub fn is_inspiration(
+        &self,
+        world_from_probe: &Isometry3<f64>,
+        pressing_force_n: f64,
+    ) -> Option<bool> {
+        let p = world_from_probe.translation.vector;
+        let mapped = self.map.height_m(p.x, p.y)?;
+        let surface_now = p.z + self.indentation_m(pressing_force_n);
+        Some(surface_now >= mapped + self.config.epsilon_m)
+    }
+}

@@ -1,0 +1,96 @@
+//! Upper-level targets: what a policy, a teleop device or the scripted sonographer sends (about 10 Hz),
+//! and what the 1 kHz controllers track.
+
+use nalgebra::Isometry3;
+use serde::{Deserialize, Serialize};
+use sono_sim::ft_sensor::Wrench;
+
+/// One decision: a pose increment in the probe frame and the desired contact wrench (probe frame, about
+/// the face centre). The controllers of this crate use the wrench's force along probe z
+/// ([`Action::pressing_force_n`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Action {
+    /// `probe_from_next_probe`: where the probe should go, in its own current frame.
+    pub probe_delta: Isometry3<f64>,
+    /// Desired patient-on-probe wrench (probe frame).
+    pub desired_wrench_probe: Wrench,
+}
+
+impl Action {
+    /// An action that asks for `pressing_force_n` into the tissue and a pose increment.
+    pub fn new(probe_delta: Isometry3<f64>, pressing_force_n: f64) -> Self {
+        Self {
+            probe_delta,
+            desired_wrench_probe: Wrench {
+                force_n: nalgebra::Vector3::new(0.0, 0.0, -pressing_force_n),
+                torque_nm: nalgebra::Vector3::zeros(),
+            },
+        }
+    }
+
+    /// Desired pressing force along probe z (N), positive into the tissue.
+    pub fn pressing_force_n(&self) -> f64 {
+        -self.desired_wrench_probe.force_n.z
+    }
+
+    pub fn is_finite(&self) -> bool {
+        let p = self.probe_delta.translation.vector;
+        let r = self.probe_delta.rotation.quaternion();
+        p.iter().chain(r.coords.iter()).all(|v| v.is_finite())
+            && self.desired_wrench_probe.is_finite()
+    }
+}
+
+/// The absolute target the controllers track, with the time it was set (for the watchdog).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ProbeTarget {
+    pub world_from_probe: Isometry3<f64>,
+    /// Pressing force along probe z (N); 0 means position control along z.
+    pub pressing_force_n: f64,
+    /// Simulation time at which this target was set (s).
+    pub stamp_s: f64,
+}
+
+impl ProbeTarget {
+    /// The target after `action`, taken from the current target pose.
+    pub fn apply(&self, action: &Action, now_s: f64) -> ProbeTarget {
+        ProbeTarget {
+            world_from_probe: self.world_from_probe * action.probe_delta,
+            pressing_force_n: action.pressing_force_n(),
+            stamp_s: now_s,
+        }
+    }
+
+    pub fn is_finite(&self) -> bool {
+        let p = self.world_from_probe.translation.vector;
+        let r = self.world_from_probe.rotation.quaternion();
+        p.iter().chain(r.coords.iter()).all(|v| v.is_finite()) && self.pressing_force_n.is_finite()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    #[test]
+    fn action_moves_the_target_in_the_probe_frame() {
+        let start = ProbeTarget {
+            world_from_probe: Isometry3::new(
+                Vector3::new(0.5, 0.0, 0.2),
+                Vector3::z() * std::f64::consts::FRAC_PI_2,
+            ),
+            pressing_force_n: 0.0,
+            stamp_s: 0.0,
+        };
+        let a = Action::new(Isometry3::translation(0.01, 0.0, 0.0), 5.0);
+        let next = start.apply(&a, 0.1);
+        // Probe x is world y after the quarter turn.
+        assert!(
+            (next.world_from_probe.translation.vector - Vector3::new(0.5, 0.01, 0.2)).norm()
+                < 1e-12
+        );
+        assert!((next.pressing_force_n - 5.0).abs() < 1e-12);
+        assert!(a.is_finite() && next.is_finite());
+    }
+}
