@@ -76,3 +76,18 @@ fn bad_scenario_names_file_and_key() {
     );
     assert!(err.contains("no_such_probe.toml"), "{err}");
 }
+
+#[test]
+fn shipped_controller_files_hold_the_documented_defaults() {
+    use sono_control::force_impedance::ForceImpedanceGains;
+    use sono_control::force_position::ForcePositionConfig;
+    let dir = sono_sim::assets::dir().join("controllers");
+    assert_eq!(
+        ForceImpedanceGains::load(&dir.join("force_impedance.toml")).unwrap(),
+        ForceImpedanceGains::default()
+    );
+    assert_eq!(
+        ForcePositionConfig::load(&dir.join("force_position.toml")).unwrap(),
+        ForcePositionConfig::default()
+    );
+}

@@ -7,6 +7,11 @@
 //! patient's surfaces with depth noise and dropped pixels, behind the same [`PointCloudSource`] trait.
 //! The paper's epsilon is garbled in the text; 2.5 mm is our default. The indentation is estimated with a
 //! nominal tissue model (the robot does not know the subject's stiffness): `d = L (F / (A E_nom))^(2/3)`.
+//!
+//! Our addition: that estimate is off by millimetres when the real tissue or contact differs from the
+//! nominal one (a convex probe presses only part of its face), which is as large as the tidal rise. So the
+//! detector first watches `baseline_window_s` of contact (more than one breath) and takes the lowest
+//! residual `z + d - z_map` as end-exhale; it then applies the paper's rule to the residual above it.
 
 use std::collections::BTreeMap;
 
@@ -131,6 +136,10 @@ pub struct BreathingConfig {
     pub nominal_modulus_pa: f64,
     pub nominal_length_scale_m: f64,
     pub nominal_face_area_m2: f64,
+    /// Contact time watched before detecting, to find the end-exhale residual (s).
+    pub baseline_window_s: f64,
+    /// Pressing force that counts as contact for the detector (N).
+    pub contact_force_n: f64,
 }
 
 impl Default for BreathingConfig {
@@ -144,21 +153,30 @@ impl Default for BreathingConfig {
             nominal_modulus_pa: 20e3,
             nominal_length_scale_m: 0.0106,
             nominal_face_area_m2: 0.0496 * 75f64.to_radians() * 0.013,
+            baseline_window_s: 6.0,
+            contact_force_n: 1.0,
         }
     }
 }
 
-/// The detector: a height map taken once, then the rule every step.
+/// The detector: a height map taken once, the end-exhale baseline, then the rule every step.
 #[derive(Clone, Debug)]
 pub struct BreathingDetector {
     pub config: BreathingConfig,
     map: CellHeightMap,
+    watched_s: f64,
+    lowest_residual_m: f64,
 }
 
 impl BreathingDetector {
     pub fn new(config: BreathingConfig, cloud: &[Point3<f64>]) -> Self {
         let map = CellHeightMap::from_points(cloud, config.voxel_m, config.cell_m);
-        Self { config, map }
+        Self {
+            config,
+            map,
+            watched_s: 0.0,
+            lowest_residual_m: f64::INFINITY,
+        }
     }
 
     /// Indentation the pressing force causes under the nominal tissue model (m).
@@ -171,15 +189,25 @@ impl BreathingDetector {
             * (pressing_force_n / (c.nominal_face_area_m2 * c.nominal_modulus_pa)).powf(2.0 / 3.0)
     }
 
-    /// Whether the abdomen is expanded now; `None` where the map has no cell under the probe.
-    pub fn is_inspiration(
-        &self,
+    /// Steps the detector: whether the abdomen is expanded now. `None` out of contact, where the map has
+    /// no cell under the probe, or while the baseline is still being watched.
+    pub fn update(
+        &mut self,
         world_from_probe: &Isometry3<f64>,
         pressing_force_n: f64,
+        dt_s: f64,
     ) -> Option<bool> {
+        if pressing_force_n < self.config.contact_force_n {
+            return None;
+        }
         let p = world_from_probe.translation.vector;
         let mapped = self.map.height_m(p.x, p.y)?;
-        let surface_now = p.z + self.indentation_m(pressing_force_n);
-        Some(surface_now >= mapped + self.config.epsilon_m)
+        let residual = p.z + self.indentation_m(pressing_force_n) - mapped;
+        if self.watched_s < self.config.baseline_window_s {
+            self.watched_s += dt_s;
+            self.lowest_residual_m = self.lowest_residual_m.min(residual);
+            return None;
+        }
+        Some(residual >= self.lowest_residual_m + self.config.epsilon_m)
     }
 }

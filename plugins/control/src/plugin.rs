@@ -211,10 +211,11 @@ pub fn run_controllers(
     status.contact_point = (c.normal_alignment && estimate.0.is_some())
         .then(|| estimate_contact_point(&c.facets, &contact, 1.0))
         .flatten();
+    let dt_s = c.dt_s;
     status.inspiration_detected = c
         .breathing
-        .as_ref()
-        .and_then(|b| b.is_inspiration(&world_from_probe, pressing_force_n(&contact)));
+        .as_mut()
+        .and_then(|b| b.update(&world_from_probe, pressing_force_n(&contact), dt_s));
     let command = routine.and_then(|r| r.command);
     torque.0 = match command {
         Some(ControlCommand::Joint(q_target)) => {
@@ -250,7 +251,12 @@ pub fn run_controllers(
                         pressing_force_n: status.force_target_n,
                         stamp_s: sensors.time_s,
                     };
-                    c.force_position.torque(&c.kin, q, qd, &contact, &t, c.dt_s)
+                    let tau = c.force_position.torque(&c.kin, q, qd, &contact, &t, c.dt_s);
+                    // The force this controller regulates to is the limiter's smoothed target.
+                    if let Some(limited) = c.force_position.limited_target() {
+                        status.force_target_n = limited.pressing_force_n;
+                    }
+                    tau
                 }
             }
         }
