@@ -4,6 +4,8 @@
 //! - `sim/contact_model`: the contact model alone (95 face elements against the body surfaces).
 //! - `scan/app_update_10_steps`: one `App::update` of the headless scan: ten fixed steps through the ECS
 //!   with contact estimation, the routine, the controller and the recorder.
+//! - `control/force_impedance` and `control/force_position`: one 1 kHz controller step in contact
+//!   (Jacobian, mass matrix and null-space projector; limiter, PID and 3 IK iterations). Target: 10 us.
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -74,5 +76,61 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench);
+fn bench_controllers(c: &mut Criterion) {
+    use sono_control::force_impedance::{AxisMode, ImpedanceTarget};
+    use sono_control::plugin::Controllers;
+    use sono_control::target::ProbeTarget;
+    use sono_sim::plugin::Sensors;
+
+    let mut scan = scan_in_contact();
+    let (sensors, contact) = {
+        let w = scan.app.world();
+        (
+            w.resource::<Sensors>().clone(),
+            scan.sensed_contact().expect("calibrated"),
+        )
+    };
+    let pose = scan.sim().state().world_from_probe;
+    let mut group = c.benchmark_group("control");
+    let mut controllers = scan.app.world_mut().resource_mut::<Controllers>();
+    let ctl = &mut *controllers;
+    let target = ImpedanceTarget {
+        world_from_probe: pose,
+        z_mode: AxisMode::Force {
+            pressing_force_n: 5.0,
+        },
+    };
+    group.bench_function("force_impedance", |b| {
+        b.iter(|| {
+            black_box(ctl.force_impedance.torque(
+                &ctl.kin,
+                &sensors.q_rad,
+                &sensors.qd_rad_per_s,
+                &contact,
+                &target,
+                1e-3,
+            ))
+        })
+    });
+    let target = ProbeTarget {
+        world_from_probe: pose,
+        pressing_force_n: 5.0,
+        stamp_s: 0.0,
+    };
+    group.bench_function("force_position", |b| {
+        b.iter(|| {
+            black_box(ctl.force_position.torque(
+                &ctl.kin,
+                &sensors.q_rad,
+                &sensors.qd_rad_per_s,
+                &contact,
+                &target,
+                1e-3,
+            ))
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench, bench_controllers);
 criterion_main!(benches);

@@ -245,7 +245,7 @@ impl ScanApp {
         let skin = scenario.landmark.skin_point(&world.subject, &world.body)?;
         let kin = ArmKinematics::of(&world);
         let q0 = world.state().q_rad;
-        let facets = probe_facets(&world.probe, 16);
+        let facets = probe_facets(&world.probe, sono_control::normal::ARC_SEGMENTS);
         let breathing = scenario.breathing.enabled.then(|| {
             let c = skin.position_m;
             let mut camera = SurfacePointCloud::new(

@@ -47,6 +47,10 @@ impl Facet {
     }
 }
 
+/// Arc segments of a convex face: 75 degrees in 32 facets of 2.3 degrees, so the facet quantisation
+/// alone stays near 1 degree.
+pub const ARC_SEGMENTS: usize = 32;
+
 /// The probe face as facets: two for a flat face, two per arc segment for a convex one.
 pub fn probe_facets(probe: &ProbeSpec, arc_segments: usize) -> Vec<Facet> {
     let mut out = Vec::new();

@@ -326,3 +326,67 @@ impl SafetySupervisor {
         events
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn inputs<'a>(
+        q: &'a JointVector,
+        lim: &'a (JointVector, JointVector),
+        pose: &'a Isometry3<f64>,
+    ) -> SafetyInputs<'a> {
+        SafetyInputs {
+            time_s: 10.0,
+            dt_s: 1e-3,
+            q_rad: q,
+            qd_rad_per_s: q,
+            q_min_rad: &lim.0,
+            q_max_rad: &lim.1,
+            world_from_probe: pose,
+            probe_speed_m_per_s: 0.0,
+            pressing_force_n: Some(5.0),
+            ft_finite: true,
+            target: Some((9.9, true)),
+        }
+    }
+
+    #[test]
+    fn non_finite_sensors_stop_at_the_last_finite_posture() {
+        let lim = (JointVector::repeat(-3.0), JointVector::repeat(3.0));
+        let pose = Isometry3::translation(0.5, 0.0, 0.2);
+        let mut s = SafetySupervisor::new(SafetyConfig::default());
+        let good = JointVector::repeat(0.1);
+        assert!(s.check(&inputs(&good, &lim, &pose)).is_empty());
+        let mut bad = good;
+        bad[3] = f64::NAN;
+        let events = s.check(&inputs(&bad, &lim, &pose));
+        assert_eq!(events.len(), 1);
+        assert_eq!(events[0].kind, SafetyKind::NonFiniteSensor);
+        assert_eq!(*s.state(), SafetyState::Stopped(good));
+        // A bad F/T reading does the same.
+        let mut s = SafetySupervisor::new(SafetyConfig::default());
+        let i = SafetyInputs {
+            ft_finite: false,
+            ..inputs(&good, &lim, &pose)
+        };
+        assert_eq!(s.check(&i)[0].kind, SafetyKind::NonFiniteSensor);
+    }
+
+    #[test]
+    fn the_watchdog_fires_once_on_a_stale_target() {
+        let lim = (JointVector::repeat(-3.0), JointVector::repeat(3.0));
+        let pose = Isometry3::translation(0.5, 0.0, 0.2);
+        let q = JointVector::repeat(0.1);
+        let mut s = SafetySupervisor::new(SafetyConfig::default());
+        let stale = SafetyInputs {
+            target: Some((9.0, true)),
+            ..inputs(&q, &lim, &pose)
+        };
+        assert_eq!(s.check(&stale)[0].kind, SafetyKind::StaleTarget);
+        assert!(s.check(&stale).is_empty(), "fires once");
+        assert_eq!(*s.state(), SafetyState::Holding(pose));
+        s.clear();
+        assert_eq!(*s.state(), SafetyState::Normal);
+    }
+}
