@@ -23,7 +23,6 @@ use sono_control::plugin::{
 };
 use sono_control::routine::{ContactRoutine, Phase};
 use sono_control::safety::{SafetyEvent, SafetySupervisor};
-use sono_sim::patient::breathing::breathing_level;
 use sono_sim::plugin::{Sim, SimPlugin, SimSystems};
 use sono_sim::probe::ProbeSpec;
 use sono_sim::robot::config::RobotConfig;
@@ -82,7 +81,8 @@ pub struct Summary {
     pub sweep_path_error_max_mm: Option<f64>,
     pub sweep_length_mm: Option<f64>,
     pub normal_alignment: bool,
-    /// Breathing detection against the truth (abdomen expanded: breathing level >= 0.5), when enabled.
+    /// Breathing detection against the truth (the skin under the probe risen at least epsilon above
+    /// end-exhale), when enabled.
     pub breathing_detection: Option<BreathingSummary>,
     pub safety_events: Vec<SafetyEvent>,
 }
@@ -112,6 +112,7 @@ struct Recorder {
     path_n: u64,
     sweep_progress_m: f64,
     breathing: DetectionScore,
+    breathing_epsilon_m: f64,
     max_penetration_m: f64,
     hold_s: f64,
     dt_s: f64,
@@ -153,8 +154,16 @@ fn record(
         let dt = rec.dt_s;
         rec.smoothness.push(sensed_force, dt);
         if let Some(detected) = status.inspiration_detected {
-            let truth = breathing_level(&sim.0.body.breathing, s.time_s) >= 0.5;
-            rec.breathing.push(detected, truth);
+            // Truth: the skin under the probe has risen at least epsilon above end-exhale (t = 0).
+            let p = s.world_from_probe.translation.vector;
+            let body = &sim.0.body;
+            let rise = body
+                .surface_height_m(p.x, p.y, s.time_s)
+                .zip(body.surface_height_m(p.x, p.y, 0.0));
+            if let Some((now, exhale)) = rise {
+                let truth = now - exhale >= rec.breathing_epsilon_m;
+                rec.breathing.push(detected, truth);
+            }
         }
     }
     if phase == Phase::Sweep
@@ -329,6 +338,7 @@ impl ScanApp {
                 path_n: 0,
                 sweep_progress_m: 0.0,
                 breathing: DetectionScore::default(),
+                breathing_epsilon_m: scenario.breathing.epsilon_m,
                 hold_s: 0.0,
                 dt_s,
                 target_force_n: scenario.routine.target_force_n,

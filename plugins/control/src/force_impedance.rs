@@ -112,6 +112,16 @@ pub struct ImpedanceTarget {
     pub z_mode: AxisMode,
 }
 
+impl ImpedanceTarget {
+    /// Whether z is position- or force-controlled, ignoring the force value.
+    pub fn z_mode_kind(&self) -> u8 {
+        match self.z_mode {
+            AxisMode::Position => 0,
+            AxisMode::Force { .. } => 1,
+        }
+    }
+}
+
 /// Controller state: target filters and the force integral.
 #[derive(Clone, Debug)]
 pub struct ForceImpedanceController {

@@ -83,6 +83,9 @@ pub struct ActiveRoutine {
     pub command_stamp_s: f64,
     /// A paused routine stops sending targets (the watchdog then holds the pose).
     pub paused: bool,
+    /// Cartesian targets go out at this period, as a policy or teleop device sends them (0.1 s: 10 Hz);
+    /// the routine itself steps at 1 kHz. Joint-space commands (calibration) go out every step.
+    pub decision_period_s: f64,
     pub error: Option<String>,
 }
 
@@ -91,12 +94,16 @@ impl ActiveRoutine {
         Self {
             routine,
             command: None,
-            command_stamp_s: 0.0,
+            command_stamp_s: f64::NEG_INFINITY,
             paused: false,
+            decision_period_s: DECISION_PERIOD_S,
             error: None,
         }
     }
 }
+
+/// Period of upper-level decisions: 10 Hz, as in both papers.
+pub const DECISION_PERIOD_S: f64 = 0.1;
 
 /// A safety trigger, as a message for the UI (the [`SafetyLog`] keeps them all for the recorder).
 #[derive(Message, Debug, Clone)]
@@ -174,8 +181,16 @@ pub fn run_routine(
     );
     match result {
         Ok(cmd) => {
-            r.command = Some(cmd);
-            r.command_stamp_s = sensors.time_s;
+            let due = sensors.time_s - r.command_stamp_s >= r.decision_period_s - 1e-9;
+            let joint = matches!(cmd, ControlCommand::Joint(_));
+            let mode_changed = !matches!(
+                (r.command, cmd),
+                (Some(ControlCommand::Cartesian(a)), ControlCommand::Cartesian(b)) if a.z_mode_kind() == b.z_mode_kind()
+            );
+            if joint || due || mode_changed {
+                r.command = Some(cmd);
+                r.command_stamp_s = sensors.time_s;
+            }
         }
         Err(e) => r.error = Some(e.to_string()),
     }
