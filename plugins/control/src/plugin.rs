@@ -17,7 +17,7 @@ use crate::kinematics::ArmKinematics;
 use crate::normal::{ContactPointEstimate, Facet, estimate_contact_point};
 use crate::routine::{ContactRoutine, ControlCommand};
 use crate::safety::{SafetyEvent, SafetyInputs, SafetyState, SafetySupervisor};
-use crate::target::ProbeTarget;
+use crate::target::{ProbeTarget, pose_is_finite};
 use crate::wrench::{contact_wrench_probe, pressing_force_n};
 
 /// Which controller turns Cartesian targets into torques.
@@ -298,14 +298,7 @@ pub fn supervise(
     let speed = (c.kin.probe_jacobian(q) * qd).fixed_rows::<3>(0).norm();
     let target = routine.as_ref().and_then(|r| match r.command {
         Some(ControlCommand::Cartesian(t)) => {
-            let p = t.world_from_probe;
-            let finite = p
-                .translation
-                .vector
-                .iter()
-                .chain(p.rotation.coords.iter())
-                .all(|v| v.is_finite());
-            Some((r.command_stamp_s, finite))
+            Some((r.command_stamp_s, pose_is_finite(&t.world_from_probe)))
         }
         _ => None,
     });

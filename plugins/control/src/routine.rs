@@ -197,6 +197,11 @@ impl ContactRoutine {
         &self.hold_pose
     }
 
+    fn start_hold(&mut self) {
+        self.hold_started_s = Some(self.time_s);
+        self.enter(Phase::Hold);
+    }
+
     fn enter(&mut self, phase: Phase) {
         self.phase = phase;
         self.t_phase_s = 0.0;
@@ -289,8 +294,7 @@ impl ContactRoutine {
                         self.sweep_start = self.hold_pose;
                         self.enter(Phase::Sweep);
                     } else {
-                        self.hold_started_s = Some(self.time_s);
-                        self.enter(Phase::Hold);
+                        self.start_hold();
                     }
                 }
                 cartesian(
@@ -310,8 +314,7 @@ impl ContactRoutine {
                 let travelled = (sweep.speed_m_per_s * self.t_phase_s).min(line.length_m);
                 self.hold_pose.translation.vector = line.start_m + line.direction * travelled;
                 if travelled >= line.length_m {
-                    self.hold_started_s = Some(self.time_s);
-                    self.enter(Phase::Hold);
+                    self.start_hold();
                 }
                 cartesian(
                     self.hold_pose,

@@ -41,6 +41,13 @@ impl Action {
     }
 }
 
+/// Every component of a pose is finite.
+pub fn pose_is_finite(pose: &Isometry3<f64>) -> bool {
+    let p = pose.translation.vector;
+    let r = pose.rotation.quaternion();
+    p.iter().chain(r.coords.iter()).all(|v| v.is_finite())
+}
+
 /// The absolute target the controllers track, with the time it was set (for the watchdog).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ProbeTarget {
@@ -62,9 +69,7 @@ impl ProbeTarget {
     }
 
     pub fn is_finite(&self) -> bool {
-        let p = self.world_from_probe.translation.vector;
-        let r = self.world_from_probe.rotation.quaternion();
-        p.iter().chain(r.coords.iter()).all(|v| v.is_finite()) && self.pressing_force_n.is_finite()
+        pose_is_finite(&self.world_from_probe) && self.pressing_force_n.is_finite()
     }
 }
 
