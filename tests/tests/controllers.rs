@@ -294,3 +294,41 @@ fn breathing_detection_agrees_with_the_true_phase() {
         b.recall
     );
 }
+
+#[test]
+fn force_position_regulates_along_a_specified_direction() {
+    // Force control along a world direction 25 degrees off the vertical instead of the probe axis (which
+    // stays close to the skin normal): 5 N along it means about 5 / cos(25 deg) = 5.5 N along the axis.
+    let mut s = scenario("abdomen_sweep_pid", 8.0);
+    s.routine.sweep = None;
+    s.routine.target_force_n = 5.0;
+    let tilt = 25f64.to_radians();
+    let direction = Vector3::new(0.0, tilt.sin(), -tilt.cos());
+    let mut config = s.force_position_config().unwrap();
+    config.force_direction_world = Some([direction.x, direction.y, direction.z]);
+    s.force_position = Some(config);
+    let mut scan = ScanApp::new(&s, None).unwrap();
+    run_until(&mut scan, Phase::Hold, 80.0);
+    for _ in 0..200 {
+        scan.update().unwrap();
+    }
+    // Averaged over one whole breath (15 per minute): the abdomen's rise modulates the force.
+    let (mut along, mut axial, n) = (0.0, 0.0, 400);
+    for _ in 0..n {
+        scan.update().unwrap();
+        let st = scan.sim().state();
+        let f_world = st.world_from_probe.rotation * st.true_contact_probe.force_n;
+        along += -f_world.dot(&direction);
+        axial += st.true_pressing_force_n();
+    }
+    let (along, axial) = (along / n as f64, axial / n as f64);
+    eprintln!("specified direction: {along:.3} N along it, {axial:.3} N along the probe axis");
+    assert!(
+        (along - 5.0).abs() < 0.2,
+        "force along the specified direction {along:.3} N"
+    );
+    assert!(
+        axial > 5.3,
+        "the probe axis should carry more than 5 N, carries {axial:.3} N"
+    );
+}
