@@ -45,6 +45,25 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
+    /// Render still ultrasound images (PNG: B-mode and label map) of a named view or of every view.
+    Image {
+        /// View name (carotid-low, carotid-bifurcation, carotid-poor-contact) or "all".
+        #[arg(default_value = "all")]
+        view: String,
+        /// Subject preset name.
+        #[arg(long, default_value = "default")]
+        subject: String,
+        /// Use a generated subject from this split instead of the preset.
+        #[arg(long, value_parser = ["train", "val", "unseen"], requires = "subject_seed")]
+        split: Option<String>,
+        #[arg(long, requires = "split")]
+        subject_seed: Option<u64>,
+        /// Scatterer-field seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value = "out/images")]
+        out: PathBuf,
+    },
     /// Print a generated subject as a preset TOML (save it under assets/subjects/ to reuse it).
     Subject {
         #[arg(long, value_parser = ["train", "val", "unseen"], default_value = "train")]
@@ -116,6 +135,29 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 out.display(),
                 out.display()
             );
+            Ok(())
+        }
+        Command::Image {
+            view,
+            subject,
+            split,
+            subject_seed,
+            seed,
+            out,
+        } => {
+            let subject = match (split, subject_seed) {
+                (Some(split), Some(s)) => sono_sim::subject::Subject::generate(split.parse()?, s),
+                _ => sono_sim::subject::Subject::load(&sono_sim::assets::subject(&subject))?,
+            };
+            let views: Vec<&str> = if view == "all" {
+                sono_imaging::views::VIEW_NAMES.to_vec()
+            } else {
+                vec![view.as_str()]
+            };
+            for v in views {
+                let written = sonodojo_headless::image::write_view(&subject, v, seed, &out)?;
+                println!("{v}: wrote {}", written.join(", "));
+            }
             Ok(())
         }
         Command::Subject { split, seed } => {

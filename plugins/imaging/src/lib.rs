@@ -1,0 +1,21 @@
+//! # sono_imaging
+//!
+//! Synthetic B-mode ultrasound from the simulated patient, as plain Rust: procedural anatomy from the
+//! subject ([`neck`]), tissue acoustics ([`tissue`]), a tissue-indexed scatterer field ([`speckle`]) and
+//! linear-probe image formation with per-element coupling and tissue compression ([`bmode`]), with
+//! per-frame ground truth (lumen centres and radii, bifurcation, label map, pixels per mm).
+
+pub mod bmode;
+pub mod neck;
+pub mod speckle;
+pub mod tissue;
+pub mod views;
+
+pub mod prelude {
+    pub use crate::bmode::{
+        FrameTruth, LinearImagingConfig, LumenTruth, ProbeView, UltrasoundFrame, render_linear,
+    };
+    pub use crate::neck::{NeckAnatomy, NeckState};
+    pub use crate::speckle::ScatterField;
+    pub use crate::tissue::{Label, Tissue};
+}

@@ -1,0 +1,102 @@
+//! Tissue classes, their acoustic properties, and the label classes of the ground-truth map.
+//!
+//! Values from `shared/design/reference-data.md`: attenuation (Diagnostics 13:855, 2023), impedance and
+//! Burger-style scatter parameters mu0 / mu1 / sigma (Burger et al. IEEE TMI 2013). Rows marked there as
+//! unverified (muscle scatter, thyroid) are documented defaults.
+
+use serde::Serialize;
+
+/// What a point of the patient is made of.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Tissue {
+    Gel,
+    Air,
+    Skin,
+    Fat,
+    Muscle,
+    VesselWall,
+    Blood,
+    Thyroid,
+    Cartilage,
+    Bone,
+}
+
+/// Acoustic properties of one tissue.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Acoustics {
+    /// Attenuation (dB/cm/MHz).
+    pub attenuation_db_per_cm_mhz: f64,
+    /// Acoustic impedance (MRayl).
+    pub impedance_mrayl: f64,
+    /// Scatterer density (share of voxels holding a scatterer), mean amplitude, amplitude spread.
+    pub scatter_density: f64,
+    pub scatter_mean: f64,
+    pub scatter_std: f64,
+}
+
+impl Tissue {
+    pub fn acoustics(self) -> Acoustics {
+        let a = |att, z, mu0, mu1, sigma| Acoustics {
+            attenuation_db_per_cm_mhz: att,
+            impedance_mrayl: z,
+            scatter_density: mu0,
+            scatter_mean: mu1,
+            scatter_std: sigma,
+        };
+        match self {
+            Tissue::Gel => a(0.01, 1.38, 0.0, 0.0, 0.0),
+            Tissue::Air => a(10.0, 0.0004, 0.0, 0.0, 0.0),
+            Tissue::Skin => a(0.6, 1.99, 0.4, 0.6, 0.3),
+            Tissue::Fat => a(0.63, 1.38, 0.5, 0.5, 0.0),
+            // Unverified in reference-data.md: between fat and skin.
+            Tissue::Muscle => a(0.96, 1.68, 0.5, 0.55, 0.2),
+            Tissue::VesselWall => a(1.09, 1.99, 0.2, 0.1, 0.2),
+            Tissue::Blood => a(0.15, 1.61, 0.001, 0.0, 0.01),
+            // Unverified: a fine, bright parenchyma like liver.
+            Tissue::Thyroid => a(0.8, 1.65, 0.6, 0.8, 0.2),
+            Tissue::Cartilage => a(1.5, 2.0, 0.3, 0.3, 0.1),
+            Tissue::Bone => a(10.0, 7.8, 0.78, 0.56, 0.1),
+        }
+    }
+}
+
+/// Classes of the per-pixel label map.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+#[repr(u8)]
+pub enum Label {
+    Background = 0,
+    Skin = 1,
+    Fat = 2,
+    Muscle = 3,
+    CommonCarotid = 4,
+    InternalCarotid = 5,
+    ExternalCarotid = 6,
+    JugularVein = 7,
+    Thyroid = 8,
+    Trachea = 9,
+    Bone = 10,
+    VesselWall = 11,
+}
+
+impl Label {
+    pub const COUNT: usize = 12;
+
+    /// A display colour for the label image (RGB).
+    pub fn colour(self) -> [u8; 3] {
+        match self {
+            Label::Background => [0, 0, 0],
+            Label::Skin => [230, 190, 160],
+            Label::Fat => [240, 220, 120],
+            Label::Muscle => [170, 60, 60],
+            Label::CommonCarotid => [220, 20, 20],
+            Label::InternalCarotid => [255, 90, 0],
+            Label::ExternalCarotid => [255, 0, 150],
+            Label::JugularVein => [40, 60, 230],
+            Label::Thyroid => [120, 200, 90],
+            Label::Trachea => [120, 220, 230],
+            Label::Bone => [250, 250, 250],
+            Label::VesselWall => [150, 150, 150],
+        }
+    }
+}
