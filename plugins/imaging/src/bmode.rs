@@ -14,8 +14,8 @@ use serde::{Deserialize, Serialize};
 use sono_sim::contact::ContactField;
 use sono_sim::probe::FaceElement;
 
-use crate::neck::{NeckAnatomy, NeckFrame, NeckState, Vessel};
-use crate::speckle::ScatterField;
+use crate::neck::{NeckAnatomy, NeckFrame, NeckState, SectionCache, Vessel};
+use crate::speckle::{EchoCache, ScatterField};
 use crate::tissue::{Label, Tissue};
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
@@ -51,7 +51,7 @@ impl Default for LinearImagingConfig {
             depth_m: 0.040,
             frequency_hz: 7.5e6,
             scanlines: 128,
-            samples_per_line: 512,
+            samples_per_line: 256,
             dynamic_range_db: 55.0,
             psf_axial_m: 0.0003,
             psf_lateral_m: 0.0005,
@@ -122,7 +122,7 @@ pub struct ProbeView<'a> {
 }
 
 fn gaussian_kernel(sigma_samples: f64) -> Vec<f64> {
-    let radius = (3.0 * sigma_samples).ceil().max(1.0) as i64;
+    let radius = (2.5 * sigma_samples).ceil().max(1.0) as i64;
     let mut k: Vec<f64> = (-radius..=radius)
         .map(|i| (-0.5 * (i as f64 / sigma_samples.max(1e-6)).powi(2)).exp())
         .collect();
@@ -167,21 +167,6 @@ fn coupling(view: &ProbeView, scanlines: usize, aperture_m: f64) -> (Vec<f64>, V
         });
     }
     (couple, depth)
-}
-
-/// How far the tissue seen at depth `z_m` below the face was pushed along the beam by a press of
-/// `press_m`: the displacement `u(zeta) = press exp(-zeta / L)` of tissue at original depth `zeta`
-/// below the skin, where `z = zeta + u(zeta) - press` (solved by fixed-point iteration; it contracts
-/// while `press < L`). Layers near the face thin, deep structures move toward the probe.
-pub fn compression_shift_m(z_m: f64, press_m: f64, decay_m: f64) -> f64 {
-    if press_m <= 0.0 {
-        return 0.0;
-    }
-    let mut zeta = z_m + press_m;
-    for _ in 0..6 {
-        zeta = z_m + press_m * (1.0 - (-zeta / decay_m).exp());
-    }
-    press_m * (-zeta / decay_m).exp()
 }
 
 /// Convolves each scanline with `k` along depth.
@@ -242,6 +227,15 @@ pub fn render_linear(
     let beam = view.world_from_probe.rotation * Vector3::z();
     let f_mhz = c.frequency_hz / 1e6;
     let np_per_db = 1.0 / 8.686;
+    // Depth tables: TGC gain and exp(-z / L) of the compression model.
+    let tgc: Vec<f64> = (0..ns)
+        .map(|k| {
+            (2.0 * c.tgc_db_per_cm_mhz * np_per_db * f_mhz * (k as f64 + 0.5) * dz * 100.0).exp()
+        })
+        .collect();
+    let decay: Vec<f64> = (0..ns)
+        .map(|k| (-(k as f64 + 0.5) * dz / c.compression_decay_m).exp())
+        .collect();
     let mut rf_i = vec![0.0f64; nl * ns];
     let mut rf_q = vec![0.0f64; nl * ns];
     let mut labels_raw = vec![Label::Background as u8; nl * ns];
@@ -249,24 +243,40 @@ pub fn render_linear(
         let x = ((i as f64 + 0.5) / nl as f64 - 0.5) * c.aperture_m;
         let mut transmit = 1.0;
         let mut prev = Tissue::Gel;
+        let mut acoustics = prev.acoustics();
+        let mut step_loss = 1.0;
+        let mut interface = 0.0;
+        let mut cache = EchoCache::default();
+        let mut sections = SectionCache::default();
+        let press_decay = (-press[i] / c.compression_decay_m).exp();
         for k in 0..ns {
             let z = (k as f64 + 0.5) * dz;
             let seen = view.world_from_probe * Point3::new(x, 0.0, z);
-            let p_tissue = seen - beam * compression_shift_m(z, press[i], c.compression_decay_m);
-            let (tissue, label) = anatomy.tissue_at(&p_tissue, &frame);
+            // Tissue at original depth zeta below the skin is pushed u = press e^(-zeta / L) deeper, and is
+            // seen at z = zeta + u - press; one fixed-point step from zeta = z + press inverts that (the
+            // map contracts while press < L). Layers near the face thin, deep structures come closer.
+            let zeta = z + press[i] * (1.0 - decay[k] * press_decay);
+            let shift = press[i] * (-zeta / c.compression_decay_m).exp();
+            let p_tissue = seen - beam * shift;
+            let (tissue, label) = anatomy.tissue_at_cached(&p_tissue, &frame, &mut sections);
             labels_raw[i * ns + k] = label as u8;
-            let a = tissue.acoustics();
-            let (mut echo_i, mut echo_q) = scatter.echo(&p_tissue, &a);
-            echo_i *= transmit;
-            echo_q *= transmit;
             if tissue != prev {
-                let (z1, z2) = (prev.acoustics().impedance_mrayl, a.impedance_mrayl);
+                let a = tissue.acoustics();
+                let (z1, z2) = (acoustics.impedance_mrayl, a.impedance_mrayl);
                 let r = ((z1 - z2) / (z1 + z2)).powi(2);
-                echo_i += transmit * r * c.interface_gain;
+                interface = transmit * r * c.interface_gain;
                 transmit *= 1.0 - r;
                 prev = tissue;
+                acoustics = a;
+                // Round-trip attenuation over one sample in this tissue.
+                step_loss =
+                    (-2.0 * a.attenuation_db_per_cm_mhz * np_per_db * f_mhz * dz * 100.0).exp();
             }
-            transmit *= (-2.0 * a.attenuation_db_per_cm_mhz * np_per_db * f_mhz * dz * 100.0).exp();
+            let (mut echo_i, mut echo_q) = scatter.echo_cached(&p_tissue, &acoustics, &mut cache);
+            echo_i = echo_i * transmit + interface;
+            echo_q *= transmit;
+            interface = 0.0;
+            transmit *= step_loss;
             rf_i[i * ns + k] = echo_i * couple[i];
             rf_q[i * ns + k] = echo_q * couple[i];
         }
@@ -277,15 +287,12 @@ pub fn render_linear(
     let ka = gaussian_kernel(c.psf_axial_m / dz);
     let bi = blur(&blur_axial(&rf_i, nl, ns, &ka), nl, ns, &kl);
     let bq = blur(&blur_axial(&rf_q, nl, ns, &ka), nl, ns, &kl);
-    let mut env = vec![0.0; nl * ns];
-    for i in 0..nl {
-        for k in 0..ns {
-            let z_cm = (k as f64 + 0.5) * dz * 100.0;
-            let idx = i * ns + k;
-            env[idx] = (bi[idx] * bi[idx] + bq[idx] * bq[idx]).sqrt()
-                * (2.0 * c.tgc_db_per_cm_mhz * np_per_db * f_mhz * z_cm).exp();
-        }
-    }
+    let env: Vec<f64> = bi
+        .iter()
+        .zip(&bq)
+        .enumerate()
+        .map(|(idx, (i, q))| (i * i + q * q).sqrt() * tgc[idx % ns])
+        .collect();
     // Scan-convert to the output grid (nearest scanline, box over samples) and log-compress.
     let (w, h) = (c.width_px, c.height_px);
     let mut pixels = vec![0u8; w * h];

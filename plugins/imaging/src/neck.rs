@@ -49,6 +49,13 @@ pub struct NeckState {
     pub pressing_force_n: f64,
 }
 
+/// Body-axis distance over which vessel sections are reused (m): vessels change little over 0.05 mm.
+pub const SECTION_CACHE_M: f64 = 5e-5;
+
+/// The vessel sections at the last body-axis position looked up.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct SectionCache(Option<(f64, [Option<Section>; 2])>);
+
 /// What the anatomy needs of one instant, computed once per frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct NeckFrame {
@@ -64,6 +71,8 @@ pub struct NeckAnatomy {
     pub subject: Subject,
     body: PatientBody,
     fat_m: f64,
+    course_tan: f64,
+    branch_tan: f64,
 }
 
 /// A vessel cross-section in the plane x = const: centre (y, z) and radius.
@@ -80,6 +89,8 @@ impl NeckAnatomy {
             subject: subject.clone(),
             body: PatientBody::from_subject(subject),
             fat_m: (subject.subcutaneous_fat_mm * 0.3).clamp(2.0, 8.0) * 1e-3,
+            course_tan: subject.carotid.course_angle_deg.to_radians().tan(),
+            branch_tan: BRANCH_ANGLE_DEG.to_radians().tan(),
         }
     }
 
@@ -130,7 +141,7 @@ impl NeckAnatomy {
         let c = &self.subject.carotid;
         let x0 = self.subject.torso.clavicle_x_m;
         let rise = x - x0;
-        let y_axis = c.lateral_offset_m + rise * c.course_angle_deg.to_radians().tan();
+        let y_axis = c.lateral_offset_m + rise * self.course_tan;
         let z_of = |y: f64, depth: f64| self.skin_height_m(x, y).map(|h| h - depth);
         let pulse = frame.pulse;
         let x_bif = self.bifurcation_x_m();
@@ -144,7 +155,7 @@ impl NeckAnatomy {
                 radius_m: d_mm * 0.5e-3 * pulse,
             });
         } else {
-            let spread = (x - x_bif) * BRANCH_ANGLE_DEG.to_radians().tan();
+            let spread = (x - x_bif) * self.branch_tan;
             // Internal: posterolateral (lateral and deeper), starting from the bulb; external: anteromedial.
             let ica_d = c.ica_diameter_mm
                 + (c.bulb_diameter_mm - c.ica_diameter_mm) * (1.0 - (spread / 0.004).min(1.0));
@@ -171,6 +182,17 @@ impl NeckAnatomy {
 
     /// Tissue and label at a world point in the undeformed tissue.
     pub fn tissue_at(&self, p_world: &Point3<f64>, frame: &NeckFrame) -> (Tissue, Label) {
+        self.tissue_at_cached(p_world, frame, &mut SectionCache::default())
+    }
+
+    /// [`NeckAnatomy::tissue_at`] reusing the vessel sections while the body-axis position stays within
+    /// `SECTION_CACHE_M` (consecutive samples of a scanline).
+    pub fn tissue_at_cached(
+        &self,
+        p_world: &Point3<f64>,
+        frame: &NeckFrame,
+        cache: &mut SectionCache,
+    ) -> (Tissue, Label) {
         let p = p_world - frame.offset;
         let Some(skin) = self.skin_height_m(p.x, p.y) else {
             return (Tissue::Air, Label::Background);
@@ -186,7 +208,14 @@ impl NeckAnatomy {
             return (Tissue::Fat, Label::Fat);
         }
         // Carotid lumens and walls (distance in the y-z section; the vessels run along x).
-        let sections = self.sections(p.x, frame);
+        let sections = match cache.0 {
+            Some((x, s)) if (x - p.x).abs() < SECTION_CACHE_M => s,
+            _ => {
+                let s = self.sections(p.x, frame);
+                cache.0 = Some((p.x, s));
+                s
+            }
+        };
         for s in sections.iter().flatten() {
             let r = ((p.y - s.centre_m.y).powi(2) + (p.z - s.centre_m.z).powi(2)).sqrt();
             if r < s.radius_m {

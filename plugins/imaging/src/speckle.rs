@@ -1,14 +1,15 @@
 //! A scatterer field indexed by tissue (undeformed) coordinates, so speckle stays with the tissue as the
 //! probe moves and the tissue compresses (the Lagrangian approach of COLE / Storve & Torp 2017). Each
-//! voxel holds a scatterer with probability `mu0`, of amplitude `mu1 |1 + sigma n|` and a random phase;
+//! lattice node holds a scatterer with probability `mu0`, of amplitude `mu1 |1 + sigma s|` and a random
+//! phase, interpolated between nodes;
 //! blurring the in-phase and quadrature fields with the PSF and taking the envelope gives Rayleigh speckle.
 
 use nalgebra::Point3;
 
 use crate::tissue::Acoustics;
 
-/// Voxel size of the scatterer field (m): finer than the PSF.
-pub const SCATTER_VOXEL_M: f64 = 0.00012;
+/// Lattice spacing of the scatterer field (m): finer than the PSF (0.3 mm axial, 0.5 mm lateral).
+pub const SCATTER_VOXEL_M: f64 = 0.0003;
 
 /// A deterministic scatterer field for one seed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -30,40 +31,78 @@ fn unit(bits: u64) -> f64 {
 }
 
 impl ScatterField {
-    /// Scatterer echo at a tissue point as an in-phase / quadrature pair (amplitude with a random phase:
-    /// the envelope of their blurred sums is Rayleigh-distributed speckle).
+    /// The complex scatterer value of one lattice node (zero where the node holds no scatterer): an
+    /// amplitude `mu1 (1 + sigma s)` (s uniform with unit variance) along a random direction of the
+    /// complex plane. No transcendental functions: this runs eight times per image sample.
     #[inline]
-    pub fn echo(&self, p_tissue: &Point3<f64>, a: &Acoustics) -> (f64, f64) {
-        let amp = self.amplitude(p_tissue, a);
-        if amp == 0.0 {
+    fn node(&self, ix: i64, iy: i64, iz: i64, a: &Acoustics) -> (f64, f64) {
+        let key = (ix as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
+            ^ (iy as u64).wrapping_mul(0xc2b2_ae3d_27d4_eb4f)
+            ^ (iz as u64).wrapping_mul(0x1656_67b1_9e37_79f9);
+        let h = mix(self.seed ^ key);
+        if unit(h) >= a.scatter_density {
             return (0.0, 0.0);
         }
-        let q = |v: f64| (v / SCATTER_VOXEL_M).floor() as i64 as u64;
-        let phase = unit(mix(self.seed.rotate_left(17)
-            ^ mix(q(p_tissue.z) ^ mix(q(p_tissue.x) ^ mix(q(p_tissue.y))))));
-        let phi = std::f64::consts::TAU * phase;
-        (amp * phi.cos(), amp * phi.sin())
+        let h2 = mix(h);
+        let spread = (2.0 * unit(h2) - 1.0) * 3f64.sqrt();
+        let amp = a.scatter_mean.max(0.05) * (1.0 + a.scatter_std * spread).abs();
+        // A random point of the unit disc's bounding square: enough for a circular Gaussian sum.
+        let h3 = mix(h2);
+        let (re, im) = (
+            2.0 * ((h3 >> 32) as f64 / 4_294_967_296.0) - 1.0,
+            2.0 * ((h3 & 0xffff_ffff) as f64 / 4_294_967_296.0) - 1.0,
+        );
+        (amp * re, amp * im)
     }
 
-    /// Scatterer amplitude at a tissue point for a tissue's scatter parameters (0 where no scatterer).
+    /// Scatterer echo at a tissue point as an in-phase / quadrature pair, trilinearly interpolated
+    /// between lattice nodes so that the field is continuous in tissue coordinates: a probe shifted by
+    /// any distance sees the same speckle, shifted.
     #[inline]
-    pub fn amplitude(&self, p_tissue: &Point3<f64>, a: &Acoustics) -> f64 {
-        if a.scatter_density <= 0.0 {
-            return 0.0;
-        }
-        let q = |v: f64| (v / SCATTER_VOXEL_M).floor() as i64 as u64;
-        let h = mix(self.seed
-            ^ mix(
-                q(p_tissue.x) ^ mix(q(p_tissue.y).wrapping_add(0x9e37_79b9) ^ mix(q(p_tissue.z)))
-            ));
-        if unit(h) >= a.scatter_density {
-            return 0.0;
-        }
-        let h2 = mix(h);
-        let h3 = mix(h2);
-        // Box-Muller from two uniforms.
-        let (u1, u2) = (unit(h2).max(1e-12), unit(h3));
-        let n = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-        a.scatter_mean.max(0.05) * (1.0 + a.scatter_std * n).abs()
+    pub fn echo(&self, p_tissue: &Point3<f64>, a: &Acoustics) -> (f64, f64) {
+        self.echo_cached(p_tissue, a, &mut EchoCache::default())
     }
+
+    /// [`ScatterField::echo`] reusing the lattice cell's corner values while consecutive samples stay in
+    /// it (along a scanline, about three samples share a cell).
+    #[inline]
+    pub fn echo_cached(
+        &self,
+        p_tissue: &Point3<f64>,
+        a: &Acoustics,
+        cache: &mut EchoCache,
+    ) -> (f64, f64) {
+        if a.scatter_density <= 0.0 {
+            return (0.0, 0.0);
+        }
+        let g = p_tissue.coords / SCATTER_VOXEL_M;
+        let (fx, fy, fz) = (g.x.floor(), g.y.floor(), g.z.floor());
+        let (tx, ty, tz) = (g.x - fx, g.y - fy, g.z - fz);
+        let cell = (fx as i64, fy as i64, fz as i64);
+        let key = (cell, a.scatter_density.to_bits(), a.scatter_mean.to_bits());
+        if cache.key != Some(key) {
+            for (n, c) in cache.corners.iter_mut().enumerate() {
+                let (dx, dy, dz) = ((n & 1) as i64, ((n >> 1) & 1) as i64, ((n >> 2) & 1) as i64);
+                *c = self.node(cell.0 + dx, cell.1 + dy, cell.2 + dz, a);
+            }
+            cache.key = Some(key);
+        }
+        let (mut re, mut im) = (0.0, 0.0);
+        for (n, (r, i)) in cache.corners.iter().enumerate() {
+            let wx = if n & 1 == 1 { tx } else { 1.0 - tx };
+            let wy = if (n >> 1) & 1 == 1 { ty } else { 1.0 - ty };
+            let wz = if (n >> 2) & 1 == 1 { tz } else { 1.0 - tz };
+            let w = wx * wy * wz;
+            re += w * r;
+            im += w * i;
+        }
+        (re, im)
+    }
+}
+
+/// The corner values of the last lattice cell a scanline sampled.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct EchoCache {
+    key: Option<((i64, i64, i64), u64, u64)>,
+    corners: [(f64, f64); 8],
 }

@@ -1,0 +1,422 @@
+//! The synthetic B-mode image shows what the anatomy says, checked by image analysis rather than by the
+//! geometry code that built it: dark lumens where the truth puts the arteries, speckle that moves with
+//! the tissue, shadows where the probe lifts off, a jugular vein that flattens under force, and
+//! determinism per seed.
+
+use nalgebra::{Isometry3, Translation3, Vector3};
+use sono_imaging::bmode::{LinearImagingConfig, ProbeView, UltrasoundFrame, render_linear};
+use sono_imaging::neck::NeckAnatomy;
+use sono_imaging::speckle::ScatterField;
+use sono_imaging::tissue::Label;
+use sono_imaging::views::{StaticView, named_view, press_onto_skin};
+use sono_sim::contact::{ContactConfig, ContactField, ProbeTwist, compute_contact};
+use sono_sim::patient::body::PatientBody;
+use sono_sim::probe::{FaceElement, ProbeSpec};
+use sono_sim::subject::{Split, Subject};
+
+fn face() -> Vec<FaceElement> {
+    ProbeSpec::load(&sono_sim::assets::probe("linear_l11_5"))
+        .unwrap()
+        .face_elements()
+}
+
+fn default_subject() -> Subject {
+    Subject::load(&sono_sim::assets::subject("default")).unwrap()
+}
+
+fn place(subject: &Subject, view: &str) -> StaticView {
+    let body = PatientBody::from_subject(subject);
+    let (skin, tilt, force) = named_view(subject, &body, view).unwrap();
+    press_onto_skin(&face(), &body, &skin, tilt, force)
+}
+
+fn render(
+    subject: &Subject,
+    pose: &Isometry3<f64>,
+    contact: &ContactField,
+    force_n: f64,
+    seed: u64,
+) -> UltrasoundFrame {
+    render_linear(
+        &LinearImagingConfig::default(),
+        &NeckAnatomy::new(subject),
+        &ScatterField { seed },
+        &ProbeView {
+            world_from_probe: pose,
+            face: &face(),
+            contact,
+            time_s: 0.0,
+            pressing_force_n: force_n,
+        },
+    )
+}
+
+/// Dark connected regions of the image after a 7 x 7 box mean (speckle suppressed), below half the
+/// median brightness (the half-level contour sits on a lumen's edge): (centroid, area).
+fn dark_blobs(f: &UltrasoundFrame) -> Vec<([f64; 2], usize)> {
+    let (w, h) = (f.width, f.height);
+    let r = 3i64;
+    let mut smooth = vec![0.0; w * h];
+    for v in 0..h as i64 {
+        for u in 0..w as i64 {
+            let (mut s, mut n) = (0.0, 0.0);
+            for dv in -r..=r {
+                for du in -r..=r {
+                    let (uu, vv) = (u + du, v + dv);
+                    if uu >= 0 && vv >= 0 && uu < w as i64 && vv < h as i64 {
+                        s += f64::from(f.pixels[vv as usize * w + uu as usize]);
+                        n += 1.0;
+                    }
+                }
+            }
+            smooth[v as usize * w + u as usize] = s / n;
+        }
+    }
+    let mut sorted: Vec<f64> = smooth[20 * w..].to_vec();
+    sorted.sort_by(f64::total_cmp);
+    let threshold = 0.5 * sorted[sorted.len() / 2];
+    let mut seen = vec![false; w * h];
+    let mut blobs = Vec::new();
+    for start in 0..w * h {
+        if seen[start] || smooth[start] >= threshold {
+            continue;
+        }
+        let (mut stack, mut su, mut sv, mut n) = (vec![start], 0.0, 0.0, 0usize);
+        seen[start] = true;
+        while let Some(i) = stack.pop() {
+            let (u, v) = (i % w, i / w);
+            su += u as f64;
+            sv += v as f64;
+            n += 1;
+            let mut push = |j: usize| {
+                if !seen[j] && smooth[j] < threshold {
+                    seen[j] = true;
+                    stack.push(j);
+                }
+            };
+            if u > 0 {
+                push(i - 1)
+            }
+            if u + 1 < w {
+                push(i + 1)
+            }
+            if v > 0 {
+                push(i - w)
+            }
+            if v + 1 < h {
+                push(i + w)
+            }
+        }
+        blobs.push(([su / n as f64, sv / n as f64], n));
+    }
+    blobs
+}
+
+/// The dark blob nearest to `centre_px` and its distance in mm.
+fn nearest_blob(
+    blobs: &[([f64; 2], usize)],
+    centre_px: [f64; 2],
+    px_per_mm: [f64; 2],
+) -> (usize, f64, usize) {
+    blobs
+        .iter()
+        .enumerate()
+        .filter(|(_, (_, n))| *n > 40)
+        .map(|(i, (c, n))| {
+            let d = (((c[0] - centre_px[0]) / px_per_mm[0]).powi(2)
+                + ((c[1] - centre_px[1]) / px_per_mm[1]).powi(2))
+            .sqrt();
+            (i, d, *n)
+        })
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .expect("some dark blob")
+}
+
+#[test]
+fn the_true_artery_centre_is_where_the_image_shows_the_dark_lumen() {
+    let mut subjects = vec![default_subject()];
+    subjects.extend((1..4).map(|s| Subject::generate(Split::Train, s)));
+    for subject in &subjects {
+        let v = place(subject, "carotid-low");
+        let f = render(
+            subject,
+            &v.world_from_probe,
+            &v.contact,
+            v.pressing_force_n,
+            1,
+        );
+        let artery = f
+            .truth
+            .artery()
+            .expect("the low carotid view shows the artery");
+        let blobs = dark_blobs(&f);
+        let (_, d_mm, area) = nearest_blob(&blobs, artery.centre_px, f.truth.px_per_mm);
+        let r_px = ((area as f64) / std::f64::consts::PI).sqrt();
+        let r_truth = 0.5 * (artery.radius_px[0] + artery.radius_px[1]);
+        eprintln!(
+            "{}: dark lumen {d_mm:.2} mm from the true centre, radius {r_px:.1} px vs {r_truth:.1} px",
+            subject.id
+        );
+        assert!(
+            d_mm < 1.5,
+            "{}: nearest dark lumen {d_mm:.2} mm from the artery centre",
+            subject.id
+        );
+        // The bright wall's echo, blurred by the PSF (0.5 mm lateral) and the 7 px box, reaches into the
+        // lumen: its dark core is smaller than the lumen by up to about 1 mm, never larger.
+        let px_per_mm = 0.5 * (f.truth.px_per_mm[0] + f.truth.px_per_mm[1]);
+        let short_mm = (r_truth - r_px) / px_per_mm;
+        assert!(
+            (-0.3..1.0).contains(&short_mm),
+            "{}: dark lumen radius {r_px:.1} px against {r_truth:.1} px ({short_mm:.2} mm short)",
+            subject.id
+        );
+    }
+}
+
+#[test]
+fn bifurcation_views_show_two_lumens() {
+    let subject = default_subject();
+    let v = place(&subject, "carotid-bifurcation");
+    let f = render(
+        &subject,
+        &v.world_from_probe,
+        &v.contact,
+        v.pressing_force_n,
+        1,
+    );
+    assert!(f.truth.bifurcation_visible);
+    let blobs = dark_blobs(&f);
+    let mut matched = Vec::new();
+    for lumen in &f.truth.lumens {
+        let (i, d_mm, _) = nearest_blob(&blobs, lumen.centre_px, f.truth.px_per_mm);
+        eprintln!("{:?}: dark blob {i} at {d_mm:.2} mm", lumen.label);
+        assert!(
+            d_mm < 1.5,
+            "{:?}: nearest dark blob {d_mm:.2} mm away",
+            lumen.label
+        );
+        matched.push(i);
+    }
+    assert_eq!(matched.len(), 2);
+    assert_ne!(
+        matched[0], matched[1],
+        "internal and external carotid should be two separate lumens"
+    );
+}
+
+fn correlation(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let (mut sab, mut saa, mut sbb) = (0.0, 0.0, 0.0);
+    for (x, y) in a.iter().zip(b) {
+        sab += (x - ma) * (y - mb);
+        saa += (x - ma).powi(2);
+        sbb += (y - mb).powi(2);
+    }
+    sab / (saa * sbb).sqrt()
+}
+
+#[test]
+fn speckle_moves_with_the_tissue() {
+    let subject = default_subject();
+    let v = place(&subject, "carotid-low");
+    let shift_m = 0.001;
+    let moved = v.world_from_probe
+        * Isometry3::from_parts(Translation3::new(shift_m, 0.0, 0.0), Default::default());
+    // The contact (coupling and compression) recomputed at the shifted pose, as the sim would.
+    let mut moved_contact = ContactField::default();
+    compute_contact(
+        &ContactConfig::default(),
+        &face(),
+        &moved,
+        &ProbeTwist::default(),
+        &PatientBody::from_subject(&subject),
+        0.0,
+        &mut moved_contact,
+    );
+    let a = render(
+        &subject,
+        &v.world_from_probe,
+        &v.contact,
+        v.pressing_force_n,
+        3,
+    );
+    let b = render(&subject, &moved, &moved_contact, v.pressing_force_n, 3);
+    let fresh = render(
+        &subject,
+        &v.world_from_probe,
+        &v.contact,
+        v.pressing_force_n,
+        4,
+    );
+    let du = (shift_m * 1e3 * a.truth.px_per_mm[0]).round() as usize;
+    // A patch of muscle below the artery, re-aligned by the shift.
+    // Each row's mean removed, so the depth-dependent brightness shared by any two images does not count.
+    let (mut pa, mut pb, mut pf) = (Vec::new(), Vec::new(), Vec::new());
+    for v in 150..230 {
+        let row = |f: &UltrasoundFrame, u0: usize| -> Vec<f64> {
+            let r: Vec<f64> = (u0..u0 + 80)
+                .map(|u| f64::from(f.pixels[v * f.width + u]))
+                .collect();
+            let m = r.iter().sum::<f64>() / r.len() as f64;
+            r.into_iter().map(|x| x - m).collect()
+        };
+        pa.extend(row(&a, 90));
+        pb.extend(row(&b, 90 - du));
+        pf.extend(row(&fresh, 90));
+    }
+    let (same, other) = (correlation(&pa, &pb), correlation(&pa, &pf));
+    eprintln!("speckle: re-aligned after 1 mm r = {same:.3}; new scatterer field r = {other:.3}");
+    assert!(same > 0.8, "re-aligned speckle correlates only {same:.3}");
+    assert!(
+        other.abs() < 0.2,
+        "a new scatterer field correlates {other:.3}"
+    );
+}
+
+#[test]
+fn lifting_half_the_probe_off_the_skin_darkens_that_half() {
+    let subject = default_subject();
+    let v = place(&subject, "carotid-low");
+    let face = face();
+    let mut half = v.contact.clone();
+    let lanes = face.iter().map(|e| e.lateral_index).max().unwrap() + 1;
+    for (e, c) in face.iter().zip(half.elements.iter_mut()) {
+        if e.lateral_index > lanes / 2 {
+            c.in_contact = false;
+        }
+    }
+    let f = render(&subject, &v.world_from_probe, &half, v.pressing_force_n, 1);
+    let mean = |u0: usize, u1: usize| {
+        let mut s = 0.0;
+        for v in 20..f.height {
+            for u in u0..u1 {
+                s += f64::from(f.pixels[v * f.width + u]);
+            }
+        }
+        s / ((f.height - 20) * (u1 - u0)) as f64
+    };
+    let (coupled, lifted) = (mean(0, 100), mean(160, 256));
+    eprintln!("half lifted: coupled half {coupled:.1}, lifted half {lifted:.1}");
+    assert!(
+        lifted < 0.2 * coupled,
+        "lifted half {lifted:.1} vs coupled {coupled:.1}"
+    );
+    assert!(f.truth.coupled_fraction < 0.6);
+}
+
+#[test]
+fn the_jugular_vein_flattens_with_force() {
+    let subject = default_subject();
+    let body = PatientBody::from_subject(&subject);
+    let (skin, _, _) = named_view(&subject, &body, "carotid-low").unwrap();
+    let mut areas = Vec::new();
+    for force in [1.0, 3.0, 6.0] {
+        let v = press_onto_skin(&face(), &body, &skin, 0.0, force);
+        let f = render(
+            &subject,
+            &v.world_from_probe,
+            &v.contact,
+            v.pressing_force_n,
+            1,
+        );
+        let area = f
+            .labels
+            .iter()
+            .filter(|l| **l == Label::JugularVein as u8)
+            .count();
+        let artery = f
+            .labels
+            .iter()
+            .filter(|l| **l == Label::CommonCarotid as u8)
+            .count();
+        areas.push((force, area, artery));
+    }
+    eprintln!("jugular and carotid pixels by force: {areas:?}");
+    assert!(
+        areas[0].1 > areas[1].1 && areas[1].1 > areas[2].1,
+        "jugular area should fall with force: {areas:?}"
+    );
+    assert!(
+        areas[2].1 * 3 < areas[0].1,
+        "at 6 N the jugular is mostly collapsed: {areas:?}"
+    );
+    let (a0, a2) = (areas[0].2 as f64, areas[2].2 as f64);
+    assert!(
+        (a2 / a0 - 1.0).abs() < 0.25,
+        "the artery stays round and open: {areas:?}"
+    );
+}
+
+#[test]
+fn images_are_deterministic_per_seed() {
+    let subject = default_subject();
+    let v = place(&subject, "carotid-low");
+    let a = render(
+        &subject,
+        &v.world_from_probe,
+        &v.contact,
+        v.pressing_force_n,
+        9,
+    );
+    let b = render(
+        &subject,
+        &v.world_from_probe,
+        &v.contact,
+        v.pressing_force_n,
+        9,
+    );
+    let c = render(
+        &subject,
+        &v.world_from_probe,
+        &v.contact,
+        v.pressing_force_n,
+        10,
+    );
+    assert_eq!(a, b, "same seed, same image");
+    assert_ne!(a.pixels, c.pixels, "another seed, another speckle");
+    let _ = Vector3::<f64>::zeros();
+}
+
+#[test]
+fn the_plugin_renders_at_thirty_hertz_after_the_step() {
+    use bevy::app::App;
+    use bevy::time::TimeUpdateStrategy;
+    use sono_imaging::plugin::{ImagingPlugin, LatestUltrasound, UltrasoundImager};
+    use sono_sim::plugin::{Sim, SimPlugin};
+
+    let world = sono_sim::world::shipped_world("linear_l11_5", "default", 0).unwrap();
+    let anatomy = NeckAnatomy::new(&world.subject);
+    let mut app = App::new();
+    app.add_plugins(bevy::MinimalPlugins)
+        .add_plugins((SimPlugin::default(), ImagingPlugin::default()))
+        .insert_resource(TimeUpdateStrategy::ManualDuration(
+            std::time::Duration::from_millis(10),
+        ))
+        .insert_resource(UltrasoundImager {
+            config: LinearImagingConfig::default(),
+            anatomy,
+            scatter: ScatterField { seed: 0 },
+        })
+        .insert_resource(Sim(world));
+    app.finish();
+    app.cleanup();
+    for _ in 0..101 {
+        app.update();
+    }
+    let latest = app.world().resource::<LatestUltrasound>();
+    let t = app.world().resource::<Sim>().0.state().time_s;
+    // One frame per 1/30 s of simulated time (the first at the first step).
+    let expected = (t * 30.0).floor() as u64 + 1;
+    assert!(
+        (latest.frames_rendered as i64 - expected as i64).abs() <= 1,
+        "{} frames in {t} s",
+        latest.frames_rendered
+    );
+    let f = latest.frame.as_ref().unwrap();
+    assert_eq!((f.width, f.height), (256, 256));
+    // The arm is at home, in the air: no coupled scanline, a black image.
+    assert!(f.truth.coupled_fraction < 1e-12);
+    assert!(f.pixels.iter().all(|p| *p == 0));
+}
