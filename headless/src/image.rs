@@ -36,6 +36,76 @@ pub fn render_view(subject: &Subject, view: &str, seed: u64) -> Result<Ultrasoun
     ))
 }
 
+/// Writes the wrist and overhead RGB-D frames (colour and depth PNGs) for a named view.
+pub fn write_cameras(subject: &Subject, view: &str, seed: u64, dir: &Path) -> Result<Vec<String>> {
+    use sono_imaging::camera::{
+        CameraConfig, RgbdFrame, probe_from_wrist_camera, render_rgbd, world_from_overhead_camera,
+    };
+    let robot = sono_sim::robot::config::RobotConfig::load(&sono_sim::assets::robot())?;
+    let probe = ProbeSpec::load(&sono_sim::assets::probe("linear_l11_5"))?;
+    let world =
+        sono_sim::world::SimWorld::new(&robot, probe, subject.clone(), Default::default(), seed)?;
+    let Some((skin, tilt_deg, force_n)) = named_view(subject, &world.body, view) else {
+        bail!("unknown view `{view}` (known: {})", VIEW_NAMES.join(", "));
+    };
+    let placed = press_onto_skin(&world.face, &world.body, &skin, tilt_deg, force_n);
+    let frames = [
+        (
+            "wrist",
+            render_rgbd(
+                &CameraConfig::wrist(),
+                &(placed.world_from_probe * probe_from_wrist_camera()),
+                &world,
+                seed,
+            ),
+        ),
+        (
+            "overhead",
+            render_rgbd(
+                &CameraConfig::overhead(),
+                &world_from_overhead_camera(skin.position_m.x - 0.15),
+                &world,
+                seed,
+            ),
+        ),
+    ];
+    let mut written = Vec::new();
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    for (name, f) in frames {
+        let RgbdFrame { width, height, .. } = f;
+        let colour = dir.join(format!("{view}-{name}-rgb.png"));
+        image::RgbImage::from_raw(width as u32, height as u32, f.rgb.clone())
+            .context("image size")?
+            .save(&colour)
+            .with_context(|| format!("cannot write {}", colour.display()))?;
+        // Depth as grey, near bright, invalid black, stretched over the depths in view.
+        let valid = f.depth_m.iter().filter(|d| d.is_finite());
+        let lo = valid.clone().fold(f32::INFINITY, |a, b| a.min(*b));
+        let hi = valid
+            .fold(f32::NEG_INFINITY, |a, b| a.max(*b))
+            .max(lo + 1e-3);
+        let grey: Vec<u8> = f
+            .depth_m
+            .iter()
+            .map(|d| {
+                if d.is_finite() {
+                    (255.0 * (1.0 - (d - lo) / (hi - lo))).clamp(1.0, 255.0) as u8
+                } else {
+                    0
+                }
+            })
+            .collect();
+        let depth = dir.join(format!("{view}-{name}-depth.png"));
+        image::GrayImage::from_raw(width as u32, height as u32, grey)
+            .context("image size")?
+            .save(&depth)
+            .with_context(|| format!("cannot write {}", depth.display()))?;
+        written.push(colour.display().to_string());
+        written.push(depth.display().to_string());
+    }
+    Ok(written)
+}
+
 /// Writes `VIEW.png`, `VIEW-labels.png` and `VIEW-truth.json` into `dir`; returns the paths written.
 pub fn write_view(subject: &Subject, view: &str, seed: u64, dir: &Path) -> Result<Vec<String>> {
     let frame = render_view(subject, view, seed)?;

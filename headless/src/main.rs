@@ -45,7 +45,8 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
-    /// Render still ultrasound images (PNG: B-mode and label map) of a named view or of every view.
+    /// Render still images of a named view or of every view: B-mode, label map and truth, and the wrist
+    /// and overhead RGB-D cameras (colour and depth PNGs).
     Image {
         /// View name (carotid-low, carotid-bifurcation, carotid-poor-contact) or "all".
         #[arg(default_value = "all")]
@@ -155,7 +156,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 vec![view.as_str()]
             };
             for v in views {
-                let written = sonodojo_headless::image::write_view(&subject, v, seed, &out)?;
+                let mut written = sonodojo_headless::image::write_view(&subject, v, seed, &out)?;
+                written.extend(sonodojo_headless::image::write_cameras(
+                    &subject, v, seed, &out,
+                )?);
                 println!("{v}: wrote {}", written.join(", "));
             }
             Ok(())

@@ -1,4 +1,5 @@
-//! One 256 x 256 linear-probe frame of the default subject's lower neck at 5 N. Target: 4 ms or less.
+//! One 256 x 256 linear-probe frame of the default subject's lower neck at 5 N (target: 4 ms or less),
+//! and the RGB-D cameras: the 96 x 72 wrist camera (target: 1 ms or less) and the 160 x 120 overhead one.
 
 use std::hint::black_box;
 
@@ -40,5 +41,22 @@ fn bench(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench);
+fn bench_cameras(c: &mut Criterion) {
+    use sono_imaging::camera::{
+        CameraConfig, probe_from_wrist_camera, render_rgbd, world_from_overhead_camera,
+    };
+    let world = sono_sim::world::shipped_world("linear_l11_5", "default", 0).expect("world");
+    let (skin, tilt, force) = named_view(&world.subject, &world.body, "carotid-low").expect("view");
+    let v = press_onto_skin(&world.face, &world.body, &skin, tilt, force);
+    let wrist = v.world_from_probe * probe_from_wrist_camera();
+    c.bench_function("camera/wrist_96x72", |b| {
+        b.iter(|| black_box(render_rgbd(&CameraConfig::wrist(), &wrist, &world, 1)))
+    });
+    let overhead = world_from_overhead_camera(0.3);
+    c.bench_function("camera/overhead_160x120", |b| {
+        b.iter(|| black_box(render_rgbd(&CameraConfig::overhead(), &overhead, &world, 1)))
+    });
+}
+
+criterion_group!(benches, bench, bench_cameras);
 criterion_main!(benches);

@@ -10,6 +10,7 @@
 //! probe and the RGB-D cameras are still to come.
 
 pub mod bmode;
+pub mod camera;
 pub mod neck;
 pub mod plugin;
 pub mod speckle;

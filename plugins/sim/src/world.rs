@@ -4,9 +4,9 @@
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use rapier3d::prelude::{
-    GenericJoint, GenericJointBuilder, IntegrationParameters, JointAxesMask, JointAxis,
-    MassProperties, MultibodyJointHandle, PhysicsWorld, QueryFilter, Ray, RigidBodyBuilder,
-    RigidBodyHandle, Vector,
+    ColliderBuilder, ColliderHandle, GenericJoint, GenericJointBuilder, IntegrationParameters,
+    JointAxesMask, JointAxis, MassProperties, MultibodyJointHandle, PhysicsWorld, QueryFilter, Ray,
+    RigidBodyBuilder, RigidBodyHandle, Vector,
 };
 use serde::{Deserialize, Serialize};
 
@@ -22,6 +22,18 @@ use crate::robot::model::{
     GRAVITY_M_PER_S2, JointVector, LinkInertia, NDOF, RobotModel, ToolFrame,
 };
 use crate::subject::Subject;
+
+/// Half extents of the bed (m) and its centre along the body axis; its top is z = 0.
+pub const BED_HALF_EXTENTS_M: (f64, f64, f64) = (1.0, 0.45, 0.3);
+pub const BED_CENTRE_X_M: f64 = 0.4;
+
+/// What a ray met.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RayHit {
+    pub distance_m: f64,
+    pub normal: Vector3<f64>,
+    pub is_bed: bool,
+}
 
 /// Name of the probe-face frame added to the robot model when the probe is mounted.
 pub const PROBE_FRAME: &str = "probe";
@@ -104,6 +116,7 @@ pub struct SimWorld {
     links: [RigidBodyHandle; NDOF + 1],
     joint_handle: MultibodyJointHandle,
     region_bodies: Vec<RigidBodyHandle>,
+    bed: ColliderHandle,
     torque: TorqueInterface,
     sensor: FtSensor,
     friction: GazFriction,
@@ -218,6 +231,18 @@ impl SimWorld {
             physics.insert_collider(region_collider(region), Some(h));
             region_bodies.push(h);
         }
+        // The bed: its top at z = 0 under the patient (seen by the cameras, touched by nothing).
+        let (hx, hy, hz) = BED_HALF_EXTENTS_M;
+        let bed = physics.insert_collider(
+            ColliderBuilder::cuboid(hx as f32, hy as f32, hz as f32).translation(Vector::new(
+                BED_CENTRE_X_M as f32,
+                0.0,
+                -hz as f32,
+            )),
+            None,
+        );
+        // Build the query structures now, so rays work before the first step.
+        physics.detect_collisions(&(), &());
         let tau_max = JointVector::from_fn(|i, _| model.joints[i].limits.tau_max_nm);
         let sensor = FtSensor::new(config.ft_sensor.clone(), seed)?;
         let mut world = SimWorld {
@@ -236,6 +261,7 @@ impl SimWorld {
             links,
             joint_handle,
             region_bodies,
+            bed,
             sensor,
             friction: robot.config.friction.clone(),
             tau_request_nm: JointVector::zeros(),
@@ -504,6 +530,24 @@ impl SimWorld {
         self.physics
             .cast_ray(&ray, 10.0, true, filter)
             .map(|(_, toi)| top - f64::from(toi))
+    }
+
+    /// The first surface (patient skin or bed) a ray from `origin_world` along `direction_world` (unit)
+    /// meets within `max_m`: distance, outward normal, and whether it is the bed.
+    pub fn cast_ray(
+        &self,
+        origin_world: &Vector3<f64>,
+        direction_world: &Vector3<f64>,
+        max_m: f64,
+    ) -> Option<RayHit> {
+        let ray = Ray::new(vec_to_rapier(origin_world), vec_to_rapier(direction_world));
+        self.physics
+            .cast_ray_and_get_normal(&ray, max_m as f32, true, QueryFilter::default())
+            .map(|(handle, hit)| RayHit {
+                distance_m: f64::from(hit.time_of_impact),
+                normal: vec_from_rapier(hit.normal),
+                is_bed: handle == self.bed,
+            })
     }
 
     /// A hash of the full observable state's bits: equal hashes mean bit-identical runs.

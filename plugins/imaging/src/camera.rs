@@ -1,0 +1,203 @@
+//! RGB-D cameras by ray casting against the patient and the bed (the simulation's Rapier colliders): a
+//! wrist camera on the probe holder (RealSense D405-like) and an overhead camera over the bed. Depth has
+//! noise growing with range and invalid pixels (out of range, grazing surfaces, random dropouts); colour
+//! is Lambert-shaded skin and bed.
+//!
+//! Camera frame: x right, y down, z forward (optical axis), as in OpenCV and ROS optical frames.
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use serde::{Deserialize, Serialize};
+use sono_sim::world::SimWorld;
+
+#[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct CameraConfig {
+    pub width_px: usize,
+    pub height_px: usize,
+    /// Horizontal and vertical fields of view (deg).
+    pub fov_deg: [f64; 2],
+    pub min_range_m: f64,
+    pub max_range_m: f64,
+    /// Depth noise: `std = a + b z^2` (m).
+    pub noise_a_m: f64,
+    pub noise_b_per_m: f64,
+    /// Share of pixels randomly invalid.
+    pub dropout: f64,
+}
+
+impl CameraConfig {
+    /// D405-like wrist camera: 87 x 58 deg, 7-50 cm, sub-millimetre noise near.
+    pub fn wrist() -> Self {
+        Self {
+            width_px: 96,
+            height_px: 72,
+            fov_deg: [87.0, 58.0],
+            min_range_m: 0.07,
+            max_range_m: 0.5,
+            noise_a_m: 0.0002,
+            noise_b_per_m: 0.004,
+            dropout: 0.01,
+        }
+    }
+
+    /// Overhead camera 1.2 m over the bed (D435-like noise).
+    pub fn overhead() -> Self {
+        Self {
+            width_px: 160,
+            height_px: 120,
+            fov_deg: [69.0, 42.0],
+            min_range_m: 0.3,
+            max_range_m: 3.0,
+            noise_a_m: 0.0005,
+            noise_b_per_m: 0.002,
+            dropout: 0.02,
+        }
+    }
+
+    fn focal_px(&self) -> (f64, f64) {
+        let f = |px: usize, fov: f64| px as f64 / 2.0 / (fov.to_radians() / 2.0).tan();
+        (
+            f(self.width_px, self.fov_deg[0]),
+            f(self.height_px, self.fov_deg[1]),
+        )
+    }
+
+    /// Unit ray direction of pixel (u, v) in the camera frame.
+    pub fn pixel_ray(&self, u: f64, v: f64) -> Vector3<f64> {
+        let (fx, fy) = self.focal_px();
+        Vector3::new(
+            (u - self.width_px as f64 / 2.0) / fx,
+            (v - self.height_px as f64 / 2.0) / fy,
+            1.0,
+        )
+        .normalize()
+    }
+}
+
+/// Where the wrist camera sits on the probe holder: 60 mm beside the probe along its +elevation axis
+/// (toward the head in the transverse carotid pose) and 90 mm up from the face, looking at the skin just
+/// in front of the face (beyond the D405's 7 cm minimum).
+pub fn probe_from_wrist_camera() -> Isometry3<f64> {
+    let position = Vector3::new(0.0, 0.06, -0.09);
+    let look_at = Vector3::new(0.0, 0.0, 0.01);
+    let z = (look_at - position).normalize();
+    let x = Vector3::x();
+    let y = z.cross(&x).normalize();
+    let x = y.cross(&z);
+    let rot =
+        nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[x, y, z]));
+    Isometry3::from_parts(
+        Translation3::from(position),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    )
+}
+
+/// The overhead camera: 1.2 m over the bed at the body axis position `x_m`, looking straight down,
+/// image x along the body axis.
+pub fn world_from_overhead_camera(x_m: f64) -> Isometry3<f64> {
+    let rot = nalgebra::Rotation3::from_matrix_unchecked(nalgebra::Matrix3::from_columns(&[
+        Vector3::x(),
+        -Vector3::y(),
+        -Vector3::z(),
+    ]));
+    Isometry3::from_parts(
+        Translation3::new(x_m, 0.0, 1.2),
+        UnitQuaternion::from_rotation_matrix(&rot),
+    )
+}
+
+/// One RGB-D frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RgbdFrame {
+    pub width: usize,
+    pub height: usize,
+    /// Depth along the optical axis (m); NaN where invalid.
+    pub depth_m: Vec<f32>,
+    /// RGB, row-major.
+    pub rgb: Vec<u8>,
+    pub world_from_camera: Isometry3<f64>,
+    pub config: CameraConfig,
+}
+
+impl RgbdFrame {
+    /// Valid pixels as points in the world frame.
+    pub fn point_cloud_world(&self) -> Vec<Point3<f64>> {
+        let mut out = Vec::new();
+        for v in 0..self.height {
+            for u in 0..self.width {
+                let d = self.depth_m[v * self.width + u];
+                if d.is_finite() {
+                    let ray = self.config.pixel_ray(u as f64 + 0.5, v as f64 + 0.5);
+                    let p = ray * (f64::from(d) / ray.z);
+                    out.push(self.world_from_camera * Point3::from(p));
+                }
+            }
+        }
+        out
+    }
+}
+
+#[inline]
+fn mix(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
+}
+
+#[inline]
+fn unit(bits: u64) -> f64 {
+    (bits >> 11) as f64 / (1u64 << 53) as f64
+}
+
+/// Renders a camera at `world_from_camera` in the world's current state; `seed` and the frame index
+/// drive the noise.
+pub fn render_rgbd(
+    config: &CameraConfig,
+    world_from_camera: &Isometry3<f64>,
+    world: &SimWorld,
+    seed: u64,
+) -> RgbdFrame {
+    let (w, h) = (config.width_px, config.height_px);
+    let mut depth_m = vec![f32::NAN; w * h];
+    let mut rgb = vec![0u8; w * h * 3];
+    let origin = world_from_camera.translation.vector;
+    let light = Vector3::new(0.3, 0.2, 1.0).normalize();
+    let stream = mix(seed ^ world.state().step);
+    for v in 0..h {
+        for u in 0..w {
+            let idx = v * w + u;
+            let ray_cam = config.pixel_ray(u as f64 + 0.5, v as f64 + 0.5);
+            let ray = world_from_camera.rotation * ray_cam;
+            let Some(hit) = world.cast_ray(&origin, &ray, config.max_range_m / ray_cam.z) else {
+                continue;
+            };
+            let z = hit.distance_m * ray_cam.z;
+            let shade = 0.25 + 0.75 * hit.normal.dot(&light).max(0.0);
+            let base = if hit.is_bed {
+                [150.0, 160.0, 175.0]
+            } else {
+                [224.0, 172.0, 150.0]
+            };
+            for (c, b) in rgb[idx * 3..idx * 3 + 3].iter_mut().zip(base) {
+                *c = (b * shade).min(255.0) as u8;
+            }
+            let grazing = hit.normal.dot(&(-ray)) < 0.15;
+            let r = mix(stream ^ (idx as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));
+            if z < config.min_range_m || grazing || unit(r) < config.dropout {
+                continue;
+            }
+            let (u1, u2) = (unit(mix(r)).max(1e-12), unit(mix(mix(r))));
+            let n = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+            let std = config.noise_a_m + config.noise_b_per_m * z * z;
+            depth_m[idx] = (z + std * n) as f32;
+        }
+    }
+    RgbdFrame {
+        width: w,
+        height: h,
+        depth_m,
+        rgb,
+        world_from_camera: *world_from_camera,
+        config: config.clone(),
+    }
+}

@@ -1,0 +1,166 @@
+//! RGB-D cameras see the patient and the bed where they are, with the configured noise; the overhead
+//! cloud rebuilds the body's height map for the breathing detector.
+
+use nalgebra::Point3;
+use sono_imaging::camera::{
+    CameraConfig, probe_from_wrist_camera, render_rgbd, world_from_overhead_camera,
+};
+use sono_imaging::views::{named_view, press_onto_skin};
+use sono_sim::world::shipped_world;
+
+#[test]
+fn overhead_camera_sees_the_body_and_the_bed_at_their_heights() {
+    let world = shipped_world("linear_l11_5", "default", 0).unwrap();
+    let camera = world_from_overhead_camera(0.3);
+    let frame = render_rgbd(&CameraConfig::overhead(), &camera, &world, 1);
+    let cloud = frame.point_cloud_world();
+    assert!(
+        cloud.len() > frame.width * frame.height * 9 / 10,
+        "{} valid of {}",
+        cloud.len(),
+        frame.width * frame.height
+    );
+    // Every point lies on the body surface or on the bed (z = 0), within the depth noise.
+    let (mut on_body, mut on_bed, mut worst) = (0, 0, 0.0f64);
+    for p in &cloud {
+        match world.body.surface_height_m(p.x, p.y, 0.0) {
+            Some(h) if p.z > 0.017 => {
+                // Where the flanks fall steeply, and at the step where the chest meets the neck, a few
+                // millimetres of depth noise move a point onto another height; compare where the skin
+                // faces the camera and is locally smooth.
+                let facing = world
+                    .body
+                    .query(&Point3::new(p.x, p.y, 10.0), 0.0)
+                    .is_some_and(|hit| hit.surface.normal.z > 0.7);
+                let around: Vec<f64> = [(0.005, 0.0), (-0.005, 0.0), (0.0, 0.005), (0.0, -0.005)]
+                    .iter()
+                    .filter_map(|(dx, dy)| world.body.surface_height_m(p.x + dx, p.y + dy, 0.0))
+                    .collect();
+                let smooth = around.len() == 4 && around.iter().all(|a| (a - h).abs() < 0.005);
+                if facing && smooth {
+                    worst = worst.max((p.z - h).abs());
+                }
+                on_body += 1;
+            }
+            _ => {
+                // Depth noise at 1.2 m is 3.4 mm (1 sigma): 5 sigma.
+                assert!(
+                    p.z.abs() < 0.017,
+                    "a point off the body should be on the bed: {p}"
+                );
+                on_bed += 1;
+            }
+        }
+    }
+    eprintln!(
+        "overhead: {on_body} body points (worst {:.2} mm off the surface), {on_bed} bed points",
+        worst * 1e3
+    );
+    assert!(on_body > 1000 && on_bed > 1000);
+    assert!(worst < 0.02, "body points up to {worst} m off the surface");
+}
+
+#[test]
+fn overhead_cloud_rebuilds_the_body_height_map() {
+    use sono_control_free::cell_heights;
+    let world = shipped_world("linear_l11_5", "default", 0).unwrap();
+    let frame = render_rgbd(
+        &CameraConfig::overhead(),
+        &world_from_overhead_camera(0.3),
+        &world,
+        2,
+    );
+    let cells = cell_heights(&frame.point_cloud_world(), 0.01);
+    let mut errors: Vec<f64> = cells
+        .iter()
+        .filter_map(|((x, y), z)| {
+            world
+                .body
+                .surface_height_m(*x, *y, 0.0)
+                .filter(|h| *h > 0.05)
+                .map(|h| (z - h).abs())
+        })
+        .collect();
+    errors.sort_by(f64::total_cmp);
+    let median = errors[errors.len() / 2];
+    eprintln!(
+        "height map from the overhead cloud: {} cells, median error {:.2} mm",
+        errors.len(),
+        median * 1e3
+    );
+    assert!(
+        errors.len() > 300 && median < 0.003,
+        "median cell error {median} m"
+    );
+}
+
+/// A minimal mean-height-per-cell map (the control crate has the detector's own; this test only checks
+/// the cloud, without depending on it).
+mod sono_control_free {
+    use std::collections::BTreeMap;
+
+    use nalgebra::Point3;
+
+    pub fn cell_heights(points: &[Point3<f64>], cell_m: f64) -> Vec<((f64, f64), f64)> {
+        let mut sums: BTreeMap<(i64, i64), (f64, u32)> = BTreeMap::new();
+        for p in points {
+            let k = ((p.x / cell_m).floor() as i64, (p.y / cell_m).floor() as i64);
+            let e = sums.entry(k).or_insert((0.0, 0));
+            e.0 += p.z;
+            e.1 += 1;
+        }
+        sums.into_iter()
+            .map(|((i, j), (s, n))| {
+                (
+                    ((i as f64 + 0.5) * cell_m, (j as f64 + 0.5) * cell_m),
+                    s / f64::from(n),
+                )
+            })
+            .collect()
+    }
+}
+
+#[test]
+fn wrist_camera_sees_the_skin_in_front_of_the_probe_with_its_noise() {
+    let world = shipped_world("linear_l11_5", "default", 0).unwrap();
+    let face = world.face.clone();
+    let (skin, tilt, force) = named_view(&world.subject, &world.body, "carotid-low").unwrap();
+    let placed = press_onto_skin(&face, &world.body, &skin, tilt, force);
+    let camera = placed.world_from_probe * probe_from_wrist_camera();
+    let config = CameraConfig::wrist();
+    let centre = (config.height_px / 2) * config.width_px + config.width_px / 2;
+    let mut samples = Vec::new();
+    for seed in 0..40 {
+        let f = render_rgbd(&config, &camera, &world, seed);
+        if f.depth_m[centre].is_finite() {
+            samples.push(f64::from(f.depth_m[centre]));
+        }
+    }
+    let n = samples.len() as f64;
+    let mean = samples.iter().sum::<f64>() / n;
+    let std = (samples.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / n).sqrt();
+    // The optical axis meets the skin near the probe face: the camera sits 60 mm beside and 90 mm above it.
+    let expected_std = config.noise_a_m + config.noise_b_per_m * mean * mean;
+    eprintln!(
+        "wrist camera: centre depth {:.1} mm, noise {:.3} mm (model {:.3} mm)",
+        mean * 1e3,
+        std * 1e3,
+        expected_std * 1e3
+    );
+    assert!((0.08..0.13).contains(&mean), "centre depth {mean} m");
+    assert!(
+        std > 0.5 * expected_std && std < 2.0 * expected_std,
+        "noise {std} m against {expected_std} m"
+    );
+    let bits = |f: &sono_imaging::camera::RgbdFrame| {
+        f.depth_m.iter().map(|d| d.to_bits()).collect::<Vec<_>>()
+    };
+    let (f, g) = (
+        render_rgbd(&config, &camera, &world, 3),
+        render_rgbd(&config, &camera, &world, 3),
+    );
+    assert!(
+        bits(&f) == bits(&g) && f.rgb == g.rgb,
+        "deterministic per seed"
+    );
+}
