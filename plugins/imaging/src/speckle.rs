@@ -17,16 +17,17 @@ pub struct ScatterField {
     pub seed: u64,
 }
 
+/// SplitMix64's finaliser: the hash behind every deterministic random draw of this crate.
 #[inline]
-fn mix(mut z: u64) -> u64 {
-    // SplitMix64 finaliser.
+pub(crate) fn mix(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
     z ^ (z >> 31)
 }
 
+/// The top 53 bits of a hash as a uniform number in [0, 1).
 #[inline]
-fn unit(bits: u64) -> f64 {
+pub(crate) fn unit(bits: u64) -> f64 {
     (bits >> 11) as f64 / (1u64 << 53) as f64
 }
 
