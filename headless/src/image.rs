@@ -12,6 +12,25 @@ use sono_sim::patient::body::PatientBody;
 use sono_sim::probe::ProbeSpec;
 use sono_sim::subject::Subject;
 
+/// Saves raw pixels (`P` = Luma or Rgb) as a PNG; errors name the file.
+fn save_png<P: image::PixelWithColorType<Subpixel = u8>>(
+    path: &Path,
+    width: usize,
+    height: usize,
+    data: Vec<u8>,
+) -> Result<String> {
+    image::ImageBuffer::<P, Vec<u8>>::from_raw(width as u32, height as u32, data)
+        .with_context(|| {
+            format!(
+                "{}: pixel buffer does not match {width} x {height}",
+                path.display()
+            )
+        })?
+        .save(path)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(path.display().to_string())
+}
+
 /// Renders a named view of `subject` with the linear probe.
 pub fn render_view(subject: &Subject, view: &str, seed: u64) -> Result<UltrasoundFrame> {
     let probe = ProbeSpec::load(&sono_sim::assets::probe("linear_l11_5"))?;
@@ -73,11 +92,12 @@ pub fn write_cameras(subject: &Subject, view: &str, seed: u64, dir: &Path) -> Re
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     for (name, f) in frames {
         let RgbdFrame { width, height, .. } = f;
-        let colour = dir.join(format!("{view}-{name}-rgb.png"));
-        image::RgbImage::from_raw(width as u32, height as u32, f.rgb.clone())
-            .context("image size")?
-            .save(&colour)
-            .with_context(|| format!("cannot write {}", colour.display()))?;
+        let colour = save_png::<image::Rgb<u8>>(
+            &dir.join(format!("{view}-{name}-rgb.png")),
+            width,
+            height,
+            f.rgb.clone(),
+        )?;
         // Depth as grey, near bright, invalid black, stretched over the depths in view.
         let valid = f.depth_m.iter().filter(|d| d.is_finite());
         let lo = valid.clone().fold(f32::INFINITY, |a, b| a.min(*b));
@@ -95,13 +115,14 @@ pub fn write_cameras(subject: &Subject, view: &str, seed: u64, dir: &Path) -> Re
                 }
             })
             .collect();
-        let depth = dir.join(format!("{view}-{name}-depth.png"));
-        image::GrayImage::from_raw(width as u32, height as u32, grey)
-            .context("image size")?
-            .save(&depth)
-            .with_context(|| format!("cannot write {}", depth.display()))?;
-        written.push(colour.display().to_string());
-        written.push(depth.display().to_string());
+        let depth = save_png::<image::Luma<u8>>(
+            &dir.join(format!("{view}-{name}-depth.png")),
+            width,
+            height,
+            grey,
+        )?;
+        written.push(colour);
+        written.push(depth);
     }
     Ok(written)
 }
@@ -110,45 +131,18 @@ pub fn write_cameras(subject: &Subject, view: &str, seed: u64, dir: &Path) -> Re
 pub fn write_view(subject: &Subject, view: &str, seed: u64, dir: &Path) -> Result<Vec<String>> {
     let frame = render_view(subject, view, seed)?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    let (w, h) = (frame.width as u32, frame.height as u32);
-    let grey = dir.join(format!("{view}.png"));
-    image::GrayImage::from_raw(w, h, frame.pixels.clone())
-        .context("image size")?
-        .save(&grey)
-        .with_context(|| format!("cannot write {}", grey.display()))?;
+    let (w, h) = (frame.width, frame.height);
+    let grey =
+        save_png::<image::Luma<u8>>(&dir.join(format!("{view}.png")), w, h, frame.pixels.clone())?;
     let colours: Vec<u8> = frame
         .labels
         .iter()
-        .flat_map(|l| label_from_u8(*l).colour())
+        .flat_map(|l| Label::from_code(*l).colour())
         .collect();
-    let labels = dir.join(format!("{view}-labels.png"));
-    image::RgbImage::from_raw(w, h, colours)
-        .context("image size")?
-        .save(&labels)
-        .with_context(|| format!("cannot write {}", labels.display()))?;
+    let labels =
+        save_png::<image::Rgb<u8>>(&dir.join(format!("{view}-labels.png")), w, h, colours)?;
     let truth = dir.join(format!("{view}-truth.json"));
     std::fs::write(&truth, serde_json::to_string_pretty(&frame.truth)? + "\n")
         .with_context(|| format!("cannot write {}", truth.display()))?;
-    Ok([grey, labels, truth]
-        .iter()
-        .map(|p| p.display().to_string())
-        .collect())
-}
-
-fn label_from_u8(v: u8) -> Label {
-    const ALL: [Label; Label::COUNT] = [
-        Label::Background,
-        Label::Skin,
-        Label::Fat,
-        Label::Muscle,
-        Label::CommonCarotid,
-        Label::InternalCarotid,
-        Label::ExternalCarotid,
-        Label::JugularVein,
-        Label::Thyroid,
-        Label::Trachea,
-        Label::Bone,
-        Label::VesselWall,
-    ];
-    ALL.get(v as usize).copied().unwrap_or(Label::Background)
+    Ok(vec![grey, labels, truth.display().to_string()])
 }

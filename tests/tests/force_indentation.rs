@@ -6,7 +6,7 @@
 use sono_control::routine::Phase;
 use sono_sim::contact::ContactConfig;
 use sono_sim::probe::ProbeFace;
-use sono_tests::default_scenario;
+use sono_tests::{default_scenario, run_until};
 use sonodojo_headless::scan::ScanApp;
 use sonodojo_headless::scenario::{Landmark, SubjectChoice};
 
@@ -42,10 +42,7 @@ fn flat_press_follows_the_hunt_crossley_model() {
         ref other => panic!("default probe is linear, got {other:?}"),
     };
     let model = ContactConfig::default();
-    while scan.routine().phase() != Phase::Hold {
-        scan.update().unwrap();
-        assert!(scan.sim().state().time_s < 60.0, "never reached the hold");
-    }
+    run_until(&mut scan, Phase::Hold, 60.0);
     for force_n in [1.0, 2.0, 4.0, 6.0, 8.0] {
         scan.routine_mut().routine.set_target_force_n(force_n);
         // Ramp at 2 N/s, then settle.

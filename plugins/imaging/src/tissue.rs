@@ -81,6 +81,29 @@ pub enum Label {
 
 impl Label {
     pub const COUNT: usize = 12;
+    /// Every label, in the order of its code.
+    pub const ALL: [Label; Label::COUNT] = [
+        Label::Background,
+        Label::Skin,
+        Label::Fat,
+        Label::Muscle,
+        Label::CommonCarotid,
+        Label::InternalCarotid,
+        Label::ExternalCarotid,
+        Label::JugularVein,
+        Label::Thyroid,
+        Label::Trachea,
+        Label::Bone,
+        Label::VesselWall,
+    ];
+
+    /// The label of a label-map code (unknown codes read as background).
+    pub fn from_code(code: u8) -> Label {
+        Label::ALL
+            .get(code as usize)
+            .copied()
+            .unwrap_or(Label::Background)
+    }
 
     /// A display colour for the label image (RGB).
     pub fn colour(self) -> [u8; 3] {

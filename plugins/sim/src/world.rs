@@ -370,12 +370,15 @@ impl SimWorld {
         let dt = self.config.dt_s;
         let (q, qd) = (self.state.q_rad, self.state.qd_rad_per_s);
         let (tau_cmd, flags) = self.torque.limit(&self.tau_request_nm, dt);
-        let gravity = self.model.gravity_torques(&q, &self.gravity_in_base());
+        let poses = self.model.link_poses(&q);
+        let gravity = self
+            .model
+            .gravity_torques_at(&poses, &self.gravity_in_base());
         let friction = self.friction.torque(&qd);
         let tau_joint = tau_cmd + gravity - friction;
 
         // Joint torques as equal and opposite body torques about each joint axis; contact on the probe link.
-        let axes = self.joint_axes_world(&q);
+        let axes = self.joint_axes_world(&poses);
         // Rapier keeps user forces and torques until cleared.
         for h in &self.links[1..] {
             let rb = &mut self.physics.bodies[*h];
@@ -410,8 +413,7 @@ impl SimWorld {
         self.refresh_state();
     }
 
-    fn joint_axes_world(&self, q: &JointVector) -> [Vector3<f64>; NDOF] {
-        let poses = self.model.link_poses(q);
+    fn joint_axes_world(&self, poses: &[Isometry3<f64>; NDOF + 1]) -> [Vector3<f64>; NDOF] {
         std::array::from_fn(|i| {
             self.world_from_base.rotation
                 * (poses[i + 1].rotation * self.model.joints[i].axis.into_inner())
@@ -472,12 +474,12 @@ impl SimWorld {
             self.state.time_s,
             &mut self.state.contact,
         );
-        let probe_from_world = world_from_probe.rotation.inverse();
-        self.state.true_contact_probe = Wrench {
+        let contact_world_about_probe = Wrench {
             force_n: self.state.contact.force_world_n,
             torque_nm: self.state.contact.torque_world_nm,
-        }
-        .rotated(&probe_from_world);
+        };
+        self.state.true_contact_probe =
+            contact_world_about_probe.rotated(&world_from_probe.rotation.inverse());
 
         // The sensor: contact moved to the sensor origin, plus the payload's weight and inertia.
         let world_from_sensor = world_from_link * self.mount_frame.link_from_frame;
@@ -493,10 +495,6 @@ impl SimWorld {
             None => (Vector3::zeros(), Vector3::zeros()),
         };
         self.prev_payload_vel = Some((com_vel, angvel));
-        let contact_world_about_probe = Wrench {
-            force_n: self.state.contact.force_world_n,
-            torque_nm: self.state.contact.torque_world_nm,
-        };
         let contact_sensor = contact_world_about_probe
             .about(&(world_from_sensor.translation.vector - origin))
             .rotated(&sensor_from_world);

@@ -337,11 +337,19 @@ impl RobotModel {
     /// Joint torques that hold the arm still against gravity, `g(q)`, for gravity `gravity_base` (m/s^2)
     /// expressed in the base frame. This is what the Franka controller adds to every command.
     pub fn gravity_torques(&self, q: &JointVector, gravity_base: &Vector3<f64>) -> JointVector {
-        let poses = self.link_poses(q);
+        self.gravity_torques_at(&self.link_poses(q), gravity_base)
+    }
+
+    /// [`RobotModel::gravity_torques`] from link poses already computed for this `q`.
+    pub fn gravity_torques_at(
+        &self,
+        poses: &[Isometry3<f64>; NDOF + 1],
+        gravity_base: &Vector3<f64>,
+    ) -> JointVector {
         let mut tau = JointVector::zeros();
         for (l, link) in self.links.iter().enumerate().skip(1) {
             let com = poses[l].transform_point(&link.inertia.com_m.into()).coords;
-            let jac = Self::point_jacobian(&poses, &self.joints, l, &com);
+            let jac = Self::point_jacobian(poses, &self.joints, l, &com);
             let weight = gravity_base * link.inertia.mass_kg;
             tau -= jac.fixed_rows::<3>(0).transpose() * weight;
         }
