@@ -74,6 +74,16 @@ enum Command {
     },
 }
 
+/// Writes to stdout; a closed pipe (`| head`) ends the output quietly instead of panicking.
+fn out(text: &str) {
+    use std::io::Write;
+    let _ = std::io::stdout().write_all(text.as_bytes());
+}
+
+macro_rules! outln {
+    ($($arg:tt)*) => { out(&(format!($($arg)*) + "\n")) };
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     match run(cli) {
@@ -116,7 +126,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 progress: !quiet && std::io::IsTerminal::is_terminal(&std::io::stderr()),
             };
             let s = run_scan(&scenario, &options)?;
-            println!(
+            outln!(
                 "scan {}: subject {} seed {}: {:.1} s simulated in {:.2} s (x{:.1} real time); \
                  hold force {:.2} +- {:.2} N (max {:.2}, target {:.1}); max penetration {:.1} mm",
                 s.scenario,
@@ -131,7 +141,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 s.target_force_n,
                 s.max_penetration_mm
             );
-            println!(
+            outln!(
                 "wrote {}/summary.json and {}/trace.csv",
                 out.display(),
                 out.display()
@@ -160,13 +170,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 written.extend(sonodojo_headless::image::write_cameras(
                     &subject, v, seed, &out,
                 )?);
-                println!("{v}: wrote {}", written.join(", "));
+                outln!("{v}: wrote {}", written.join(", "));
             }
             Ok(())
         }
         Command::Subject { split, seed } => {
             let subject = sono_sim::subject::Subject::generate(split.parse()?, seed);
-            print!("{}", toml::to_string(&subject)?);
+            out(&toml::to_string(&subject)?);
             Ok(())
         }
     }
