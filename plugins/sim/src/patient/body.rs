@@ -10,6 +10,9 @@ use crate::subject::{Breathing, Subject, TissueMechanics};
 
 /// Grid spacing of the surface height maps (m).
 pub const SURFACE_SPACING_M: f64 = 0.0025;
+/// Length along the body over which the chest section blends into the abdominal one, centred on the
+/// xiphoid (m): where the chest and abdomen maps overlap.
+pub const TORSO_BLEND_M: f64 = 0.06;
 /// Superellipse exponent of the torso cross-section: flatter on top than an ellipse.
 pub const TORSO_SUPERELLIPSE_EXPONENT: f64 = 2.5;
 
@@ -89,23 +92,31 @@ impl PatientBody {
             SURFACE_SPACING_M,
             |_, y| s.neck.axis_height_m + (neck_r * neck_r - y * y).max(0.0).sqrt(),
         );
+        // One torso surface for both maps: the abdominal wall rises from the xiphoid toward the navel and
+        // falls off below it; the chest section blends into it over the overlap of the two maps, so the
+        // maps agree where both exist (at end-exhale) and the probe meets no step at the xiphoid.
+        let torso = |x: f64, y: f64| {
+            let bulge = 1.0 - 0.08 * ((x - t.navel_x_m) / 0.15).powi(2);
+            let abdomen =
+                superellipse_height(t.abdomen_half_width_m, t.abdomen_height_m * bulge, y);
+            let chest = superellipse_height(t.chest_half_width_m, t.chest_height_m, y);
+            let u = ((x - (t.xiphoid_x_m - TORSO_BLEND_M / 2.0)) / TORSO_BLEND_M).clamp(0.0, 1.0);
+            let w = u * u * (3.0 - 2.0 * u);
+            abdomen * (1.0 - w) + chest * w
+        };
         let chest_y = 0.95 * t.chest_half_width_m;
         let chest = HeightMap::from_fn(
-            [t.xiphoid_x_m - 0.03, t.clavicle_x_m],
+            [t.xiphoid_x_m - TORSO_BLEND_M / 2.0, t.clavicle_x_m],
             [-chest_y, chest_y],
             SURFACE_SPACING_M,
-            |_, y| superellipse_height(t.chest_half_width_m, t.chest_height_m, y),
+            torso,
         );
         let abd_y = 0.95 * t.abdomen_half_width_m;
         let abdomen = HeightMap::from_fn(
-            [t.navel_x_m - 0.12, t.xiphoid_x_m + 0.03],
+            [t.navel_x_m - 0.12, t.xiphoid_x_m + TORSO_BLEND_M / 2.0],
             [-abd_y, abd_y],
             SURFACE_SPACING_M,
-            |x, y| {
-                // The abdominal wall rises from the xiphoid toward the navel and falls off below it.
-                let bulge = 1.0 - 0.08 * ((x - t.navel_x_m) / 0.15).powi(2);
-                superellipse_height(t.abdomen_half_width_m, t.abdomen_height_m * bulge, y)
-            },
+            torso,
         );
         let b = &s.breathing;
         PatientBody {
