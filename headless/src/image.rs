@@ -3,11 +3,11 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use sono_imaging::bmode::{LinearImagingConfig, ProbeView, UltrasoundFrame, render_linear};
-use sono_imaging::neck::NeckAnatomy;
+use sono_imaging::anatomy::PatientAnatomy;
+use sono_imaging::bmode::{BmodeRenderer, ImagingConfig, ProbeView, UltrasoundFrame};
 use sono_imaging::speckle::ScatterField;
 use sono_imaging::tissue::Label;
-use sono_imaging::views::{VIEW_NAMES, named_view, press_onto_skin};
+use sono_imaging::views::{VIEW_NAMES, ViewSpec, named_view};
 use sono_sim::patient::body::PatientBody;
 use sono_sim::probe::ProbeSpec;
 use sono_sim::subject::Subject;
@@ -31,19 +31,24 @@ fn save_png<P: image::PixelWithColorType<Subpixel = u8>>(
     Ok(path.display().to_string())
 }
 
-/// Renders a named view of `subject` with the linear probe.
-pub fn render_view(subject: &Subject, view: &str, seed: u64) -> Result<UltrasoundFrame> {
-    let probe = ProbeSpec::load(&sono_sim::assets::probe("linear_l11_5"))?;
-    let face = probe.face_elements();
-    let body = PatientBody::from_subject(subject);
-    let Some((skin, tilt_deg, force_n)) = named_view(subject, &body, view) else {
+/// The named view of `subject`, or an error listing the known ones.
+fn view_spec(subject: &Subject, body: &PatientBody, view: &str) -> Result<ViewSpec> {
+    let Some(spec) = named_view(subject, body, view) else {
         bail!("unknown view `{view}` (known: {})", VIEW_NAMES.join(", "));
     };
-    let placed = press_onto_skin(&face, &body, &skin, tilt_deg, force_n);
-    let anatomy = NeckAnatomy::new(subject);
-    Ok(render_linear(
-        &LinearImagingConfig::default(),
-        &anatomy,
+    Ok(spec)
+}
+
+/// Renders a named view of `subject` with the view's probe.
+pub fn render_view(subject: &Subject, view: &str, seed: u64) -> Result<UltrasoundFrame> {
+    let body = PatientBody::from_subject(subject);
+    let spec = view_spec(subject, &body, view)?;
+    let probe = ProbeSpec::load(&sono_sim::assets::probe(spec.probe))?;
+    let face = probe.face_elements();
+    let placed = spec.place(&face, &body);
+    let renderer = BmodeRenderer::new(ImagingConfig::for_probe(&probe));
+    Ok(renderer.render(
+        &PatientAnatomy::new(subject),
         &ScatterField { seed },
         &ProbeView {
             world_from_probe: &placed.world_from_probe,
@@ -60,14 +65,13 @@ pub fn write_cameras(subject: &Subject, view: &str, seed: u64, dir: &Path) -> Re
     use sono_imaging::camera::{
         CameraConfig, RgbdFrame, probe_from_wrist_camera, render_rgbd, world_from_overhead_camera,
     };
+    let spec = view_spec(subject, &PatientBody::from_subject(subject), view)?;
     let robot = sono_sim::robot::config::RobotConfig::load(&sono_sim::assets::robot())?;
-    let probe = ProbeSpec::load(&sono_sim::assets::probe("linear_l11_5"))?;
+    let probe = ProbeSpec::load(&sono_sim::assets::probe(spec.probe))?;
     let world =
         sono_sim::world::SimWorld::new(&robot, probe, subject.clone(), Default::default(), seed)?;
-    let Some((skin, tilt_deg, force_n)) = named_view(subject, &world.body, view) else {
-        bail!("unknown view `{view}` (known: {})", VIEW_NAMES.join(", "));
-    };
-    let placed = press_onto_skin(&world.face, &world.body, &skin, tilt_deg, force_n);
+    let skin = spec.skin;
+    let placed = spec.place(&world.face, &world.body);
     let frames = [
         (
             "wrist",

@@ -1,27 +1,28 @@
 //! One 256 x 256 linear-probe frame of the default subject's lower neck at 5 N (target: 4 ms or less),
+//! one 256 x 256 curvilinear frame of liver plane 4 at 6 N (target: 8 ms or less),
 //! and the RGB-D cameras: the 96 x 72 wrist camera (target: 1 ms or less) and the 160 x 120 overhead one.
 
 use std::hint::black_box;
 
 use criterion::{Criterion, criterion_group, criterion_main};
-use sono_imaging::bmode::{LinearImagingConfig, ProbeView, render_linear};
-use sono_imaging::neck::NeckAnatomy;
+use sono_imaging::anatomy::PatientAnatomy;
+use sono_imaging::bmode::{BmodeRenderer, ImagingConfig, ProbeView};
 use sono_imaging::speckle::ScatterField;
-use sono_imaging::views::{named_view, press_onto_skin};
+use sono_imaging::views::named_view;
 use sono_sim::patient::body::PatientBody;
 use sono_sim::probe::ProbeSpec;
 use sono_sim::subject::Subject;
 
-fn bench(c: &mut Criterion) {
+/// One frame of a named view of the default subject, with the view's probe.
+fn bench_view(c: &mut Criterion, name: &str, view_name: &str) {
     let subject = Subject::load(&sono_sim::assets::subject("default")).expect("default subject");
-    let face = ProbeSpec::load(&sono_sim::assets::probe("linear_l11_5"))
-        .expect("probe")
-        .face_elements();
     let body = PatientBody::from_subject(&subject);
-    let (skin, tilt, force) = named_view(&subject, &body, "carotid-low").expect("view");
-    let v = press_onto_skin(&face, &body, &skin, tilt, force);
-    let anatomy = NeckAnatomy::new(&subject);
-    let config = LinearImagingConfig::default();
+    let spec = named_view(&subject, &body, view_name).expect("view");
+    let probe = ProbeSpec::load(&sono_sim::assets::probe(spec.probe)).expect("probe");
+    let face = probe.face_elements();
+    let v = spec.place(&face, &body);
+    let anatomy = PatientAnatomy::new(&subject);
+    let renderer = BmodeRenderer::new(ImagingConfig::for_probe(&probe));
     let view = ProbeView {
         world_from_probe: &v.world_from_probe,
         face: &face,
@@ -29,16 +30,14 @@ fn bench(c: &mut Criterion) {
         time_s: 0.0,
         pressing_force_n: v.pressing_force_n,
     };
-    c.bench_function("imaging/linear_256x256", |b| {
-        b.iter(|| {
-            black_box(render_linear(
-                &config,
-                &anatomy,
-                &ScatterField { seed: 1 },
-                &view,
-            ))
-        })
+    c.bench_function(name, |b| {
+        b.iter(|| black_box(renderer.render(&anatomy, &ScatterField { seed: 1 }, &view)))
     });
+}
+
+fn bench(c: &mut Criterion) {
+    bench_view(c, "imaging/linear_256x256", "carotid-low");
+    bench_view(c, "imaging/curvilinear_256x256", "liver-plane-4");
 }
 
 fn bench_cameras(c: &mut Criterion) {
@@ -46,8 +45,9 @@ fn bench_cameras(c: &mut Criterion) {
         CameraConfig, probe_from_wrist_camera, render_rgbd, world_from_overhead_camera,
     };
     let world = sono_sim::world::shipped_world("linear_l11_5", "default", 0).expect("world");
-    let (skin, tilt, force) = named_view(&world.subject, &world.body, "carotid-low").expect("view");
-    let v = press_onto_skin(&world.face, &world.body, &skin, tilt, force);
+    let v = named_view(&world.subject, &world.body, "carotid-low")
+        .expect("view")
+        .place(&world.face, &world.body);
     let wrist = v.world_from_probe * probe_from_wrist_camera();
     c.bench_function("camera/wrist_96x72", |b| {
         b.iter(|| black_box(render_rgbd(&CameraConfig::wrist(), &wrist, &world, 1)))

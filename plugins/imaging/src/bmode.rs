@@ -1,29 +1,90 @@
-//! B-mode image formation for a linear probe, per scanline (Burger et al. 2013 style): Beer-Lambert
-//! attenuation by tissue, reflection at impedance interfaces (normal incidence), shadowing behind bone
-//! and air (transmission lost at the interface), posterior enhancement behind fluid (little
-//! attenuation), speckle from a tissue-indexed scatterer field, a separable Gaussian PSF, time-gain
-//! compensation and log compression.
+//! B-mode image formation, per scanline (Burger et al. 2013 style): Beer-Lambert attenuation by tissue,
+//! reflection at impedance interfaces (normal incidence), shadowing behind bone and air (transmission lost
+//! at the interface), posterior enhancement behind fluid (little attenuation), speckle from a
+//! tissue-indexed scatterer field, a separable Gaussian PSF, time-gain compensation, log compression and
+//! scan conversion (bilinear, from scanlines and samples to the output grid) for linear and convex arrays.
 //!
-//! Coupling: each scanline is weighted by the share of the probe elements at its lateral position that
-//! touch the skin (from the contact model), so lifted parts of the probe go dark. Tissue compression: a
-//! point seen at depth z under an element pressed d into the skin is tissue that was `d exp(-z / L)`
-//! deeper along the beam, so structures move toward the probe with the press and speckle moves with them.
+//! Coupling: each scanline is weighted by the share of the probe elements at its position along the
+//! array that touch the skin (from the contact model), so lifted parts of the probe go dark. Tissue
+//! compression: a point seen at depth z under an element pressed d into the skin is tissue that was
+//! `d exp(-z / L)` deeper along the beam, so structures move toward the probe with the press and speckle
+//! moves with them.
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde::{Deserialize, Serialize};
 use sono_sim::contact::ContactField;
-use sono_sim::probe::FaceElement;
+use sono_sim::probe::{FaceElement, ProbeFace, ProbeSpec};
 
-use crate::neck::{NeckAnatomy, NeckFrame, NeckState, SectionCache, Vessel};
+use crate::anatomy::{AnatomyCache, AnatomyFrame, AnatomyState, PatientAnatomy};
+use crate::neck::{NeckAnatomy, Vessel};
 use crate::speckle::{EchoCache, ScatterField};
 use crate::tissue::{Label, Tissue};
 
+/// The transducer's scan geometry in the probe's x-z plane.
+#[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ArrayGeometry {
+    /// Parallel scanlines along z from a flat face of width `aperture_m`.
+    Linear { aperture_m: f64 },
+    /// Scanlines fanning from the centre of a convex face of radius `radius_m` over `sector_deg`.
+    Convex { radius_m: f64, sector_deg: f64 },
+}
+
+impl ArrayGeometry {
+    /// Start on the face and direction (probe frame) of the scanline at fraction `f` (0..1) of the array.
+    pub fn scanline(&self, f: f64) -> (Point3<f64>, Vector3<f64>) {
+        match *self {
+            ArrayGeometry::Linear { aperture_m } => {
+                (Point3::new((f - 0.5) * aperture_m, 0.0, 0.0), Vector3::z())
+            }
+            ArrayGeometry::Convex {
+                radius_m,
+                sector_deg,
+            } => {
+                let th = (f - 0.5) * sector_deg.to_radians();
+                let dir = Vector3::new(th.sin(), 0.0, th.cos());
+                (Point3::new(0.0, 0.0, -radius_m) + dir * radius_m, dir)
+            }
+        }
+    }
+
+    /// Array fraction and depth along the beam below the face of a point in the image plane (its
+    /// elevation y ignored): the inverse of [`ArrayGeometry::scanline`].
+    pub fn beam_coords(&self, p: &Point3<f64>) -> (f64, f64) {
+        match *self {
+            ArrayGeometry::Linear { aperture_m } => (p.x / aperture_m + 0.5, p.z),
+            ArrayGeometry::Convex {
+                radius_m,
+                sector_deg,
+            } => {
+                let th = p.x.atan2(p.z + radius_m);
+                (
+                    th / sector_deg.to_radians() + 0.5,
+                    p.x.hypot(p.z + radius_m) - radius_m,
+                )
+            }
+        }
+    }
+
+    /// Spacing of `scanlines` scanlines at `depth_m` below the face (m).
+    fn line_spacing_m(&self, scanlines: usize, depth_m: f64) -> f64 {
+        match *self {
+            ArrayGeometry::Linear { aperture_m } => aperture_m / scanlines as f64,
+            ArrayGeometry::Convex {
+                radius_m,
+                sector_deg,
+            } => (radius_m + depth_m) * sector_deg.to_radians() / scanlines as f64,
+        }
+    }
+}
+
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
-pub struct LinearImagingConfig {
+pub struct ImagingConfig {
+    pub geometry: ArrayGeometry,
     pub width_px: usize,
     pub height_px: usize,
-    pub aperture_m: f64,
+    /// Imaging depth below the face (m).
     pub depth_m: f64,
     pub frequency_hz: f64,
     pub scanlines: usize,
@@ -40,14 +101,23 @@ pub struct LinearImagingConfig {
     pub reference_amplitude: f64,
     /// Weight of interface reflections against speckle.
     pub interface_gain: f64,
+    /// Gel gap over which an element not touching the skin still couples, fading linearly (m).
+    pub gel_gap_m: f64,
 }
 
-impl Default for LinearImagingConfig {
+impl Default for ImagingConfig {
     fn default() -> Self {
+        Self::linear()
+    }
+}
+
+impl ImagingConfig {
+    /// The linear probe (L11-5-like): 38 mm aperture, 40 mm depth, 7.5 MHz.
+    pub fn linear() -> Self {
         Self {
+            geometry: ArrayGeometry::Linear { aperture_m: 0.038 },
             width_px: 256,
             height_px: 256,
-            aperture_m: 0.038,
             depth_m: 0.040,
             frequency_hz: 7.5e6,
             scanlines: 128,
@@ -59,7 +129,90 @@ impl Default for LinearImagingConfig {
             compression_decay_m: 0.015,
             reference_amplitude: 1.0,
             interface_gain: 30.0,
+            gel_gap_m: 0.001,
         }
+    }
+
+    /// The curvilinear probe (C5-2-like): 75 degree sector from a 49.6 mm radius face, 15 cm depth, 3.5 MHz.
+    /// The PSF widens with the wavelength (axial 0.6 mm, lateral 1.5 mm).
+    pub fn curvilinear() -> Self {
+        Self {
+            geometry: ArrayGeometry::Convex {
+                radius_m: 0.0496,
+                sector_deg: 75.0,
+            },
+            depth_m: 0.15,
+            frequency_hz: 3.5e6,
+            samples_per_line: 384,
+            dynamic_range_db: 60.0,
+            psf_axial_m: 0.0006,
+            psf_lateral_m: 0.0015,
+            tgc_db_per_cm_mhz: 0.6,
+            compression_decay_m: 0.03,
+            gel_gap_m: 0.003,
+            ..Self::linear()
+        }
+    }
+
+    /// The imaging of a probe: its face decides the geometry, its centre frequency the frequency.
+    pub fn for_probe(probe: &ProbeSpec) -> Self {
+        let base = match probe.face {
+            ProbeFace::Linear { aperture_m, .. } => Self {
+                geometry: ArrayGeometry::Linear { aperture_m },
+                ..Self::linear()
+            },
+            ProbeFace::Curvilinear {
+                radius_m,
+                sector_deg,
+                ..
+            } => Self {
+                geometry: ArrayGeometry::Convex {
+                    radius_m,
+                    sector_deg,
+                },
+                ..Self::curvilinear()
+            },
+        };
+        Self {
+            frequency_hz: probe.centre_frequency_hz,
+            ..base
+        }
+    }
+
+    /// Output grid in the probe's x-z plane: the centre line's x, the top row's z, and the size of a
+    /// pixel along x and z (m). Linear images fill the grid; convex ones keep square pixels and centre
+    /// the sector.
+    fn grid(&self) -> (f64, f64, f64) {
+        let (w, h) = (self.width_px as f64, self.height_px as f64);
+        match self.geometry {
+            ArrayGeometry::Linear { aperture_m } => (0.0, aperture_m / w, self.depth_m / h),
+            ArrayGeometry::Convex {
+                radius_m,
+                sector_deg,
+            } => {
+                let half = sector_deg.to_radians() / 2.0;
+                let z0 = -radius_m * (1.0 - half.cos());
+                let width = 2.0 * (radius_m + self.depth_m) * half.sin();
+                let s = (width / w).max((self.depth_m - z0) / h);
+                (z0, s, s)
+            }
+        }
+    }
+
+    /// Continuous pixel coordinates (u right, v down; pixel centres at +0.5) of a point in the probe's
+    /// x-z plane.
+    pub fn pixel_of(&self, p_probe: &Point3<f64>) -> [f64; 2] {
+        let (z0, sx, sz) = self.grid();
+        [
+            p_probe.x / sx + self.width_px as f64 / 2.0,
+            (p_probe.z - z0) / sz,
+        ]
+    }
+
+    /// Pixels per mm along u and v.
+    pub fn px_per_mm(&self) -> [f64; 2] {
+        let (_, sx, sz) = self.grid();
+        [1e-3 / sx, 1e-3 / sz]
     }
 }
 
@@ -84,6 +237,15 @@ pub struct FrameTruth {
     pub bifurcation_visible: bool,
     /// Share of scanlines coupled to the skin.
     pub coupled_fraction: f64,
+    /// Share of the imaged region each label covers, indexed by label code.
+    #[serde(skip)]
+    pub label_share: Vec<f64>,
+    /// Labels covering at least `planes::MIN_STRUCTURE_SHARE` of the imaged region.
+    pub visible: Vec<Label>,
+    /// Liver standard plane 1-8, or 0 (non-standard); see [`crate::planes`].
+    pub liver_plane: u8,
+    /// The probe lies in an intercostal space.
+    pub intercostal: bool,
 }
 
 impl FrameTruth {
@@ -121,6 +283,238 @@ pub struct ProbeView<'a> {
     pub pressing_force_n: f64,
 }
 
+/// Bilinear source of one output pixel in the (scanline, sample) envelope, and its nearest sample for
+/// the label map; `None` outside the scanned region.
+#[derive(Clone, Copy, Debug)]
+struct PixelTaps {
+    index: [u32; 4],
+    weight: [f32; 4],
+    nearest: u32,
+}
+
+/// An [`ImagingConfig`] with everything that depends only on it computed once: depth tables, PSF
+/// kernels, the grey-level thresholds of the log compression, and the scan-conversion taps.
+#[derive(Clone, Debug)]
+pub struct BmodeRenderer {
+    pub config: ImagingConfig,
+    /// Per scanline: start on the face and direction (probe frame), and fraction along the array.
+    lines: Vec<(Point3<f64>, Vector3<f64>, f64)>,
+    tgc: Vec<f64>,
+    decay: Vec<f64>,
+    kernel_axial: Vec<f64>,
+    kernel_lateral: Vec<f64>,
+    /// Envelope amplitudes at which the grey level steps up: grey = number of thresholds <= amplitude.
+    thresholds: Vec<f64>,
+    taps: Vec<Option<PixelTaps>>,
+}
+
+impl BmodeRenderer {
+    pub fn new(config: ImagingConfig) -> Self {
+        let c = &config;
+        let (nl, ns) = (c.scanlines, c.samples_per_line);
+        let dz = c.depth_m / ns as f64;
+        let f_mhz = c.frequency_hz / 1e6;
+        let lines = (0..nl)
+            .map(|i| {
+                let f = (i as f64 + 0.5) / nl as f64;
+                let (o, d) = c.geometry.scanline(f);
+                (o, d, f)
+            })
+            .collect();
+        let tgc = (0..ns)
+            .map(|k| {
+                (2.0 * c.tgc_db_per_cm_mhz * NP_PER_DB * f_mhz * (k as f64 + 0.5) * dz * 100.0)
+                    .exp()
+            })
+            .collect();
+        let decay = (0..ns)
+            .map(|k| (-(k as f64 + 0.5) * dz / c.compression_decay_m).exp())
+            .collect();
+        let pitch = c.geometry.line_spacing_m(nl, c.depth_m / 2.0);
+        let thresholds = (1..=255)
+            .map(|q| {
+                c.reference_amplitude
+                    * 10f64.powf(c.dynamic_range_db * (f64::from(q) / 255.0 - 1.0) / 20.0)
+            })
+            .collect();
+        let (z0, sx, sz) = c.grid();
+        let (w, h) = (c.width_px, c.height_px);
+        let mut taps = Vec::with_capacity(w * h);
+        for v in 0..h {
+            for u in 0..w {
+                let p = Point3::new(
+                    (u as f64 + 0.5 - w as f64 / 2.0) * sx,
+                    0.0,
+                    z0 + (v as f64 + 0.5) * sz,
+                );
+                let (f, depth) = c.geometry.beam_coords(&p);
+                if !(0.0..=1.0).contains(&f) || !(0.0..=c.depth_m).contains(&depth) {
+                    taps.push(None);
+                    continue;
+                }
+                let li = (f * nl as f64 - 0.5).clamp(0.0, (nl - 1) as f64);
+                let ki = (depth / dz - 0.5).clamp(0.0, (ns - 1) as f64);
+                let (l0, k0) = (li.floor() as usize, ki.floor() as usize);
+                let (l1, k1) = ((l0 + 1).min(nl - 1), (k0 + 1).min(ns - 1));
+                let (tl, tk) = ((li - l0 as f64) as f32, (ki - k0 as f64) as f32);
+                let at = |l: usize, k: usize| (l * ns + k) as u32;
+                taps.push(Some(PixelTaps {
+                    index: [at(l0, k0), at(l1, k0), at(l0, k1), at(l1, k1)],
+                    weight: [
+                        (1.0 - tl) * (1.0 - tk),
+                        tl * (1.0 - tk),
+                        (1.0 - tl) * tk,
+                        tl * tk,
+                    ],
+                    nearest: at(li.round() as usize, ki.round() as usize),
+                }));
+            }
+        }
+        Self {
+            lines,
+            tgc,
+            decay,
+            kernel_axial: gaussian_kernel(c.psf_axial_m / dz),
+            kernel_lateral: gaussian_kernel(c.psf_lateral_m / pitch),
+            thresholds,
+            taps,
+            config,
+        }
+    }
+
+    /// The grey level of an envelope amplitude: `255 (dB + range) / range`, clamped, by binary search.
+    #[inline]
+    fn grey(&self, amplitude: f64) -> u8 {
+        self.thresholds.partition_point(|t| *t <= amplitude) as u8
+    }
+
+    /// Renders one frame of `anatomy` seen from `view`.
+    pub fn render(
+        &self,
+        anatomy: &PatientAnatomy,
+        scatter: &ScatterField,
+        view: &ProbeView,
+    ) -> UltrasoundFrame {
+        let c = &self.config;
+        let frame = anatomy.frame(&AnatomyState {
+            time_s: view.time_s,
+            pressing_force_n: view.pressing_force_n,
+        });
+        let (nl, ns) = (c.scanlines, c.samples_per_line);
+        let dz = c.depth_m / ns as f64;
+        let (couple, press) = coupling(view, nl, c.gel_gap_m);
+        let f_mhz = c.frequency_hz / 1e6;
+        let array_world = view.world_from_probe.rotation * Vector3::x();
+        let mut rf_i = vec![0.0f64; nl * ns];
+        let mut rf_q = vec![0.0f64; nl * ns];
+        let mut labels_raw = vec![Label::Background as u8; nl * ns];
+        for (i, (start, dir, _)) in self.lines.iter().enumerate() {
+            let origin = view.world_from_probe * start;
+            let beam = view.world_from_probe.rotation * dir;
+            let mut transmit = 1.0;
+            let mut prev = Tissue::Gel;
+            let mut acoustics = prev.acoustics();
+            let mut step_loss = 1.0;
+            let mut interface = 0.0;
+            let mut behind_rib = false;
+            let mut cache = EchoCache::default();
+            let mut lookups = AnatomyCache::default();
+            let press_decay = (-press[i] / c.compression_decay_m).exp();
+            for k in 0..ns {
+                let z = (k as f64 + 0.5) * dz;
+                // Tissue at original depth zeta below the skin is pushed u = press e^(-zeta / L) deeper,
+                // and is seen at z = zeta + u - press; one fixed-point step from zeta = z + press inverts
+                // that (the map contracts while press < L). Layers near the face thin, deep structures
+                // come closer.
+                let zeta = z + press[i] * (1.0 - self.decay[k] * press_decay);
+                let shift = press[i] * (-zeta / c.compression_decay_m).exp();
+                let p_tissue = origin + beam * (z - shift);
+                let (tissue, mut label) = anatomy.tissue_at(&p_tissue, &frame, &mut lookups);
+                if matches!(label, Label::RibTransverse) {
+                    label = anatomy.torso.rib_label(p_tissue.y, &array_world);
+                    behind_rib |= tissue == Tissue::Bone;
+                } else if behind_rib {
+                    label = Label::RibShadow;
+                }
+                labels_raw[i * ns + k] = label as u8;
+                if tissue != prev {
+                    let a = tissue.acoustics();
+                    let (z1, z2) = (acoustics.impedance_mrayl, a.impedance_mrayl);
+                    let r = ((z1 - z2) / (z1 + z2)).powi(2);
+                    interface = transmit * r * c.interface_gain;
+                    transmit *= 1.0 - r;
+                    prev = tissue;
+                    acoustics = a;
+                    // Round-trip attenuation over one sample in this tissue.
+                    step_loss =
+                        (-2.0 * a.attenuation_db_per_cm_mhz * NP_PER_DB * f_mhz * dz * 100.0).exp();
+                }
+                let (mut echo_i, mut echo_q) =
+                    scatter.echo_cached(&p_tissue, &acoustics, &mut cache);
+                echo_i = echo_i * transmit + interface;
+                echo_q *= transmit;
+                interface = 0.0;
+                transmit *= step_loss;
+                rf_i[i * ns + k] = echo_i * couple[i];
+                rf_q[i * ns + k] = echo_q * couple[i];
+            }
+        }
+        // PSF: separable Gaussian on the in-phase and quadrature fields, then the envelope, then TGC.
+        let bi = blur(
+            &blur_axial(&rf_i, nl, ns, &self.kernel_axial),
+            nl,
+            ns,
+            &self.kernel_lateral,
+        );
+        let bq = blur(
+            &blur_axial(&rf_q, nl, ns, &self.kernel_axial),
+            nl,
+            ns,
+            &self.kernel_lateral,
+        );
+        let env: Vec<f64> = bi
+            .iter()
+            .zip(&bq)
+            .enumerate()
+            .map(|(idx, (i, q))| (i * i + q * q).sqrt() * self.tgc[idx % ns])
+            .collect();
+        // Scan conversion and log compression.
+        let (w, h) = (c.width_px, c.height_px);
+        let mut pixels = vec![0u8; w * h];
+        let mut labels = vec![0u8; w * h];
+        let mut label_pixels = [0usize; Label::COUNT];
+        let mut inside = 0usize;
+        for (n, taps) in self.taps.iter().enumerate() {
+            let Some(t) = taps else { continue };
+            let a: f64 = t
+                .index
+                .iter()
+                .zip(&t.weight)
+                .map(|(i, w)| env[*i as usize] * f64::from(*w))
+                .sum();
+            pixels[n] = self.grey(a);
+            let l = labels_raw[t.nearest as usize];
+            labels[n] = l;
+            label_pixels[l as usize] += 1;
+            inside += 1;
+        }
+        let label_share: Vec<f64> = label_pixels
+            .iter()
+            .map(|n| *n as f64 / inside.max(1) as f64)
+            .collect();
+        let truth = truth(self, anatomy, &frame, view, &couple, &press, label_share);
+        UltrasoundFrame {
+            width: w,
+            height: h,
+            pixels,
+            labels,
+            truth,
+        }
+    }
+}
+
+const NP_PER_DB: f64 = 1.0 / 8.686;
+
 fn gaussian_kernel(sigma_samples: f64) -> Vec<f64> {
     let radius = (2.5 * sigma_samples).ceil().max(1.0) as i64;
     let mut k: Vec<f64> = (-radius..=radius)
@@ -132,7 +526,7 @@ fn gaussian_kernel(sigma_samples: f64) -> Vec<f64> {
 }
 
 /// Per-scanline coupling (0..1) and press depth (m), from the face elements in contact.
-fn coupling(view: &ProbeView, scanlines: usize, aperture_m: f64) -> (Vec<f64>, Vec<f64>) {
+fn coupling(view: &ProbeView, scanlines: usize, gel_gap_m: f64) -> (Vec<f64>, Vec<f64>) {
     let lanes = view
         .face
         .iter()
@@ -142,26 +536,27 @@ fn coupling(view: &ProbeView, scanlines: usize, aperture_m: f64) -> (Vec<f64>, V
     let mut touch = vec![0.0; lanes];
     let mut press = vec![0.0; lanes];
     let mut count = vec![0.0; lanes];
+    let mut pressed = vec![0.0; lanes];
     for (e, c) in view.face.iter().zip(&view.contact.elements) {
         count[e.lateral_index] += 1.0;
         if c.in_contact {
             touch[e.lateral_index] += 1.0;
+            pressed[e.lateral_index] += 1.0;
             press[e.lateral_index] += c.penetration_m;
+        } else if c.gap_m.is_finite() && gel_gap_m > 0.0 {
+            // A thin gel layer still carries sound, less the thicker it is.
+            touch[e.lateral_index] += (1.0 - c.gap_m / gel_gap_m).clamp(0.0, 1.0);
         }
     }
-    let lane_at = |x: f64| {
-        let f = ((x / aperture_m + 0.5) * lanes as f64).floor();
-        (f.max(0.0) as usize).min(lanes - 1)
-    };
+    let lane_at = |f: f64| ((f * lanes as f64).floor().max(0.0) as usize).min(lanes - 1);
     let mut couple = Vec::with_capacity(scanlines);
     let mut depth = Vec::with_capacity(scanlines);
     for i in 0..scanlines {
-        let x = ((i as f64 + 0.5) / scanlines as f64 - 0.5) * aperture_m;
-        let l = lane_at(x);
+        let l = lane_at((i as f64 + 0.5) / scanlines as f64);
         let n: f64 = count[l];
         couple.push(if n > 0.0 { touch[l] / n } else { 0.0 });
-        depth.push(if touch[l] > 0.0 {
-            press[l] / touch[l]
+        depth.push(if pressed[l] > 0.0 {
+            press[l] / pressed[l]
         } else {
             0.0
         });
@@ -209,128 +604,65 @@ fn blur(field: &[f64], nl: usize, ns: usize, k: &[f64]) -> Vec<f64> {
     out
 }
 
-/// Renders one linear-probe frame of the neck.
-pub fn render_linear(
-    config: &LinearImagingConfig,
-    anatomy: &NeckAnatomy,
-    scatter: &ScatterField,
-    view: &ProbeView,
-) -> UltrasoundFrame {
-    let c = config;
-    let frame = anatomy.frame(&NeckState {
-        time_s: view.time_s,
-        pressing_force_n: view.pressing_force_n,
-    });
-    let (nl, ns) = (c.scanlines, c.samples_per_line);
-    let dz = c.depth_m / ns as f64;
-    let (couple, press) = coupling(view, nl, c.aperture_m);
-    let beam = view.world_from_probe.rotation * Vector3::z();
-    let f_mhz = c.frequency_hz / 1e6;
-    let np_per_db = 1.0 / 8.686;
-    // Depth tables: TGC gain and exp(-z / L) of the compression model.
-    let tgc: Vec<f64> = (0..ns)
-        .map(|k| {
-            (2.0 * c.tgc_db_per_cm_mhz * np_per_db * f_mhz * (k as f64 + 0.5) * dz * 100.0).exp()
-        })
-        .collect();
-    let decay: Vec<f64> = (0..ns)
-        .map(|k| (-(k as f64 + 0.5) * dz / c.compression_decay_m).exp())
-        .collect();
-    let mut rf_i = vec![0.0f64; nl * ns];
-    let mut rf_q = vec![0.0f64; nl * ns];
-    let mut labels_raw = vec![Label::Background as u8; nl * ns];
-    for i in 0..nl {
-        let x = ((i as f64 + 0.5) / nl as f64 - 0.5) * c.aperture_m;
-        let mut transmit = 1.0;
-        let mut prev = Tissue::Gel;
-        let mut acoustics = prev.acoustics();
-        let mut step_loss = 1.0;
-        let mut interface = 0.0;
-        let mut cache = EchoCache::default();
-        let mut sections = SectionCache::default();
-        let press_decay = (-press[i] / c.compression_decay_m).exp();
-        for k in 0..ns {
-            let z = (k as f64 + 0.5) * dz;
-            let seen = view.world_from_probe * Point3::new(x, 0.0, z);
-            // Tissue at original depth zeta below the skin is pushed u = press e^(-zeta / L) deeper, and is
-            // seen at z = zeta + u - press; one fixed-point step from zeta = z + press inverts that (the
-            // map contracts while press < L). Layers near the face thin, deep structures come closer.
-            let zeta = z + press[i] * (1.0 - decay[k] * press_decay);
-            let shift = press[i] * (-zeta / c.compression_decay_m).exp();
-            let p_tissue = seen - beam * shift;
-            let (tissue, label) = anatomy.tissue_at_cached(&p_tissue, &frame, &mut sections);
-            labels_raw[i * ns + k] = label as u8;
-            if tissue != prev {
-                let a = tissue.acoustics();
-                let (z1, z2) = (acoustics.impedance_mrayl, a.impedance_mrayl);
-                let r = ((z1 - z2) / (z1 + z2)).powi(2);
-                interface = transmit * r * c.interface_gain;
-                transmit *= 1.0 - r;
-                prev = tissue;
-                acoustics = a;
-                // Round-trip attenuation over one sample in this tissue.
-                step_loss =
-                    (-2.0 * a.attenuation_db_per_cm_mhz * np_per_db * f_mhz * dz * 100.0).exp();
-            }
-            let (mut echo_i, mut echo_q) = scatter.echo_cached(&p_tissue, &acoustics, &mut cache);
-            echo_i = echo_i * transmit + interface;
-            echo_q *= transmit;
-            interface = 0.0;
-            transmit *= step_loss;
-            rf_i[i * ns + k] = echo_i * couple[i];
-            rf_q[i * ns + k] = echo_q * couple[i];
-        }
-    }
-    // PSF: separable Gaussian on the in-phase and quadrature fields, then the envelope, then TGC.
-    let pitch = c.aperture_m / nl as f64;
-    let kl = gaussian_kernel(c.psf_lateral_m / pitch);
-    let ka = gaussian_kernel(c.psf_axial_m / dz);
-    let bi = blur(&blur_axial(&rf_i, nl, ns, &ka), nl, ns, &kl);
-    let bq = blur(&blur_axial(&rf_q, nl, ns, &ka), nl, ns, &kl);
-    let env: Vec<f64> = bi
-        .iter()
-        .zip(&bq)
-        .enumerate()
-        .map(|(idx, (i, q))| (i * i + q * q).sqrt() * tgc[idx % ns])
-        .collect();
-    // Scan-convert to the output grid (nearest scanline, box over samples) and log-compress.
-    let (w, h) = (c.width_px, c.height_px);
-    let mut pixels = vec![0u8; w * h];
-    let mut labels = vec![0u8; w * h];
-    for v in 0..h {
-        let k0 = v * ns / h;
-        let k1 = ((v + 1) * ns / h).max(k0 + 1);
-        for u in 0..w {
-            let i = (u * nl / w).min(nl - 1);
-            let mean = env[i * ns + k0..i * ns + k1].iter().sum::<f64>() / (k1 - k0) as f64;
-            let db = 20.0 * (mean.max(1e-12) / c.reference_amplitude).log10();
-            pixels[v * w + u] =
-                (255.0 * ((db + c.dynamic_range_db) / c.dynamic_range_db).clamp(0.0, 1.0)) as u8;
-            labels[v * w + u] = labels_raw[i * ns + (k0 + k1) / 2];
-        }
-    }
-    let truth = truth(c, anatomy, &frame, view, &couple, &press);
-    UltrasoundFrame {
-        width: w,
-        height: h,
-        pixels,
-        labels,
-        truth,
-    }
-}
-
 fn truth(
-    c: &LinearImagingConfig,
-    anatomy: &NeckAnatomy,
-    frame: &NeckFrame,
+    renderer: &BmodeRenderer,
+    anatomy: &PatientAnatomy,
+    frame: &AnatomyFrame,
     view: &ProbeView,
     couple: &[f64],
     press: &[f64],
+    label_share: Vec<f64>,
 ) -> FrameTruth {
-    let px_per_mm = [
-        c.width_px as f64 / (c.aperture_m * 1e3),
-        c.height_px as f64 / (c.depth_m * 1e3),
-    ];
+    let c = &renderer.config;
+    let px_per_mm = c.px_per_mm();
+    let lumens = lumens(c, &anatomy.neck, frame, view, couple, press);
+    let artery_present = lumens
+        .iter()
+        .any(|l| l.label == Label::CommonCarotid || l.label == Label::InternalCarotid);
+    let bifurcation_visible = lumens.iter().any(|l| l.label == Label::InternalCarotid)
+        && lumens.iter().any(|l| l.label == Label::ExternalCarotid);
+    let elevation_half_m = view
+        .face
+        .iter()
+        .map(|e| e.position_probe_m.y.abs())
+        .fold(0.0, f64::max);
+    let intercostal = anatomy
+        .torso
+        .intercostal(view.world_from_probe, elevation_half_m);
+    let liver_plane = anatomy
+        .planes
+        .classify(view.world_from_probe, &label_share, intercostal);
+    let visible = Label::ALL
+        .iter()
+        .filter(|l| **l != Label::Background)
+        .filter(|l| label_share[**l as usize] >= crate::planes::MIN_STRUCTURE_SHARE)
+        .copied()
+        .collect();
+    FrameTruth {
+        px_per_mm,
+        lumens,
+        artery_present,
+        bifurcation_visible,
+        coupled_fraction: couple.iter().filter(|c| **c > 0.5).count() as f64
+            / couple.len().max(1) as f64,
+        label_share,
+        visible,
+        liver_plane,
+        intercostal,
+    }
+}
+
+/// The carotid lumens the image plane cuts, in pixels.
+fn lumens(
+    c: &ImagingConfig,
+    anatomy: &NeckAnatomy,
+    frame: &AnatomyFrame,
+    view: &ProbeView,
+    couple: &[f64],
+    press: &[f64],
+) -> Vec<LumenTruth> {
+    let frame = &frame.neck;
+    let px_per_mm = c.px_per_mm();
     let probe_from_world = view.world_from_probe.inverse();
     let elevation = view.world_from_probe.rotation * Vector3::y();
     let mut lumens = Vec::new();
@@ -383,40 +715,57 @@ fn truth(
             continue;
         };
         let in_probe = probe_from_world * centre_tissue;
-        if in_probe.x.abs() > c.aperture_m / 2.0 || in_probe.z < 0.0 || in_probe.z > c.depth_m {
+        let (f, depth) = c.geometry.beam_coords(&in_probe);
+        if !(0.0..=1.0).contains(&f) || depth < 0.0 || depth > c.depth_m {
             continue;
         }
-        // The press moves tissue toward the probe.
-        let lane = (((in_probe.x / c.aperture_m + 0.5) * couple.len() as f64) as usize)
-            .min(couple.len() - 1);
-        // Undeformed depth below the face is zeta - press; the tissue there was pushed u(zeta) deeper.
-        let zeta = in_probe.z + press[lane];
-        let z_seen = in_probe.z + press[lane] * (-zeta / c.compression_decay_m).exp();
+        // The press moves tissue toward the probe: undeformed depth below the face is zeta - press, and
+        // the tissue there was pushed u(zeta) deeper.
+        let lane = ((f * couple.len() as f64) as usize).min(couple.len() - 1);
+        let zeta = depth + press[lane];
+        let seen_depth = depth + press[lane] * (-zeta / c.compression_decay_m).exp();
+        let (start, dir) = c.geometry.scanline(f);
+        let centre_px = c.pixel_of(&(start + dir * seen_depth));
         // The beam meets the vessel obliquely when the axis is not along the elevation direction.
         let axis_tilt = elevation.x.abs().max(0.2);
         lumens.push(LumenTruth {
             label: vessel.label(),
-            centre_px: [
-                (in_probe.x / c.aperture_m + 0.5) * c.width_px as f64,
-                z_seen / c.depth_m * c.height_px as f64,
-            ],
+            centre_px,
             radius_px: [
                 radius * 1e3 * px_per_mm[0] / axis_tilt,
                 radius * 1e3 * px_per_mm[1],
             ],
         });
     }
-    let artery_present = lumens
-        .iter()
-        .any(|l| l.label == Label::CommonCarotid || l.label == Label::InternalCarotid);
-    let bifurcation_visible = lumens.iter().any(|l| l.label == Label::InternalCarotid)
-        && lumens.iter().any(|l| l.label == Label::ExternalCarotid);
-    FrameTruth {
-        px_per_mm,
-        lumens,
-        artery_present,
-        bifurcation_visible,
-        coupled_fraction: couple.iter().filter(|c| **c > 0.5).count() as f64
-            / couple.len().max(1) as f64,
+    lumens
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn beam_coordinates_invert_the_scanline_geometry() {
+        for config in [ImagingConfig::linear(), ImagingConfig::curvilinear()] {
+            for f in [0.0, 0.1, 0.5, 0.93, 1.0] {
+                for depth in [0.0, 0.01, config.depth_m] {
+                    let (start, dir) = config.geometry.scanline(f);
+                    let (f2, d2) = config.geometry.beam_coords(&(start + dir * depth));
+                    assert!((f - f2).abs() < 1e-12 && (depth - d2).abs() < 1e-12);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn grey_levels_follow_the_log_compression() {
+        let r = BmodeRenderer::new(ImagingConfig::linear());
+        let c = &r.config;
+        for a in [1e-6, 1e-3, 0.01, 0.1, 0.5, 1.0, 3.0] {
+            let db = 20.0 * (a / c.reference_amplitude).log10();
+            let expected =
+                (255.0 * ((db + c.dynamic_range_db) / c.dynamic_range_db).clamp(0.0, 1.0)) as i32;
+            assert!((i32::from(r.grey(a)) - expected).abs() <= 1, "{a}");
+        }
     }
 }

@@ -10,6 +10,7 @@ use nalgebra::{Point3, Vector3};
 use sono_sim::patient::body::{PatientBody, Region};
 use sono_sim::subject::Subject;
 
+use crate::anatomy::AnatomyState;
 use crate::tissue::{Label, Tissue};
 
 /// Divergence of the internal and external carotid from the common carotid's axis above the bifurcation.
@@ -39,14 +40,6 @@ impl Vessel {
             Vessel::External => Label::ExternalCarotid,
         }
     }
-}
-
-/// The state the anatomy depends on at one instant.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct NeckState {
-    pub time_s: f64,
-    /// Pressing force of the probe (N): the jugular vein flattens with it.
-    pub pressing_force_n: f64,
 }
 
 /// Body-axis distance over which vessel sections are reused (m): vessels change little over 0.05 mm.
@@ -115,7 +108,7 @@ impl NeckAnatomy {
     }
 
     /// The per-instant quantities: breathing offset, pulse, jugular compression.
-    pub fn frame(&self, state: &NeckState) -> NeckFrame {
+    pub fn frame(&self, state: &AnatomyState) -> NeckFrame {
         NeckFrame {
             time_s: state.time_s,
             offset: self.offset(state.time_s),

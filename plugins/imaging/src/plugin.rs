@@ -5,15 +5,15 @@ use bevy::app::{App, FixedUpdate, Plugin};
 use bevy::ecs::prelude::*;
 use sono_sim::plugin::{Sim, SimSystems, step_world};
 
-use crate::bmode::{LinearImagingConfig, ProbeView, UltrasoundFrame, render_linear};
-use crate::neck::NeckAnatomy;
+use crate::anatomy::PatientAnatomy;
+use crate::bmode::{BmodeRenderer, ProbeView, UltrasoundFrame};
 use crate::speckle::ScatterField;
 
 /// What the imager needs that does not change during an episode. The app inserts it.
 #[derive(Resource, Debug)]
 pub struct UltrasoundImager {
-    pub config: LinearImagingConfig,
-    pub anatomy: NeckAnatomy,
+    pub renderer: BmodeRenderer,
+    pub anatomy: PatientAnatomy,
     pub scatter: ScatterField,
 }
 
@@ -73,12 +73,11 @@ fn render_ultrasound(
         time_s: s.time_s,
         pressing_force_n: s.true_pressing_force_n().max(0.0),
     };
-    latest.frame = Some(render_linear(
-        &imager.config,
-        &imager.anatomy,
-        &imager.scatter,
-        &view,
-    ));
+    latest.frame = Some(
+        imager
+            .renderer
+            .render(&imager.anatomy, &imager.scatter, &view),
+    );
     latest.time_s = s.time_s;
     latest.frames_rendered += 1;
 }

@@ -20,6 +20,12 @@ pub enum Tissue {
     Thyroid,
     Cartilage,
     Bone,
+    Liver,
+    Kidney,
+    /// Bile in the gallbladder: anechoic, with posterior enhancement.
+    Bile,
+    /// Abdominal soft tissue the model does not resolve (bowel wall, mesentery, retroperitoneum).
+    Viscera,
 }
 
 /// Acoustic properties of one tissue.
@@ -57,6 +63,12 @@ impl Tissue {
             Tissue::Thyroid => a(0.8, 1.65, 0.6, 0.8, 0.2),
             Tissue::Cartilage => a(1.5, 2.0, 0.3, 0.3, 0.1),
             Tissue::Bone => a(10.0, 7.8, 0.78, 0.56, 0.1),
+            Tissue::Liver => a(0.5, 1.65, 0.19, 1.0, 0.24),
+            Tissue::Kidney => a(1.0, 1.62, 0.4, 0.6, 0.3),
+            // Unverified: anechoic like blood, attenuating less than tissue (posterior enhancement).
+            Tissue::Bile => a(0.05, 1.61, 0.0, 0.0, 0.0),
+            // Unverified: a mix of fat and parenchyma, coarser than liver.
+            Tissue::Viscera => a(0.6, 1.6, 0.35, 0.6, 0.4),
         }
     }
 }
@@ -77,10 +89,27 @@ pub enum Label {
     Trachea = 9,
     Bone = 10,
     VesselWall = 11,
+    // The abdominal paper's organ classes that the anatomy has (its segmentation has 16 + background).
+    Liver = 12,
+    PortalVein = 13,
+    HepaticVein = 14,
+    InferiorVenaCava = 15,
+    Aorta = 16,
+    Gallbladder = 17,
+    Kidney = 18,
+    /// Posterior rib shadow: everything a scanline shows below a rib.
+    RibShadow = 19,
+    /// A rib cut across (the array crosses it) or along (the array lies along it).
+    RibTransverse = 20,
+    RibLongitudinal = 21,
+    Diaphragm = 22,
+    Lung = 23,
+    /// Soft tissue the model does not name (bowel, mesentery, heart, retroperitoneum).
+    SoftTissue = 24,
 }
 
 impl Label {
-    pub const COUNT: usize = 12;
+    pub const COUNT: usize = 25;
     /// Every label, in the order of its code.
     pub const ALL: [Label; Label::COUNT] = [
         Label::Background,
@@ -95,6 +124,19 @@ impl Label {
         Label::Trachea,
         Label::Bone,
         Label::VesselWall,
+        Label::Liver,
+        Label::PortalVein,
+        Label::HepaticVein,
+        Label::InferiorVenaCava,
+        Label::Aorta,
+        Label::Gallbladder,
+        Label::Kidney,
+        Label::RibShadow,
+        Label::RibTransverse,
+        Label::RibLongitudinal,
+        Label::Diaphragm,
+        Label::Lung,
+        Label::SoftTissue,
     ];
 
     /// The label of a label-map code (unknown codes read as background).
@@ -120,6 +162,33 @@ impl Label {
             Label::Trachea => [120, 220, 230],
             Label::Bone => [250, 250, 250],
             Label::VesselWall => [150, 150, 150],
+            Label::Liver => [150, 90, 40],
+            Label::PortalVein => [0, 200, 255],
+            Label::HepaticVein => [80, 0, 200],
+            Label::InferiorVenaCava => [0, 0, 140],
+            Label::Aorta => [200, 0, 0],
+            Label::Gallbladder => [60, 180, 60],
+            Label::Kidney => [230, 140, 200],
+            Label::RibShadow => [60, 60, 60],
+            Label::RibTransverse => [255, 255, 200],
+            Label::RibLongitudinal => [220, 220, 160],
+            Label::Diaphragm => [255, 120, 120],
+            Label::Lung => [180, 220, 255],
+            Label::SoftTissue => [110, 80, 80],
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_label_decodes_from_its_own_code() {
+        for (code, label) in Label::ALL.iter().enumerate() {
+            assert_eq!(*label as usize, code);
+            assert_eq!(Label::from_code(code as u8), *label);
+        }
+        assert_eq!(Label::from_code(Label::COUNT as u8), Label::Background);
     }
 }

@@ -4,8 +4,8 @@
 //! determinism per seed.
 
 use nalgebra::{Isometry3, Translation3, Vector3};
-use sono_imaging::bmode::{LinearImagingConfig, ProbeView, UltrasoundFrame, render_linear};
-use sono_imaging::neck::NeckAnatomy;
+use sono_imaging::anatomy::PatientAnatomy;
+use sono_imaging::bmode::{BmodeRenderer, ImagingConfig, ProbeView, UltrasoundFrame};
 use sono_imaging::speckle::ScatterField;
 use sono_imaging::tissue::Label;
 use sono_imaging::views::{StaticView, named_view, press_onto_skin};
@@ -26,8 +26,9 @@ fn default_subject() -> Subject {
 
 fn place(subject: &Subject, view: &str) -> StaticView {
     let body = PatientBody::from_subject(subject);
-    let (skin, tilt, force) = named_view(subject, &body, view).unwrap();
-    press_onto_skin(&face(), &body, &skin, tilt, force)
+    named_view(subject, &body, view)
+        .unwrap()
+        .place(&face(), &body)
 }
 
 fn render(
@@ -37,9 +38,8 @@ fn render(
     force_n: f64,
     seed: u64,
 ) -> UltrasoundFrame {
-    render_linear(
-        &LinearImagingConfig::default(),
-        &NeckAnatomy::new(subject),
+    BmodeRenderer::new(ImagingConfig::linear()).render(
+        &PatientAnatomy::new(subject),
         &ScatterField { seed },
         &ProbeView {
             world_from_probe: pose,
@@ -284,7 +284,10 @@ fn lifting_half_the_probe_off_the_skin_darkens_that_half() {
     let lanes = face.iter().map(|e| e.lateral_index).max().unwrap() + 1;
     for (e, c) in face.iter().zip(half.elements.iter_mut()) {
         if e.lateral_index > lanes / 2 {
+            // 5 mm off the skin: beyond what a gel layer couples.
             c.in_contact = false;
+            c.penetration_m = 0.0;
+            c.gap_m = 0.005;
         }
     }
     let f = render(&subject, &v.world_from_probe, &half, v.pressing_force_n, 1);
@@ -310,10 +313,10 @@ fn lifting_half_the_probe_off_the_skin_darkens_that_half() {
 fn the_jugular_vein_flattens_with_force() {
     let subject = default_subject();
     let body = PatientBody::from_subject(&subject);
-    let (skin, _, _) = named_view(&subject, &body, "carotid-low").unwrap();
+    let spec = named_view(&subject, &body, "carotid-low").unwrap();
     let mut areas = Vec::new();
     for force in [1.0, 3.0, 6.0] {
-        let v = press_onto_skin(&face(), &body, &skin, 0.0, force);
+        let v = press_onto_skin(&face(), &body, &spec.skin, spec.rotation, force);
         let f = render(
             &subject,
             &v.world_from_probe,
@@ -387,7 +390,7 @@ fn the_plugin_renders_at_thirty_hertz_after_the_step() {
     use sono_sim::plugin::{Sim, SimPlugin};
 
     let world = sono_sim::world::shipped_world("linear_l11_5", "default", 0).unwrap();
-    let anatomy = NeckAnatomy::new(&world.subject);
+    let anatomy = PatientAnatomy::new(&world.subject);
     let mut app = App::new();
     app.add_plugins(bevy::MinimalPlugins)
         .add_plugins((SimPlugin::default(), ImagingPlugin::default()))
@@ -395,7 +398,7 @@ fn the_plugin_renders_at_thirty_hertz_after_the_step() {
             std::time::Duration::from_millis(10),
         ))
         .insert_resource(UltrasoundImager {
-            config: LinearImagingConfig::default(),
+            renderer: BmodeRenderer::new(ImagingConfig::linear()),
             anatomy,
             scatter: ScatterField { seed: 0 },
         })

@@ -5,7 +5,7 @@ use nalgebra::Point3;
 use sono_imaging::camera::{
     CameraConfig, probe_from_wrist_camera, render_rgbd, world_from_overhead_camera,
 };
-use sono_imaging::views::{named_view, press_onto_skin};
+use sono_imaging::views::named_view;
 use sono_sim::world::shipped_world;
 
 #[test]
@@ -124,8 +124,9 @@ mod sono_control_free {
 fn wrist_camera_sees_the_skin_in_front_of_the_probe_with_its_noise() {
     let world = shipped_world("linear_l11_5", "default", 0).unwrap();
     let face = world.face.clone();
-    let (skin, tilt, force) = named_view(&world.subject, &world.body, "carotid-low").unwrap();
-    let placed = press_onto_skin(&face, &world.body, &skin, tilt, force);
+    let placed = named_view(&world.subject, &world.body, "carotid-low")
+        .unwrap()
+        .place(&face, &world.body);
     let camera = placed.world_from_probe * probe_from_wrist_camera();
     let config = CameraConfig::wrist();
     let centre = (config.height_px / 2) * config.width_px + config.width_px / 2;

@@ -1,0 +1,78 @@
+//! The whole patient for imaging: the neck above the clavicle ([`NeckAnatomy`]), chest and abdomen below
+//! it ([`TorsoAnatomy`]), and the liver standard planes defined on them ([`LiverPlanes`]).
+
+use nalgebra::Point3;
+use sono_sim::patient::body::PatientBody;
+use sono_sim::subject::Subject;
+
+use crate::neck::{NeckAnatomy, NeckFrame, SectionCache};
+use crate::planes::LiverPlanes;
+use crate::tissue::{Label, Tissue};
+use crate::torso::{TorsoAnatomy, TorsoFrame};
+
+/// The state the anatomy depends on at one instant.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AnatomyState {
+    pub time_s: f64,
+    /// Pressing force of the probe (N): the jugular vein flattens with it.
+    pub pressing_force_n: f64,
+}
+
+/// Per-instant quantities of every part, computed once per frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct AnatomyFrame {
+    pub neck: NeckFrame,
+    pub torso: TorsoFrame,
+}
+
+/// Lookups reused between consecutive samples of a scanline.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct AnatomyCache {
+    sections: SectionCache,
+}
+
+/// One subject's anatomy.
+#[derive(Clone, Debug)]
+pub struct PatientAnatomy {
+    pub neck: NeckAnatomy,
+    pub torso: TorsoAnatomy,
+    pub planes: LiverPlanes,
+    clavicle_x_m: f64,
+}
+
+impl PatientAnatomy {
+    pub fn new(subject: &Subject) -> Self {
+        let torso = TorsoAnatomy::new(subject);
+        let planes = LiverPlanes::new(subject, &PatientBody::from_subject(subject), &torso);
+        Self {
+            neck: NeckAnatomy::new(subject),
+            torso,
+            planes,
+            clavicle_x_m: subject.torso.clavicle_x_m,
+        }
+    }
+
+    pub fn frame(&self, state: &AnatomyState) -> AnatomyFrame {
+        AnatomyFrame {
+            neck: self.neck.frame(state),
+            torso: self.torso.frame(state.time_s),
+        }
+    }
+
+    /// Tissue and label at a world point in the undeformed tissue: the neck at and above the clavicle,
+    /// the torso below it.
+    #[inline]
+    pub fn tissue_at(
+        &self,
+        p_world: &Point3<f64>,
+        frame: &AnatomyFrame,
+        cache: &mut AnatomyCache,
+    ) -> (Tissue, Label) {
+        if p_world.x >= self.clavicle_x_m {
+            self.neck
+                .tissue_at_cached(p_world, &frame.neck, &mut cache.sections)
+        } else {
+            self.torso.tissue_at(p_world, &frame.torso)
+        }
+    }
+}
