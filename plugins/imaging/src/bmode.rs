@@ -303,8 +303,7 @@ pub struct BmodeRenderer {
     decay: Vec<f64>,
     kernel_axial: Vec<f64>,
     kernel_lateral: Vec<f64>,
-    /// Envelope amplitudes at which the grey level steps up: grey = number of thresholds <= amplitude.
-    thresholds: Vec<f64>,
+    grey: GreyMap,
     taps: Vec<Option<PixelTaps>>,
 }
 
@@ -331,7 +330,7 @@ impl BmodeRenderer {
             .map(|k| (-(k as f64 + 0.5) * dz / c.compression_decay_m).exp())
             .collect();
         let pitch = c.geometry.line_spacing_m(nl, c.depth_m / 2.0);
-        let thresholds = (1..=255)
+        let thresholds: Vec<f64> = (1..=255)
             .map(|q| {
                 c.reference_amplitude
                     * 10f64.powf(c.dynamic_range_db * (f64::from(q) / 255.0 - 1.0) / 20.0)
@@ -376,16 +375,16 @@ impl BmodeRenderer {
             decay,
             kernel_axial: gaussian_kernel(c.psf_axial_m / dz),
             kernel_lateral: gaussian_kernel(c.psf_lateral_m / pitch),
-            thresholds,
+            grey: GreyMap::new(thresholds),
             taps,
             config,
         }
     }
 
-    /// The grey level of an envelope amplitude: `255 (dB + range) / range`, clamped, by binary search.
+    /// The grey level of an envelope amplitude: `255 (dB + range) / range`, clamped.
     #[inline]
     fn grey(&self, amplitude: f64) -> u8 {
-        self.thresholds.partition_point(|t| *t <= amplitude) as u8
+        self.grey.grey(amplitude)
     }
 
     /// Renders one frame of `anatomy` seen from `view`.
@@ -515,6 +514,54 @@ impl BmodeRenderer {
 
 const NP_PER_DB: f64 = 1.0 / 8.686;
 
+/// Top mantissa bits of an amplitude that pick its bucket in [`GreyMap`].
+const GREY_MANTISSA_BITS: u32 = 7;
+
+/// Log compression without a logarithm: the grey level is the number of thresholds (amplitudes where
+/// the level steps up, geometric) at or below the amplitude. Buckets of the amplitude's exponent and top
+/// mantissa bits hold the count at their lower edge; the few thresholds inside a bucket are compared.
+#[derive(Clone, Debug)]
+struct GreyMap {
+    thresholds: Vec<f64>,
+    first_key: u64,
+    counts: Vec<u8>,
+}
+
+impl GreyMap {
+    fn new(thresholds: Vec<f64>) -> Self {
+        let key = |a: f64| a.to_bits() >> (52 - GREY_MANTISSA_BITS);
+        let first_key = key(thresholds[0]);
+        let last_key = key(thresholds[thresholds.len() - 1]);
+        let counts = (first_key..=last_key)
+            .map(|k| {
+                let low = f64::from_bits(k << (52 - GREY_MANTISSA_BITS));
+                thresholds.partition_point(|t| *t <= low) as u8
+            })
+            .collect();
+        Self {
+            thresholds,
+            first_key,
+            counts,
+        }
+    }
+
+    #[inline]
+    fn grey(&self, a: f64) -> u8 {
+        if !(a >= self.thresholds[0]) {
+            return 0;
+        }
+        let bucket = ((a.to_bits() >> (52 - GREY_MANTISSA_BITS)) - self.first_key) as usize;
+        let Some(&count) = self.counts.get(bucket) else {
+            return self.thresholds.len() as u8;
+        };
+        let mut g = count as usize;
+        while g < self.thresholds.len() && a >= self.thresholds[g] {
+            g += 1;
+        }
+        g as u8
+    }
+}
+
 fn gaussian_kernel(sigma_samples: f64) -> Vec<f64> {
     let radius = (2.5 * sigma_samples).ceil().max(1.0) as i64;
     let mut k: Vec<f64> = (-radius..=radius)
@@ -564,21 +611,29 @@ fn coupling(view: &ProbeView, scanlines: usize, gel_gap_m: f64) -> (Vec<f64>, Ve
     (couple, depth)
 }
 
-/// Convolves each scanline with `k` along depth.
+/// Convolves each scanline with `k` along depth (zero beyond the ends).
 fn blur_axial(field: &[f64], nl: usize, ns: usize, k: &[f64]) -> Vec<f64> {
-    let h = (k.len() / 2) as i64;
+    let h = k.len() / 2;
     let mut out = vec![0.0; nl * ns];
-    for i in 0..nl {
-        let line = &field[i * ns..(i + 1) * ns];
-        for kk in 0..ns {
-            let mut acc = 0.0;
-            for (j, w) in k.iter().enumerate() {
-                let s = kk as i64 + j as i64 - h;
-                if (0..ns as i64).contains(&s) {
-                    acc += w * line[s as usize];
-                }
+    for (line, dst) in field.chunks_exact(ns).zip(out.chunks_exact_mut(ns)) {
+        for (kk, d) in dst.iter_mut().enumerate() {
+            if kk >= h && kk + h < ns {
+                // Interior: the whole kernel over the line, no bounds to check.
+                *d = line[kk - h..=kk + h]
+                    .iter()
+                    .zip(k)
+                    .map(|(v, w)| v * w)
+                    .sum();
+            } else {
+                *d = k
+                    .iter()
+                    .enumerate()
+                    .filter_map(|(j, w)| {
+                        let s = (kk + j).checked_sub(h)?;
+                        line.get(s).map(|v| v * w)
+                    })
+                    .sum();
             }
-            out[i * ns + kk] = acc;
         }
     }
     out
@@ -761,7 +816,12 @@ mod tests {
     fn grey_levels_follow_the_log_compression() {
         let r = BmodeRenderer::new(ImagingConfig::linear());
         let c = &r.config;
-        for a in [1e-6, 1e-3, 0.01, 0.1, 0.5, 1.0, 3.0] {
+        for q in 0..255 {
+            let t = r.grey.thresholds[q];
+            assert_eq!(r.grey(t), q as u8 + 1);
+            assert_eq!(r.grey(t * (1.0 - 1e-12)), q as u8);
+        }
+        for a in [0.0, 1e-6, 1e-3, 0.01, 0.1, 0.5, 1.0, 3.0] {
             let db = 20.0 * (a / c.reference_amplitude).log10();
             let expected =
                 (255.0 * ((db + c.dynamic_range_db) / c.dynamic_range_db).clamp(0.0, 1.0)) as i32;

@@ -63,6 +63,8 @@ pub struct NeckFrame {
 pub struct NeckAnatomy {
     pub subject: Subject,
     body: PatientBody,
+    /// Which of the body's regions is the neck.
+    neck_region: Option<usize>,
     fat_m: f64,
     course_tan: f64,
     branch_tan: f64,
@@ -78,9 +80,11 @@ pub struct Section {
 
 impl NeckAnatomy {
     pub fn new(subject: &Subject) -> Self {
+        let body = PatientBody::from_subject(subject);
         Self {
             subject: subject.clone(),
-            body: PatientBody::from_subject(subject),
+            neck_region: body.regions.iter().position(|r| r.region == Region::Neck),
+            body,
             fat_m: (subject.subcutaneous_fat_mm * 0.3).clamp(2.0, 8.0) * 1e-3,
             course_tan: subject.carotid.course_angle_deg.to_radians().tan(),
             branch_tan: BRANCH_ANGLE_DEG.to_radians().tan(),
@@ -89,17 +93,12 @@ impl NeckAnatomy {
 
     /// The neck surface's breathing offset at `t_s` (the anatomy moves with it).
     fn offset(&self, t_s: f64) -> Vector3<f64> {
-        let neck = self.body.regions.iter().find(|r| r.region == Region::Neck);
+        let neck = self.neck_region.map(|i| &self.body.regions[i]);
         neck.map_or(Vector3::zeros(), |r| self.body.region_offset(r, t_s).0)
     }
 
     fn skin_height_m(&self, x: f64, y: f64) -> Option<f64> {
-        let neck = self
-            .body
-            .regions
-            .iter()
-            .find(|r| r.region == Region::Neck)?;
-        neck.map.sample(x, y).map(|s| s.height_m)
+        self.body.regions[self.neck_region?].map.height(x, y)
     }
 
     fn pulse_scale(&self, t_s: f64) -> f64 {
@@ -210,11 +209,11 @@ impl NeckAnatomy {
             }
         };
         for s in sections.iter().flatten() {
-            let r = ((p.y - s.centre_m.y).powi(2) + (p.z - s.centre_m.z).powi(2)).sqrt();
-            if r < s.radius_m {
+            let r2 = (p.y - s.centre_m.y).powi(2) + (p.z - s.centre_m.z).powi(2);
+            if r2 < s.radius_m * s.radius_m {
                 return (Tissue::Blood, s.vessel.label());
             }
-            if r < s.radius_m + ARTERY_WALL_M {
+            if r2 < (s.radius_m + ARTERY_WALL_M).powi(2) {
                 return (Tissue::VesselWall, Label::VesselWall);
             }
         }
@@ -246,16 +245,16 @@ impl NeckAnatomy {
         let axis = self.subject.neck.axis_height_m;
         let r_neck = self.subject.neck.circumference_m / (2.0 * std::f64::consts::PI);
         let trachea = Point3::new(p.x, 0.0, axis + r_neck - 0.025);
-        let rt = ((p.y - trachea.y).powi(2) + (p.z - trachea.z).powi(2)).sqrt();
-        if rt < 0.008 {
+        let rt2 = (p.y - trachea.y).powi(2) + (p.z - trachea.z).powi(2);
+        if rt2 < 0.008f64.powi(2) {
             return (Tissue::Air, Label::Trachea);
         }
-        if rt < 0.010 {
+        if rt2 < 0.010f64.powi(2) {
             return (Tissue::Cartilage, Label::Trachea);
         }
         // Vertebral body, deep.
         let vertebra = Point3::new(p.x, 0.005, axis - 0.012);
-        if ((p.y - vertebra.y).powi(2) + (p.z - vertebra.z).powi(2)).sqrt() < 0.014 {
+        if (p.y - vertebra.y).powi(2) + (p.z - vertebra.z).powi(2) < 0.014f64.powi(2) {
             return (Tissue::Bone, Label::Bone);
         }
         (Tissue::Muscle, Label::Muscle)

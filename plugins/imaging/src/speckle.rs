@@ -56,6 +56,17 @@ impl ScatterField {
         (amp * re, amp * im)
     }
 
+    /// Corner `n` (bits: x, y, z offsets) of lattice cell `cell`.
+    #[inline]
+    fn corner(&self, cell: &[i64; 3], n: usize, a: &Acoustics) -> (f64, f64) {
+        self.node(
+            cell[0] + (n & 1) as i64,
+            cell[1] + ((n >> 1) & 1) as i64,
+            cell[2] + ((n >> 2) & 1) as i64,
+            a,
+        )
+    }
+
     /// Scatterer echo at a tissue point as an in-phase / quadrature pair, trilinearly interpolated
     /// between lattice nodes so that the field is continuous in tissue coordinates: a probe shifted by
     /// any distance sees the same speckle, shifted.
@@ -76,17 +87,37 @@ impl ScatterField {
         if a.scatter_density <= 0.0 {
             return (0.0, 0.0);
         }
-        let g = p_tissue.coords / SCATTER_VOXEL_M;
-        let (fx, fy, fz) = (g.x.floor(), g.y.floor(), g.z.floor());
+        let g = p_tissue.coords * (1.0 / SCATTER_VOXEL_M);
+        let (fx, fy, fz) = (floor(g.x), floor(g.y), floor(g.z));
         let (tx, ty, tz) = (g.x - fx, g.y - fy, g.z - fz);
-        let cell = (fx as i64, fy as i64, fz as i64);
-        let key = (cell, a.scatter_density.to_bits(), a.scatter_mean.to_bits());
-        if cache.key != Some(key) {
-            for (n, c) in cache.corners.iter_mut().enumerate() {
-                let (dx, dy, dz) = ((n & 1) as i64, ((n >> 1) & 1) as i64, ((n >> 2) & 1) as i64);
-                *c = self.node(cell.0 + dx, cell.1 + dy, cell.2 + dz, a);
+        let cell = [fx as i64, fy as i64, fz as i64];
+        let params = (
+            a.scatter_density.to_bits(),
+            a.scatter_mean.to_bits(),
+            a.scatter_std.to_bits(),
+        );
+        match cache.key {
+            Some((old, p)) if old == cell && p == params => {}
+            Some((old, p)) if p == params && unit_step(&old, &cell).is_some() => {
+                // A neighbouring cell shares four corners with the last one: compute the other four.
+                let (axis, up) = unit_step(&old, &cell).unwrap_or((0, true));
+                let bit = 1 << axis;
+                let old_corners = cache.corners;
+                for (n, c) in cache.corners.iter_mut().enumerate() {
+                    *c = if (n & bit != 0) == up {
+                        self.corner(&cell, n, a)
+                    } else {
+                        old_corners[n ^ bit]
+                    };
+                }
+                cache.key = Some((cell, params));
             }
-            cache.key = Some(key);
+            _ => {
+                for (n, c) in cache.corners.iter_mut().enumerate() {
+                    *c = self.corner(&cell, n, a);
+                }
+                cache.key = Some((cell, params));
+            }
         }
         let (mut re, mut im) = (0.0, 0.0);
         for (n, (r, i)) in cache.corners.iter().enumerate() {
@@ -104,6 +135,29 @@ impl ScatterField {
 /// The corner values of the last lattice cell a scanline sampled.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct EchoCache {
-    key: Option<((i64, i64, i64), u64, u64)>,
+    key: Option<([i64; 3], (u64, u64, u64))>,
     corners: [(f64, f64); 8],
+}
+
+/// `x.floor()` without the library call (generic x86-64 has no rounding instruction); exact for the
+/// lattice indices in range.
+#[inline]
+fn floor(x: f64) -> f64 {
+    let t = x as i64 as f64;
+    if t > x { t - 1.0 } else { t }
+}
+
+/// The axis and direction (`true` = +1) when `b` is `a`'s neighbour along one axis.
+#[inline]
+fn unit_step(a: &[i64; 3], b: &[i64; 3]) -> Option<(usize, bool)> {
+    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
+    match d {
+        [1, 0, 0] => Some((0, true)),
+        [-1, 0, 0] => Some((0, false)),
+        [0, 1, 0] => Some((1, true)),
+        [0, -1, 0] => Some((1, false)),
+        [0, 0, 1] => Some((2, true)),
+        [0, 0, -1] => Some((2, false)),
+        _ => None,
+    }
 }

@@ -68,12 +68,39 @@ pub struct Tube {
     pub b: Vector3<f64>,
     pub radius_a_m: f64,
     pub radius_b_m: f64,
+    /// Axis-aligned bounds of the tube and its wall margin, for a quick rejection.
+    lo: Vector3<f64>,
+    hi: Vector3<f64>,
 }
 
+/// How far outside a tube [`Tube::signed_distance`] stays exact (m): it reports this margin beyond.
+pub const TUBE_MARGIN_M: f64 = 0.002;
+
 impl Tube {
-    /// Distance from the axis minus the local radius: negative inside.
+    pub fn new(a: Vector3<f64>, b: Vector3<f64>, radius_a_m: f64, radius_b_m: f64) -> Self {
+        let r = Vector3::repeat(radius_a_m.max(radius_b_m) + TUBE_MARGIN_M);
+        Self {
+            a,
+            b,
+            radius_a_m,
+            radius_b_m,
+            lo: a.inf(&b) - r,
+            hi: a.sup(&b) + r,
+        }
+    }
+
+    /// Distance from the axis minus the local radius: negative inside; `TUBE_MARGIN_M` or more far away.
     #[inline]
     pub fn signed_distance(&self, q: &Vector3<f64>) -> f64 {
+        if q.x < self.lo.x
+            || q.y < self.lo.y
+            || q.z < self.lo.z
+            || q.x > self.hi.x
+            || q.y > self.hi.y
+            || q.z > self.hi.z
+        {
+            return TUBE_MARGIN_M;
+        }
         let ab = self.b - self.a;
         let t = ((q - self.a).dot(&ab) / ab.norm_squared()).clamp(0.0, 1.0);
         let r = self.radius_a_m + (self.radius_b_m - self.radius_a_m) * t;
@@ -125,12 +152,7 @@ impl TorsoAnatomy {
         let sy = t.abdomen_half_width_m / 0.15;
         // Organ-frame point from (x below the dome, y lateral, depth below the inner wall).
         let at = |dx: f64, y: f64, d: f64| Vector3::new(dome_x_m - dx * sx, y * sy, d);
-        let tube = |a: Vector3<f64>, b: Vector3<f64>, ra: f64, rb: f64| Tube {
-            a,
-            b,
-            radius_a_m: ra,
-            radius_b_m: rb,
-        };
+        let tube = Tube::new;
         let confluence = at(0.02, 0.025, 0.08);
         let porta = at(0.08, 0.05, 0.075);
         Self {
@@ -207,8 +229,8 @@ impl TorsoAnatomy {
             .filter(|(r, _)| r.region != sono_sim::patient::body::Region::Neck)
             .filter_map(|(r, (offset, _))| {
                 r.map
-                    .sample(x - offset.x, y - offset.y)
-                    .map(|s| s.height_m + offset.z)
+                    .height(x - offset.x, y - offset.y)
+                    .map(|h| h + offset.z)
             })
             .reduce(f64::max)
     }

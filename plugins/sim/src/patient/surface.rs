@@ -50,11 +50,12 @@ impl HeightMap {
         self.heights_m[ix * self.ny + iy]
     }
 
-    /// Height and outward normal at local (x, y); `None` outside the grid.
+    /// The grid cell under local (x, y) and the position in it; `None` outside the grid.
     #[inline]
-    pub fn sample(&self, x: f64, y: f64) -> Option<SurfaceSample> {
-        let fx = (x - self.origin_m[0]) / self.spacing_m;
-        let fy = (y - self.origin_m[1]) / self.spacing_m;
+    fn cell(&self, x: f64, y: f64) -> Option<(usize, usize, f64, f64)> {
+        let per_m = 1.0 / self.spacing_m;
+        let fx = (x - self.origin_m[0]) * per_m;
+        let fy = (y - self.origin_m[1]) * per_m;
         if !(fx >= 0.0 && fy >= 0.0) {
             return None;
         }
@@ -62,19 +63,35 @@ impl HeightMap {
         if ix + 1 >= self.nx || iy + 1 >= self.ny {
             return None;
         }
-        let (tx, ty) = (fx - ix as f64, fy - iy as f64);
+        Some((ix, iy, fx - ix as f64, fy - iy as f64))
+    }
+
+    /// Height and outward normal at local (x, y); `None` outside the grid.
+    #[inline]
+    pub fn sample(&self, x: f64, y: f64) -> Option<SurfaceSample> {
+        let (ix, iy, tx, ty) = self.cell(x, y)?;
         let (h00, h10) = (self.at(ix, iy), self.at(ix + 1, iy));
         let (h01, h11) = (self.at(ix, iy + 1), self.at(ix + 1, iy + 1));
-        let height_m = h00 * (1.0 - tx) * (1.0 - ty)
-            + h10 * tx * (1.0 - ty)
-            + h01 * (1.0 - tx) * ty
-            + h11 * tx * ty;
         let dhdx = ((h10 - h00) * (1.0 - ty) + (h11 - h01) * ty) / self.spacing_m;
         let dhdy = ((h01 - h00) * (1.0 - tx) + (h11 - h10) * tx) / self.spacing_m;
         Some(SurfaceSample {
-            height_m,
+            height_m: bilinear(h00, h10, h01, h11, tx, ty),
             normal: Vector3::new(-dhdx, -dhdy, 1.0).normalize(),
         })
+    }
+
+    /// Height alone at local (x, y): the height of [`HeightMap::sample`] without the normal.
+    #[inline]
+    pub fn height(&self, x: f64, y: f64) -> Option<f64> {
+        let (ix, iy, tx, ty) = self.cell(x, y)?;
+        Some(bilinear(
+            self.at(ix, iy),
+            self.at(ix + 1, iy),
+            self.at(ix, iy + 1),
+            self.at(ix + 1, iy + 1),
+            tx,
+            ty,
+        ))
     }
 
     /// Signed distance of a local point to the surface's tangent plane below/above it (negative inside).
@@ -92,6 +109,11 @@ impl HeightMap {
     }
 }
 
+#[inline]
+fn bilinear(h00: f64, h10: f64, h01: f64, h11: f64, tx: f64, ty: f64) -> f64 {
+    h00 * (1.0 - tx) * (1.0 - ty) + h10 * tx * (1.0 - ty) + h01 * (1.0 - tx) * ty + h11 * tx * ty
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -105,6 +127,7 @@ mod tests {
         assert!((s.height_m - (0.1 + 0.2 * 0.0371 - 0.3 * 0.0123)).abs() < 1e-12);
         let n = Vector3::new(-0.2, 0.3, 1.0).normalize();
         assert!((s.normal - n).norm() < 1e-12);
+        assert_eq!(map.height(0.0371, 0.0123), Some(s.height_m));
         assert!(map.sample(-0.001, 0.0).is_none());
         assert!(map.sample(0.0, 0.06).is_none());
     }
