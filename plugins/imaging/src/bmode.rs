@@ -99,7 +99,9 @@ pub struct ImagingConfig {
     pub compression_decay_m: f64,
     /// Amplitude mapped to white (0 dB).
     pub reference_amplitude: f64,
-    /// Weight of interface reflections against speckle.
+    /// Weight of interface reflections against speckle, for samples `INTERFACE_REFERENCE_SAMPLE_M`
+    /// apart (an interface is one impulse of the line: its height scales inversely with the sample
+    /// spacing so that the blurred echo does not depend on the sampling).
     pub interface_gain: f64,
     /// Gel gap over which an element not touching the skin still couples, fading linearly (m).
     pub gel_gap_m: f64,
@@ -121,7 +123,7 @@ impl ImagingConfig {
             depth_m: 0.040,
             frequency_hz: 7.5e6,
             scanlines: 128,
-            samples_per_line: 256,
+            samples_per_line: 192,
             dynamic_range_db: 55.0,
             psf_axial_m: 0.0003,
             psf_lateral_m: 0.0005,
@@ -399,14 +401,41 @@ impl BmodeRenderer {
             time_s: view.time_s,
             pressing_force_n: view.pressing_force_n,
         });
+        let (couple, press) = coupling(view, c.scanlines, c.gel_gap_m);
+        SCRATCH.with_borrow_mut(|scratch| {
+            self.render_with(anatomy, scatter, view, &frame, &couple, &press, scratch)
+        })
+    }
+
+    /// [`BmodeRenderer::render`] with this thread's reusable buffers (no fresh pages per frame).
+    #[allow(clippy::too_many_arguments)]
+    fn render_with(
+        &self,
+        anatomy: &PatientAnatomy,
+        scatter: &ScatterField,
+        view: &ProbeView,
+        frame: &AnatomyFrame,
+        couple: &[f64],
+        press: &[f64],
+        scratch: &mut Scratch,
+    ) -> UltrasoundFrame {
+        let c = &self.config;
         let (nl, ns) = (c.scanlines, c.samples_per_line);
         let dz = c.depth_m / ns as f64;
-        let (couple, press) = coupling(view, nl, c.gel_gap_m);
         let f_mhz = c.frequency_hz / 1e6;
         let array_world = view.world_from_probe.rotation * Vector3::x();
-        let mut rf_i = vec![0.0f64; nl * ns];
-        let mut rf_q = vec![0.0f64; nl * ns];
-        let mut labels_raw = vec![Label::Background as u8; nl * ns];
+        let Scratch {
+            rf_i,
+            rf_q,
+            labels_raw,
+            tmp,
+        } = scratch;
+        // Every entry is written below.
+        rf_i.resize(nl * ns, 0.0);
+        rf_q.resize(nl * ns, 0.0);
+        labels_raw.resize(nl * ns, Label::Background as u8);
+        tmp.resize(nl * ns, 0.0);
+        let interface_gain = c.interface_gain * INTERFACE_REFERENCE_SAMPLE_M / dz;
         for (i, (start, dir, _)) in self.lines.iter().enumerate() {
             let origin = view.world_from_probe * start;
             let beam = view.world_from_probe.rotation * dir;
@@ -419,16 +448,21 @@ impl BmodeRenderer {
             let mut cache = EchoCache::default();
             let mut lookups = AnatomyCache::default();
             let press_decay = (-press[i] / c.compression_decay_m).exp();
+            // exp(-zeta / L) = e^(-z / L) e^(-press / L) e^(x) with x = press e^(-press / L) e^(-z / L) / L,
+            // and x <= 1/e: a short series instead of a library exp per sample.
+            let x_scale = press[i] * press_decay / c.compression_decay_m;
             for k in 0..ns {
                 let z = (k as f64 + 0.5) * dz;
                 // Tissue at original depth zeta below the skin is pushed u = press e^(-zeta / L) deeper,
                 // and is seen at z = zeta + u - press; one fixed-point step from zeta = z + press inverts
                 // that (the map contracts while press < L). Layers near the face thin, deep structures
-                // come closer.
-                let zeta = z + press[i] * (1.0 - self.decay[k] * press_decay);
-                let shift = press[i] * (-zeta / c.compression_decay_m).exp();
+                // come closer. zeta = z + press (1 - e^(-z / L) e^(-press / L)).
+                let shift = press[i]
+                    * self.decay[k]
+                    * press_decay
+                    * exp_series(x_scale * self.decay[k]);
                 let p_tissue = origin + beam * (z - shift);
-                let (tissue, mut label) = anatomy.tissue_at(&p_tissue, &frame, &mut lookups);
+                let (tissue, mut label) = anatomy.tissue_at(&p_tissue, frame, &mut lookups);
                 if matches!(label, Label::RibTransverse) {
                     label = anatomy.torso.rib_label(p_tissue.y, &array_world);
                     behind_rib |= tissue == Tissue::Bone;
@@ -440,7 +474,7 @@ impl BmodeRenderer {
                     let a = tissue.acoustics();
                     let (z1, z2) = (acoustics.impedance_mrayl, a.impedance_mrayl);
                     let r = ((z1 - z2) / (z1 + z2)).powi(2);
-                    interface = transmit * r * c.interface_gain;
+                    interface = transmit * r * interface_gain;
                     transmit *= 1.0 - r;
                     prev = tissue;
                     acoustics = a;
@@ -458,25 +492,16 @@ impl BmodeRenderer {
                 rf_q[i * ns + k] = echo_q * couple[i];
             }
         }
-        // PSF: separable Gaussian on the in-phase and quadrature fields, then the envelope, then TGC.
-        let bi = blur(
-            &blur_axial(&rf_i, nl, ns, &self.kernel_axial),
-            nl,
-            ns,
-            &self.kernel_lateral,
-        );
-        let bq = blur(
-            &blur_axial(&rf_q, nl, ns, &self.kernel_axial),
-            nl,
-            ns,
-            &self.kernel_lateral,
-        );
-        let env: Vec<f64> = bi
-            .iter()
-            .zip(&bq)
-            .enumerate()
-            .map(|(idx, (i, q))| (i * i + q * q).sqrt() * self.tgc[idx % ns])
-            .collect();
+        // PSF: separable Gaussian on the in-phase and quadrature fields, then the envelope, then TGC
+        // (into the in-phase buffer).
+        for field in [&mut *rf_i, &mut *rf_q] {
+            blur_axial(field, tmp, ns, &self.kernel_axial);
+            blur_lateral(tmp, field, nl, ns, &self.kernel_lateral);
+        }
+        for (idx, (i, q)) in rf_i.iter_mut().zip(rf_q.iter()).enumerate() {
+            *i = (*i * *i + q * q).sqrt() * self.tgc[idx % ns];
+        }
+        let env = &*rf_i;
         // Scan conversion and log compression.
         let (w, h) = (c.width_px, c.height_px);
         let mut pixels = vec![0u8; w * h];
@@ -501,7 +526,7 @@ impl BmodeRenderer {
             .iter()
             .map(|n| *n as f64 / inside.max(1) as f64)
             .collect();
-        let truth = truth(self, anatomy, &frame, view, &couple, &press, label_share);
+        let truth = truth(self, anatomy, frame, view, couple, press, label_share);
         UltrasoundFrame {
             width: w,
             height: h,
@@ -513,6 +538,21 @@ impl BmodeRenderer {
 }
 
 const NP_PER_DB: f64 = 1.0 / 8.686;
+
+/// Sample spacing at which `interface_gain` applies as it stands (m): 40 mm over 256 samples.
+pub const INTERFACE_REFERENCE_SAMPLE_M: f64 = 0.040 / 256.0;
+
+/// `e^x` for 0 <= x <= 1/e by its Taylor series to the 13th term (error below 1e-16 relative).
+#[inline]
+fn exp_series(x: f64) -> f64 {
+    let mut term = 1.0;
+    let mut sum = 1.0;
+    for n in 1..=13 {
+        term *= x / f64::from(n);
+        sum += term;
+    }
+    sum
+}
 
 /// Top mantissa bits of an amplitude that pick its bucket in [`GreyMap`].
 const GREY_MANTISSA_BITS: u32 = 7;
@@ -611,10 +651,22 @@ fn coupling(view: &ProbeView, scanlines: usize, gel_gap_m: f64) -> (Vec<f64>, Ve
     (couple, depth)
 }
 
-/// Convolves each scanline with `k` along depth (zero beyond the ends).
-fn blur_axial(field: &[f64], nl: usize, ns: usize, k: &[f64]) -> Vec<f64> {
+/// Buffers one render needs, kept per thread between frames.
+#[derive(Default)]
+struct Scratch {
+    rf_i: Vec<f64>,
+    rf_q: Vec<f64>,
+    labels_raw: Vec<u8>,
+    tmp: Vec<f64>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::default();
+}
+
+/// Convolves each scanline of `field` with `k` along depth into `out` (zero beyond the ends).
+fn blur_axial(field: &[f64], out: &mut [f64], ns: usize, k: &[f64]) {
     let h = k.len() / 2;
-    let mut out = vec![0.0; nl * ns];
     for (line, dst) in field.chunks_exact(ns).zip(out.chunks_exact_mut(ns)) {
         for (kk, d) in dst.iter_mut().enumerate() {
             if kk >= h && kk + h < ns {
@@ -636,13 +688,12 @@ fn blur_axial(field: &[f64], nl: usize, ns: usize, k: &[f64]) -> Vec<f64> {
             }
         }
     }
-    out
 }
 
-/// Convolves across scanlines with `k`.
-fn blur(field: &[f64], nl: usize, ns: usize, k: &[f64]) -> Vec<f64> {
+/// Convolves `field` across its `nl` scanlines with `k` into `out`.
+fn blur_lateral(field: &[f64], out: &mut [f64], nl: usize, ns: usize, k: &[f64]) {
     let h = (k.len() / 2) as i64;
-    let mut out = vec![0.0; nl * ns];
+    out.fill(0.0);
     for i in 0..nl {
         for (j, w) in k.iter().enumerate() {
             let ii = i as i64 + j as i64 - h;
@@ -656,7 +707,6 @@ fn blur(field: &[f64], nl: usize, ns: usize, k: &[f64]) -> Vec<f64> {
             }
         }
     }
-    out
 }
 
 fn truth(
@@ -809,6 +859,14 @@ mod tests {
                     assert!((f - f2).abs() < 1e-12 && (depth - d2).abs() < 1e-12);
                 }
             }
+        }
+    }
+
+    #[test]
+    fn the_exp_series_matches_exp_where_it_is_used() {
+        for i in 0..=100 {
+            let x = f64::from(i) / 100.0 / std::f64::consts::E;
+            assert!((exp_series(x) / x.exp() - 1.0).abs() < 1e-15, "{x}");
         }
     }
 

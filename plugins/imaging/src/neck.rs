@@ -97,6 +97,7 @@ impl NeckAnatomy {
         neck.map_or(Vector3::zeros(), |r| self.body.region_offset(r, t_s).0)
     }
 
+    #[inline]
     fn skin_height_m(&self, x: f64, y: f64) -> Option<f64> {
         self.body.regions[self.neck_region?].map.height(x, y)
     }

@@ -96,29 +96,34 @@ impl ScatterField {
             a.scatter_mean.to_bits(),
             a.scatter_std.to_bits(),
         );
-        match cache.key {
-            Some((old, p)) if old == cell && p == params => {}
-            Some((old, p)) if p == params && unit_step(&old, &cell).is_some() => {
-                // A neighbouring cell shares four corners with the last one: compute the other four.
-                let (axis, up) = unit_step(&old, &cell).unwrap_or((0, true));
-                let bit = 1 << axis;
-                let old_corners = cache.corners;
-                for (n, c) in cache.corners.iter_mut().enumerate() {
-                    *c = if (n & bit != 0) == up {
-                        self.corner(&cell, n, a)
-                    } else {
-                        old_corners[n ^ bit]
-                    };
-                }
-                cache.key = Some((cell, params));
+        // Scalar comparisons: comparing the stored arrays whole stalls on store forwarding.
+        let same_params = cache.valid && cache.params == params;
+        let d = [
+            cell[0] - cache.cell[0],
+            cell[1] - cache.cell[1],
+            cell[2] - cache.cell[2],
+        ];
+        if same_params && d[0] == 0 && d[1] == 0 && d[2] == 0 {
+            // Same cell: corners as they are.
+        } else if let Some((axis, up)) = unit_step(&d).filter(|_| same_params) {
+            // A neighbouring cell shares four corners with the last one: compute the other four.
+            let bit = 1 << axis;
+            let old_corners = cache.corners;
+            for (n, c) in cache.corners.iter_mut().enumerate() {
+                *c = if (n & bit != 0) == up {
+                    self.corner(&cell, n, a)
+                } else {
+                    old_corners[n ^ bit]
+                };
             }
-            _ => {
-                for (n, c) in cache.corners.iter_mut().enumerate() {
-                    *c = self.corner(&cell, n, a);
-                }
-                cache.key = Some((cell, params));
+        } else {
+            for (n, c) in cache.corners.iter_mut().enumerate() {
+                *c = self.corner(&cell, n, a);
             }
         }
+        cache.cell = cell;
+        cache.params = params;
+        cache.valid = true;
         let (mut re, mut im) = (0.0, 0.0);
         for (n, (r, i)) in cache.corners.iter().enumerate() {
             let wx = if n & 1 == 1 { tx } else { 1.0 - tx };
@@ -135,7 +140,9 @@ impl ScatterField {
 /// The corner values of the last lattice cell a scanline sampled.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct EchoCache {
-    key: Option<([i64; 3], (u64, u64, u64))>,
+    valid: bool,
+    cell: [i64; 3],
+    params: (u64, u64, u64),
     corners: [(f64, f64); 8],
 }
 
@@ -147,11 +154,10 @@ fn floor(x: f64) -> f64 {
     if t > x { t - 1.0 } else { t }
 }
 
-/// The axis and direction (`true` = +1) when `b` is `a`'s neighbour along one axis.
+/// The axis and direction (`true` = +1) when the cell step `d` is to a neighbour along one axis.
 #[inline]
-fn unit_step(a: &[i64; 3], b: &[i64; 3]) -> Option<(usize, bool)> {
-    let d = [b[0] - a[0], b[1] - a[1], b[2] - a[2]];
-    match d {
+fn unit_step(d: &[i64; 3]) -> Option<(usize, bool)> {
+    match *d {
         [1, 0, 0] => Some((0, true)),
         [-1, 0, 0] => Some((0, false)),
         [0, 1, 0] => Some((1, true)),

@@ -162,12 +162,13 @@ fn the_true_artery_centre_is_where_the_image_shows_the_dark_lumen() {
             "{}: nearest dark lumen {d_mm:.2} mm from the artery centre",
             subject.id
         );
-        // The bright wall's echo, blurred by the PSF (0.5 mm lateral) and the 7 px box, reaches into the
-        // lumen: its dark core is smaller than the lumen by up to about 1 mm, never larger.
+        // The bright wall's echo, blurred by the PSF (0.5 mm lateral, so about 1 mm at 2 sigma) and the
+        // 7 px box (+-0.46 mm), reaches into the lumen: its dark core is smaller than the lumen by up to
+        // about 1.2 mm, never larger.
         let px_per_mm = 0.5 * (f.truth.px_per_mm[0] + f.truth.px_per_mm[1]);
         let short_mm = (r_truth - r_px) / px_per_mm;
         assert!(
-            (-0.3..1.0).contains(&short_mm),
+            (-0.3..1.2).contains(&short_mm),
             "{}: dark lumen radius {r_px:.1} px against {r_truth:.1} px ({short_mm:.2} mm short)",
             subject.id
         );
