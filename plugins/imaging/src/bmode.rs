@@ -396,30 +396,23 @@ impl BmodeRenderer {
         scatter: &ScatterField,
         view: &ProbeView,
     ) -> UltrasoundFrame {
-        let c = &self.config;
-        let frame = anatomy.frame(&AnatomyState {
-            time_s: view.time_s,
-            pressing_force_n: view.pressing_force_n,
-        });
-        let (couple, press) = coupling(view, c.scanlines, c.gel_gap_m);
-        SCRATCH.with_borrow_mut(|scratch| {
-            self.render_with(anatomy, scatter, view, &frame, &couple, &press, scratch)
-        })
+        SCRATCH.with_borrow_mut(|scratch| self.render_with(anatomy, scatter, view, scratch))
     }
 
     /// [`BmodeRenderer::render`] with this thread's reusable buffers (no fresh pages per frame).
-    #[allow(clippy::too_many_arguments)]
     fn render_with(
         &self,
         anatomy: &PatientAnatomy,
         scatter: &ScatterField,
         view: &ProbeView,
-        frame: &AnatomyFrame,
-        couple: &[f64],
-        press: &[f64],
         scratch: &mut Scratch,
     ) -> UltrasoundFrame {
         let c = &self.config;
+        let frame = &anatomy.frame(&AnatomyState {
+            time_s: view.time_s,
+            pressing_force_n: view.pressing_force_n,
+        });
+        let (couple, press) = &coupling(view, c.scanlines, c.gel_gap_m);
         let (nl, ns) = (c.scanlines, c.samples_per_line);
         let dz = c.depth_m / ns as f64;
         let f_mhz = c.frequency_hz / 1e6;
@@ -457,10 +450,8 @@ impl BmodeRenderer {
                 // and is seen at z = zeta + u - press; one fixed-point step from zeta = z + press inverts
                 // that (the map contracts while press < L). Layers near the face thin, deep structures
                 // come closer. zeta = z + press (1 - e^(-z / L) e^(-press / L)).
-                let shift = press[i]
-                    * self.decay[k]
-                    * press_decay
-                    * exp_series(x_scale * self.decay[k]);
+                let shift =
+                    press[i] * self.decay[k] * press_decay * exp_series(x_scale * self.decay[k]);
                 let p_tissue = origin + beam * (z - shift);
                 let (tissue, mut label) = anatomy.tissue_at(&p_tissue, frame, &mut lookups);
                 if matches!(label, Label::RibTransverse) {

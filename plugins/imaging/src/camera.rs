@@ -1,4 +1,4 @@
-//! RGB-D cameras by ray casting against the patient and the bed (the simulation's Rapier colliders): a
+//! RGB-D cameras by depth rasterisation of the patient's breathing surfaces and the bed ([`raster`]): a
 //! wrist camera on the probe holder (RealSense D405-like) and an overhead camera over the bed. Depth has
 //! noise growing with range and invalid pixels (out of range, grazing surfaces, random dropouts); colour
 //! is Lambert-shaded skin and bed.
@@ -9,6 +9,7 @@ use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use sono_sim::world::SimWorld;
 
+use crate::raster::{Surface, rasterize};
 use crate::speckle::{mix, unit};
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
@@ -56,7 +57,7 @@ impl CameraConfig {
         }
     }
 
-    fn focal_px(&self) -> (f64, f64) {
+    pub(crate) fn focal_px(&self) -> (f64, f64) {
         let f = |px: usize, fov: f64| px as f64 / 2.0 / (fov.to_radians() / 2.0).tan();
         (
             f(self.width_px, self.fov_deg[0]),
@@ -66,13 +67,41 @@ impl CameraConfig {
 
     /// Unit ray direction of pixel (u, v) in the camera frame.
     pub fn pixel_ray(&self, u: f64, v: f64) -> Vector3<f64> {
+        self.rays().at(u, v)
+    }
+
+    /// The ray directions of this camera, with the focal lengths computed once.
+    pub fn rays(&self) -> PixelRays {
         let (fx, fy) = self.focal_px();
-        Vector3::new(
-            (u - self.width_px as f64 / 2.0) / fx,
-            (v - self.height_px as f64 / 2.0) / fy,
-            1.0,
-        )
-        .normalize()
+        PixelRays {
+            fx,
+            fy,
+            cx: self.width_px as f64 / 2.0,
+            cy: self.height_px as f64 / 2.0,
+        }
+    }
+}
+
+/// Pixel rays of a pinhole camera.
+#[derive(Clone, Copy, Debug)]
+pub struct PixelRays {
+    fx: f64,
+    fy: f64,
+    cx: f64,
+    cy: f64,
+}
+
+impl PixelRays {
+    /// Unit ray direction of pixel (u, v) in the camera frame.
+    #[inline]
+    pub fn at(&self, u: f64, v: f64) -> Vector3<f64> {
+        self.at_unit_depth(u, v).normalize()
+    }
+
+    /// The ray of pixel (u, v) scaled to unit depth (z = 1).
+    #[inline]
+    pub fn at_unit_depth(&self, u: f64, v: f64) -> Vector3<f64> {
+        Vector3::new((u - self.cx) / self.fx, (v - self.cy) / self.fy, 1.0)
     }
 }
 
@@ -150,20 +179,21 @@ pub fn render_rgbd(
     let (w, h) = (config.width_px, config.height_px);
     let mut depth_m = vec![f32::NAN; w * h];
     let mut rgb = vec![0u8; w * h * 3];
-    let origin = world_from_camera.translation.vector;
     let light = Vector3::new(0.3, 0.2, 1.0).normalize();
     let stream = mix(seed ^ world.state().step);
+    let scene = rasterize(config, world_from_camera, &world.body, world.state().time_s);
+    let rays = config.rays();
     for v in 0..h {
         for u in 0..w {
             let idx = v * w + u;
-            let ray_cam = config.pixel_ray(u as f64 + 0.5, v as f64 + 0.5);
-            let ray = world_from_camera.rotation * ray_cam;
-            let Some(hit) = world.cast_ray(&origin, &ray, config.max_range_m / ray_cam.z) else {
+            let z = scene.depth_m[idx];
+            if scene.surface[idx] == Surface::Nothing || z > config.max_range_m {
                 continue;
-            };
-            let z = hit.distance_m * ray_cam.z;
-            let shade = 0.25 + 0.75 * hit.normal.dot(&light).max(0.0);
-            let base = if hit.is_bed {
+            }
+            let ray = world_from_camera.rotation * rays.at(u as f64 + 0.5, v as f64 + 0.5);
+            let normal = scene.normal[idx];
+            let shade = 0.25 + 0.75 * normal.dot(&light).max(0.0);
+            let base = if scene.surface[idx] == Surface::Bed {
                 [150.0, 160.0, 175.0]
             } else {
                 [224.0, 172.0, 150.0]
@@ -171,7 +201,7 @@ pub fn render_rgbd(
             for (c, b) in rgb[idx * 3..idx * 3 + 3].iter_mut().zip(base) {
                 *c = (b * shade).min(255.0) as u8;
             }
-            let grazing = hit.normal.dot(&(-ray)) < 0.15;
+            let grazing = normal.dot(&(-ray)) < 0.15;
             let r = mix(stream ^ (idx as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));
             if z < config.min_range_m || grazing || unit(r) < config.dropout {
                 continue;

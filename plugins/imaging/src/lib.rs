@@ -5,7 +5,7 @@
 //! a tissue-indexed scatterer field ([`speckle`]), linear and convex image formation with per-element
 //! coupling and tissue compression ([`bmode`]), the liver standard planes ([`planes`]) and per-frame
 //! ground truth (lumen centres and radii, bifurcation, label map, visible structures, plane class,
-//! intercostal flag, pixels per mm), and ray-cast wrist and overhead cameras ([`camera`]).
+//! intercostal flag, pixels per mm), and wrist and overhead RGB-D cameras ([`camera`], drawn by [`raster`]).
 //! [`plugin::ImagingPlugin`] renders frames at their own rate (30 Hz) after the physics step.
 
 pub mod anatomy;
@@ -14,6 +14,7 @@ pub mod camera;
 pub mod neck;
 pub mod planes;
 pub mod plugin;
+pub mod raster;
 pub mod speckle;
 pub mod tissue;
 pub mod torso;

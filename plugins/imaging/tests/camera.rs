@@ -165,3 +165,103 @@ fn wrist_camera_sees_the_skin_in_front_of_the_probe_with_its_noise() {
         "deterministic per seed"
     );
 }
+
+/// The rasteriser against Rapier's ray casts on the same colliders, pixel by pixel (no noise): (median,
+/// 95th percentile) of |depth difference| where both hit (m); the share of pixels the rasteriser leaves
+/// empty where a ray cast hits (holes); the share the ray casts miss where the rasteriser draws skin;
+/// and the worst distance of a drawn skin point from the body surface (m).
+fn raster_against_ray_casts(
+    config: &CameraConfig,
+    world_from_camera: &nalgebra::Isometry3<f64>,
+    world: &sono_sim::world::SimWorld,
+) -> (f64, f64, f64, f64, f64) {
+    use sono_imaging::raster::{Surface, rasterize};
+    let t = world.state().time_s;
+    let scene = rasterize(config, world_from_camera, &world.body, t);
+    let origin = world_from_camera.translation.vector;
+    let mut diffs = Vec::new();
+    let (mut holes, mut ray_misses) = (0usize, 0usize);
+    let mut worst_off_surface: f64 = 0.0;
+    for v in 0..config.height_px {
+        for u in 0..config.width_px {
+            let idx = v * config.width_px + u;
+            let ray_cam = config.pixel_ray(u as f64 + 0.5, v as f64 + 0.5);
+            let ray = world_from_camera.rotation * ray_cam;
+            let hit = world.cast_ray(&origin, &ray, config.max_range_m / ray_cam.z);
+            let depth = scene.depth_m[idx];
+            let drawn = scene.surface[idx] != Surface::Nothing && depth <= config.max_range_m;
+            if scene.surface[idx] == Surface::Skin && drawn {
+                let p = Point3::from(origin + ray * (depth / ray_cam.z));
+                // On some region's surface (the body is their union), measured along the normal:
+                // steep sides are far vertically from points just beside them.
+                let off = world
+                    .body
+                    .regions
+                    .iter()
+                    .filter_map(|r| {
+                        let (o, _) = world.body.region_offset(r, t);
+                        r.map
+                            .sample(p.x - o.x, p.y - o.y)
+                            .map(|s| ((p.z - s.height_m - o.z) * s.normal.z).abs())
+                    })
+                    .fold(1.0, f64::min);
+                worst_off_surface = worst_off_surface.max(off);
+            }
+            match (hit, drawn) {
+                (Some(h), true) => diffs.push((h.distance_m * ray_cam.z - depth).abs()),
+                (Some(_), false) => holes += 1,
+                (None, true) => ray_misses += 1,
+                (None, false) => {}
+            }
+        }
+    }
+    diffs.sort_by(f64::total_cmp);
+    let at = |q: f64| diffs[((diffs.len() - 1) as f64 * q) as usize];
+    let n = (config.width_px * config.height_px) as f64;
+    (
+        at(0.5),
+        at(0.95),
+        holes as f64 / n,
+        ray_misses as f64 / n,
+        worst_off_surface,
+    )
+}
+
+#[test]
+fn the_rasterised_depth_matches_ray_casts_on_the_colliders() {
+    let world = shipped_world("linear_l11_5", "default", 0).unwrap();
+    let face = world.face.clone();
+    let placed = named_view(&world.subject, &world.body, "carotid-low")
+        .unwrap()
+        .place(&face, &world.body);
+    for (name, config, pose) in [
+        (
+            "wrist",
+            CameraConfig::wrist(),
+            placed.world_from_probe * probe_from_wrist_camera(),
+        ),
+        (
+            "overhead",
+            CameraConfig::overhead(),
+            world_from_overhead_camera(0.3),
+        ),
+    ] {
+        let (median, p95, holes, ray_misses, off) =
+            raster_against_ray_casts(&config, &pose, &world);
+        eprintln!(
+            "{name}: |raster - ray cast| median {:.3} mm, 95th {:.3} mm; holes {:.2} %, ray-cast misses \
+             {:.2} %; drawn skin within {:.2} mm of the body surface",
+            median * 1e3,
+            p95 * 1e3,
+            holes * 100.0,
+            ray_misses * 100.0,
+            off * 1e3
+        );
+        // Same triangles where both see the skin; far blocks are drawn coarser (chord error under a
+        // millimetre where a pixel spans several).
+        assert!(median < 2e-4 && p95 < 3e-3, "{name}");
+        assert!(holes < 0.002, "{name}: the rasteriser leaves holes");
+        // Where Rapier's grazing ray casts slip through, the drawn point is still on the body.
+        assert!(off < 2e-3, "{name}: drawn skin {off} m off the surface");
+    }
+}
