@@ -12,7 +12,7 @@ use bevy::app::{App, FixedUpdate};
 use bevy::ecs::prelude::*;
 use bevy::time::TimeUpdateStrategy;
 use serde::Serialize;
-use sono_control::breathing::{BreathingDetector, PointCloudSource, SurfacePointCloud};
+use sono_control::breathing::BreathingDetector;
 use sono_control::force_impedance::ForceImpedanceController;
 use sono_control::force_position::ForcePositionController;
 use sono_control::joint::JointImpedanceGains;
@@ -255,15 +255,22 @@ impl ScanApp {
         let kin = ArmKinematics::of(&world);
         let q0 = world.state().q_rad;
         let facets = probe_facets(&world.probe, sono_control::normal::ARC_SEGMENTS);
+        // The overhead camera's cloud over the scan region at the start (end-exhale) maps the surface.
         let breathing = scenario.breathing.enabled.then(|| {
+            use sono_imaging::camera::{CameraConfig, render_rgbd, world_from_overhead_camera};
             let c = skin.position_m;
-            let mut camera = SurfacePointCloud::new(
-                &world.body,
-                [c.x - 0.1, c.x + 0.1],
-                [c.y - 0.1, c.y + 0.1],
+            let frame = render_rgbd(
+                &CameraConfig::overhead(),
+                &world_from_overhead_camera(c.x),
+                &world,
                 scenario.seed,
             );
-            BreathingDetector::new(scenario.breathing.clone(), &camera.points(0.0))
+            let near: Vec<_> = frame
+                .point_cloud_world()
+                .into_iter()
+                .filter(|p| (p.x - c.x).abs() < 0.1 && (p.y - c.y).abs() < 0.1)
+                .collect();
+            BreathingDetector::new(scenario.breathing.clone(), &near)
         });
         let gains = scenario.force_impedance_gains()?;
         let force_position = scenario.force_position_config()?;

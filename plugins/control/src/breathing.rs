@@ -3,9 +3,8 @@
 //! the indentation its force causes rising above the mapped surface by more than `epsilon` means the
 //! abdomen is expanded (inspiration). During inspiration the desired force rises by a set amount.
 //!
-//! Until the camera lands, [`SurfacePointCloud`] stands in for the overhead depth camera by sampling the
-//! patient's surfaces with depth noise and dropped pixels, behind the same [`PointCloudSource`] trait.
-//! The paper's epsilon is garbled in the text; 2.5 mm is our default. The indentation is estimated with a
+//! The cloud comes from the overhead RGB-D camera (`sono_imaging::camera`); this module takes any
+//! world-frame points. The paper's epsilon is garbled in the text; 2.5 mm is our default. The indentation is estimated with a
 //! nominal tissue model (the robot does not know the subject's stiffness): `d = L (F / (A E_nom))^(2/3)`.
 //!
 //! Our addition: that estimate is off by millimetres when the real tissue or contact differs from the
@@ -16,65 +15,7 @@
 use std::collections::BTreeMap;
 
 use nalgebra::{Isometry3, Point3};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
-use sono_sim::patient::body::PatientBody;
-
-/// Anything that yields a point cloud of the patient in the world frame.
-pub trait PointCloudSource {
-    fn points(&mut self, t_s: f64) -> Vec<Point3<f64>>;
-}
-
-/// Stand-in for the overhead depth camera: the body surfaces on a grid, with noise and dropouts.
-#[derive(Debug)]
-pub struct SurfacePointCloud<'a> {
-    pub body: &'a PatientBody,
-    pub x_range_m: [f64; 2],
-    pub y_range_m: [f64; 2],
-    pub spacing_m: f64,
-    pub depth_noise_m: f64,
-    pub dropout: f64,
-    rng: ChaCha8Rng,
-}
-
-impl<'a> SurfacePointCloud<'a> {
-    pub fn new(body: &'a PatientBody, x_range_m: [f64; 2], y_range_m: [f64; 2], seed: u64) -> Self {
-        Self {
-            body,
-            x_range_m,
-            y_range_m,
-            spacing_m: 0.002,
-            depth_noise_m: 0.001,
-            dropout: 0.05,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-        }
-    }
-}
-
-impl PointCloudSource for SurfacePointCloud<'_> {
-    fn points(&mut self, t_s: f64) -> Vec<Point3<f64>> {
-        let noise = Normal::new(0.0, self.depth_noise_m.max(0.0))
-            .unwrap_or(Normal::new(0.0, 0.0).expect("zero"));
-        let mut out = Vec::new();
-        let nx = ((self.x_range_m[1] - self.x_range_m[0]) / self.spacing_m) as usize;
-        let ny = ((self.y_range_m[1] - self.y_range_m[0]) / self.spacing_m) as usize;
-        for i in 0..=nx {
-            for j in 0..=ny {
-                let x = self.x_range_m[0] + i as f64 * self.spacing_m;
-                let y = self.y_range_m[0] + j as f64 * self.spacing_m;
-                if rand::Rng::random::<f64>(&mut self.rng) < self.dropout {
-                    continue;
-                }
-                if let Some(h) = self.body.surface_height_m(x, y, t_s) {
-                    out.push(Point3::new(x, y, h + noise.sample(&mut self.rng)));
-                }
-            }
-        }
-        out
-    }
-}
 
 /// Mean height per (x, y) cell of a voxel-filtered point cloud.
 #[derive(Clone, Debug, PartialEq)]
