@@ -68,10 +68,25 @@ pub fn write_cameras(subject: &Subject, view: &str, seed: u64, dir: &Path) -> Re
     let spec = view_spec(subject, &PatientBody::from_subject(subject), view)?;
     let robot = sono_sim::robot::config::RobotConfig::load(&sono_sim::assets::robot())?;
     let probe = ProbeSpec::load(&sono_sim::assets::probe(spec.probe))?;
-    let world =
+    let mut world =
         sono_sim::world::SimWorld::new(&robot, probe, subject.clone(), Default::default(), seed)?;
     let skin = spec.skin;
     let placed = spec.place(&world.face, &world.body);
+    // The arm holds the probe there (so the cameras see it where it is): inverse kinematics from home.
+    let kin = sono_control::kinematics::ArmKinematics::of(&world);
+    let home = world.state().q_rad;
+    let ik = sono_control::ik::IkConfig {
+        iterations: 400,
+        ..Default::default()
+    };
+    let (q, err_m) = sono_control::ik::solve_ik(&kin, &ik, &home, &home, &placed.world_from_probe);
+    if err_m > 0.005 {
+        bail!(
+            "view `{view}`: the arm cannot reach the probe pose ({:.1} mm off)",
+            err_m * 1e3
+        );
+    }
+    world.set_joint_positions(&q)?;
     let frames = [
         (
             "wrist",

@@ -258,6 +258,7 @@ impl ScanApp {
         // The overhead camera's cloud over the scan region at the start (end-exhale) maps the surface.
         let breathing = scenario.breathing.enabled.then(|| {
             use sono_imaging::camera::{CameraConfig, render_rgbd, world_from_overhead_camera};
+            use sono_imaging::raster::{robot_solids, without_robot};
             let c = skin.position_m;
             let frame = render_rgbd(
                 &CameraConfig::overhead(),
@@ -265,11 +266,12 @@ impl ScanApp {
                 &world,
                 scenario.seed,
             );
-            let near: Vec<_> = frame
-                .point_cloud_world()
-                .into_iter()
-                .filter(|p| (p.x - c.x).abs() < 0.1 && (p.y - c.y).abs() < 0.1)
-                .collect();
+            // The arm's own points go (it knows its pose); what it hides stays unmapped.
+            let near: Vec<_> =
+                without_robot(frame.point_cloud_world(), &robot_solids(&world), 0.02)
+                    .into_iter()
+                    .filter(|p| (p.x - c.x).abs() < 0.1 && (p.y - c.y).abs() < 0.1)
+                    .collect();
             BreathingDetector::new(scenario.breathing.clone(), &near)
         });
         let gains = scenario.force_impedance_gains()?;

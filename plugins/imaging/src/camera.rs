@@ -1,4 +1,5 @@
-//! RGB-D cameras by depth rasterisation of the patient's breathing surfaces and the bed ([`raster`]): a
+//! RGB-D cameras by depth rasterisation of the patient's breathing surfaces, the bed and the robot (arm,
+//! sensor, holder and probe as capsules and a box) ([`raster`]): a
 //! wrist camera on the probe holder (RealSense D405-like) and an overhead camera over the bed. Depth has
 //! noise growing with range and invalid pixels (out of range, grazing surfaces, random dropouts); colour
 //! is Lambert-shaded skin and bed.
@@ -9,7 +10,7 @@ use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use sono_sim::world::SimWorld;
 
-use crate::raster::{Surface, rasterize};
+use crate::raster::{Surface, draw_solids, rasterize, robot_solids};
 use crate::speckle::{mix, unit};
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
@@ -146,6 +147,8 @@ pub struct RgbdFrame {
     pub depth_m: Vec<f32>,
     /// RGB, row-major.
     pub rgb: Vec<u8>,
+    /// What each pixel shows (ground truth, for segmentation labels and tests).
+    pub surface: Vec<Surface>,
     pub world_from_camera: Isometry3<f64>,
     pub config: CameraConfig,
 }
@@ -181,7 +184,8 @@ pub fn render_rgbd(
     let mut rgb = vec![0u8; w * h * 3];
     let light = Vector3::new(0.3, 0.2, 1.0).normalize();
     let stream = mix(seed ^ world.state().step);
-    let scene = rasterize(config, world_from_camera, &world.body, world.state().time_s);
+    let mut scene = rasterize(config, world_from_camera, &world.body, world.state().time_s);
+    draw_solids(&mut scene, config, world_from_camera, &robot_solids(world));
     let rays = config.rays();
     for v in 0..h {
         for u in 0..w {
@@ -193,10 +197,10 @@ pub fn render_rgbd(
             let ray = world_from_camera.rotation * rays.at(u as f64 + 0.5, v as f64 + 0.5);
             let normal = scene.normal[idx];
             let shade = 0.25 + 0.75 * normal.dot(&light).max(0.0);
-            let base = if scene.surface[idx] == Surface::Bed {
-                [150.0, 160.0, 175.0]
-            } else {
-                [224.0, 172.0, 150.0]
+            let base = match scene.surface[idx] {
+                Surface::Bed => [150.0, 160.0, 175.0],
+                Surface::Robot => [235.0, 235.0, 240.0],
+                _ => [224.0, 172.0, 150.0],
             };
             for (c, b) in rgb[idx * 3..idx * 3 + 3].iter_mut().zip(base) {
                 *c = (b * shade).min(255.0) as u8;
@@ -206,8 +210,13 @@ pub fn render_rgbd(
             if z < config.min_range_m || grazing || unit(r) < config.dropout {
                 continue;
             }
-            let (u1, u2) = (unit(mix(r)).max(1e-12), unit(mix(mix(r))));
-            let n = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+            // Unit normal noise as the Irwin-Hall sum of four uniforms (16 bits each of one hash):
+            // Gaussian to the eye and in its variance, tails cut at 3.5 sigma, no transcendental calls.
+            let bits = mix(r);
+            let sum: f64 = (0..4)
+                .map(|k| f64::from(((bits >> (16 * k)) & 0xffff) as u16) / 65536.0)
+                .sum();
+            let n = (sum - 2.0) * 3f64.sqrt();
             let std = config.noise_a_m + config.noise_b_per_m * z * z;
             depth_m[idx] = (z + std * n) as f32;
         }
@@ -217,6 +226,7 @@ pub fn render_rgbd(
         height: h,
         depth_m,
         rgb,
+        surface: scene.surface,
         world_from_camera: *world_from_camera,
         config: config.clone(),
     }

@@ -21,6 +21,181 @@ pub enum Surface {
     Nothing,
     Skin,
     Bed,
+    /// The arm, the sensor and holder, the probe.
+    Robot,
+}
+
+/// A piece of robot geometry in the world: a capsule (segment and radius) or a box (pose, half extents).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Solid {
+    Capsule {
+        a: Point3<f64>,
+        b: Point3<f64>,
+        radius_m: f64,
+    },
+    Cuboid {
+        world_from_box: Isometry3<f64>,
+        half_m: Vector3<f64>,
+    },
+}
+
+impl Solid {
+    /// Distance from a world point to the solid's surface (negative inside).
+    pub fn distance_m(&self, p: &Point3<f64>) -> f64 {
+        match self {
+            Solid::Capsule { a, b, radius_m } => {
+                let ab = b - a;
+                let t = ((p - a).dot(&ab) / ab.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+                (p - (a + ab * t)).norm() - radius_m
+            }
+            Solid::Cuboid {
+                world_from_box,
+                half_m,
+            } => {
+                let q = (world_from_box.inverse() * p).coords.abs() - half_m;
+                q.sup(&Vector3::zeros()).norm() + q.max().min(0.0)
+            }
+        }
+    }
+}
+
+/// Points farther than `margin_m` from every solid: the robot's own geometry removed from a cloud, as a
+/// robot that knows its pose does (a self filter).
+pub fn without_robot(
+    points: Vec<Point3<f64>>,
+    solids: &[Solid],
+    margin_m: f64,
+) -> Vec<Point3<f64>> {
+    points
+        .into_iter()
+        .filter(|p| solids.iter().all(|s| s.distance_m(p) > margin_m))
+        .collect()
+}
+
+/// Radii of the arm's link capsules, from link 0 (base) to the flange (m): a simple hull of the Panda.
+pub const LINK_RADII_M: [f64; 8] = [0.07, 0.065, 0.065, 0.06, 0.06, 0.055, 0.05, 0.045];
+
+/// The robot as the cameras see it: a capsule between consecutive link origins, one from the flange to
+/// the probe's mount (sensor and holder), and the probe head as a box from the face up 90 mm.
+pub fn robot_solids(world: &sono_sim::world::SimWorld) -> Vec<Solid> {
+    let q = world.state().q_rad;
+    let base = world.world_from_base();
+    let poses = world.model.link_poses(&q);
+    let mut out = Vec::new();
+    for (i, pair) in poses.windows(2).enumerate() {
+        let (a, b) = (base * pair[0], base * pair[1]);
+        out.push(Solid::Capsule {
+            a: a.translation.vector.into(),
+            b: b.translation.vector.into(),
+            radius_m: LINK_RADII_M[i.min(LINK_RADII_M.len() - 1)],
+        });
+    }
+    let probe = world.state().world_from_probe;
+    let mount = base * poses[world.mount_frame().link] * world.mount_frame().link_from_frame;
+    out.push(Solid::Capsule {
+        a: poses.last().map_or(mount.translation.vector.into(), |p| {
+            (base * p).translation.vector.into()
+        }),
+        b: mount.translation.vector.into(),
+        radius_m: 0.03,
+    });
+    let (half_x, half_y) = match world.probe.face {
+        sono_sim::probe::ProbeFace::Linear {
+            aperture_m,
+            elevation_m,
+        } => (aperture_m / 2.0 + 0.003, elevation_m / 2.0 + 0.002),
+        sono_sim::probe::ProbeFace::Curvilinear {
+            radius_m,
+            sector_deg,
+            elevation_m,
+        } => (
+            radius_m * (sector_deg.to_radians() / 2.0).sin() + 0.003,
+            elevation_m / 2.0 + 0.002,
+        ),
+    };
+    let head_m = 0.09f64.min(world.probe.mount_to_face_m);
+    out.push(Solid::Cuboid {
+        world_from_box: probe * Isometry3::translation(0.0, 0.0, -head_m / 2.0),
+        half_m: Vector3::new(half_x, half_y, head_m / 2.0),
+    });
+    out.push(Solid::Capsule {
+        a: (probe * Point3::new(0.0, 0.0, -head_m)),
+        b: mount.translation.vector.into(),
+        radius_m: 0.018,
+    });
+    out
+}
+
+/// Distance along the unit ray `d` from `o` to a capsule, and the outward normal there.
+fn hit_capsule(
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+    a: &Vector3<f64>,
+    b: &Vector3<f64>,
+    r: f64,
+) -> Option<(f64, Vector3<f64>)> {
+    let ba = b - a;
+    let oa = o - a;
+    let (baba, bard, baoa) = (ba.dot(&ba), ba.dot(d), ba.dot(&oa));
+    let (rdoa, oaoa) = (d.dot(&oa), oa.dot(&oa));
+    let qa = baba - bard * bard;
+    let qb = baba * rdoa - baoa * bard;
+    let qc = baba * oaoa - baoa * baoa - r * r * baba;
+    let h = qb * qb - qa * qc;
+    if h >= 0.0 && qa > 1e-12 {
+        let t = (-qb - h.sqrt()) / qa;
+        let y = baoa + t * bard;
+        if y > 0.0 && y < baba && t > 0.0 {
+            let p = oa + d * t;
+            return Some((t, (p - ba * (y / baba)) / r));
+        }
+    }
+    // The end spheres.
+    let mut best: Option<(f64, Vector3<f64>)> = None;
+    for c in [a, b] {
+        let oc = o - c;
+        let (hb, hc) = (d.dot(&oc), oc.dot(&oc) - r * r);
+        let disc = hb * hb - hc;
+        if disc > 0.0 {
+            let t = -hb - disc.sqrt();
+            if t > 0.0 && best.is_none_or(|(bt, _)| t < bt) {
+                best = Some((t, (oc + d * t) / r));
+            }
+        }
+    }
+    best
+}
+
+/// Entry distance along the unit ray `d` from `o` into an axis-aligned box `[lo, hi]`, and the normal.
+fn hit_box(
+    o: &Vector3<f64>,
+    d: &Vector3<f64>,
+    lo: &Vector3<f64>,
+    hi: &Vector3<f64>,
+) -> Option<(f64, Vector3<f64>)> {
+    let (mut t_near, mut t_far, mut axis) = (0.0f64, f64::INFINITY, None);
+    for a in 0..3 {
+        if d[a].abs() < 1e-12 {
+            if o[a] < lo[a] || o[a] > hi[a] {
+                return None;
+            }
+            continue;
+        }
+        let (t0, t1) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
+        let (t0, t1) = (t0.min(t1), t0.max(t1));
+        if t0 > t_near {
+            t_near = t0;
+            axis = Some(a);
+        }
+        t_far = t_far.min(t1);
+    }
+    let a = axis?;
+    if t_near > t_far {
+        return None;
+    }
+    let mut n = Vector3::zeros();
+    n[a] = -d[a].signum();
+    Some((t_near, n))
 }
 
 /// Per pixel: depth along the optical axis (m, infinite where nothing), outward world normal, surface.
@@ -95,6 +270,16 @@ impl DepthImage {
             depth_m: vec![f64::INFINITY; width * height],
             normal: vec![Vector3::z(); width * height],
             surface: vec![Surface::Nothing; width * height],
+        }
+    }
+
+    /// Keeps the nearer of what the pixel holds and this.
+    #[inline]
+    fn put(&mut self, idx: usize, depth_m: f64, normal: Vector3<f64>, surface: Surface) {
+        if depth_m < self.depth_m[idx] {
+            self.depth_m[idx] = depth_m;
+            self.normal[idx] = normal;
+            self.surface[idx] = surface;
         }
     }
 
@@ -283,36 +468,94 @@ fn draw_bed(image: &mut DepthImage, config: &CameraConfig, world_from_camera: &I
     let rays = config.rays();
     for v in 0..image.height {
         for u in 0..image.width {
-            // Unnormalised (unit depth along the optical axis): the ray parameter is the depth.
-            let d = world_from_camera.rotation * rays.at_unit_depth(u as f64 + 0.5, v as f64 + 0.5);
-            let (mut t_near, mut t_far, mut axis) = (0.0f64, f64::INFINITY, None);
-            for a in 0..3 {
-                if d[a].abs() < 1e-12 {
-                    if origin[a] < lo[a] || origin[a] > hi[a] {
-                        t_near = f64::INFINITY;
-                    }
-                    continue;
-                }
-                let (t0, t1) = ((lo[a] - origin[a]) / d[a], (hi[a] - origin[a]) / d[a]);
-                let (t0, t1) = (t0.min(t1), t0.max(t1));
-                if t0 > t_near {
-                    t_near = t0;
-                    axis = Some(a);
-                }
-                t_far = t_far.min(t1);
-            }
-            let Some(a) = axis else { continue };
-            if t_near > t_far {
+            // From above the bed top, a ray meets the skin (z > 0) before any of the bed (z <= 0).
+            if origin.z > 0.0 && image.surface[v * image.width + u] == Surface::Skin {
                 continue;
             }
-            let z = t_near;
-            let idx = v * image.width + u;
-            if z < image.depth_m[idx] {
-                let mut n = Vector3::zeros();
-                n[a] = -d[a].signum();
-                image.depth_m[idx] = z;
-                image.normal[idx] = n;
-                image.surface[idx] = Surface::Bed;
+            // Unnormalised (unit depth along the optical axis): the ray parameter is the depth.
+            let d = world_from_camera.rotation * rays.at_unit_depth(u as f64 + 0.5, v as f64 + 0.5);
+            if let Some((z, n)) = hit_box(&origin, &d, &lo, &hi) {
+                image.put(v * image.width + u, z, n, Surface::Bed);
+            }
+        }
+    }
+}
+
+/// Draws the robot's solids, each over the pixels its bounding sphere covers.
+pub fn draw_solids(
+    image: &mut DepthImage,
+    config: &CameraConfig,
+    world_from_camera: &Isometry3<f64>,
+    solids: &[Solid],
+) {
+    let camera_from_world = world_from_camera.inverse();
+    let origin = world_from_camera.translation.vector;
+    let rays = config.rays();
+    let (fx, fy) = config.focal_px();
+    for solid in solids {
+        let (centre, radius) = match solid {
+            Solid::Capsule { a, b, radius_m } => {
+                (nalgebra::center(a, b), (b - a).norm() / 2.0 + radius_m)
+            }
+            Solid::Cuboid {
+                world_from_box,
+                half_m,
+            } => (world_from_box.translation.vector.into(), half_m.norm()),
+        };
+        let c = camera_from_world * centre;
+        if c.z + radius < NEAR_CLIP_M {
+            continue;
+        }
+        // Pixel bounds of the sphere (the whole image when it reaches the camera plane).
+        let (u0, u1, v0, v1) = if c.z - radius > NEAR_CLIP_M {
+            let (cu, cv) = (
+                fx * c.x / c.z + image.width as f64 / 2.0,
+                fy * c.y / c.z + image.height as f64 / 2.0,
+            );
+            let (ru, rv) = (fx * radius / (c.z - radius), fy * radius / (c.z - radius));
+            (
+                floor_i64(cu - ru).max(0),
+                ceil_i64(cu + ru).min(image.width as i64 - 1),
+                floor_i64(cv - rv).max(0),
+                ceil_i64(cv + rv).min(image.height as i64 - 1),
+            )
+        } else {
+            (0, image.width as i64 - 1, 0, image.height as i64 - 1)
+        };
+        // The ray origin and the box's inverse pose, once per solid.
+        let box_frame = match solid {
+            Solid::Cuboid { world_from_box, .. } => {
+                let inv = world_from_box.inverse();
+                Some((inv, (inv * Point3::from(origin)).coords))
+            }
+            Solid::Capsule { .. } => None,
+        };
+        for v in v0..=v1 {
+            for u in u0..=u1 {
+                let ray_cam = rays.at(u as f64 + 0.5, v as f64 + 0.5);
+                let d = world_from_camera.rotation * ray_cam;
+                let hit = match (solid, &box_frame) {
+                    (Solid::Capsule { a, b, radius_m }, _) => {
+                        hit_capsule(&origin, &d, &a.coords, &b.coords, *radius_m)
+                    }
+                    (
+                        Solid::Cuboid {
+                            world_from_box,
+                            half_m,
+                        },
+                        Some((inv, o_box)),
+                    ) => hit_box(o_box, &(inv.rotation * d), &-half_m, half_m)
+                        .map(|(t, n)| (t, world_from_box.rotation * n)),
+                    (Solid::Cuboid { .. }, None) => None,
+                };
+                if let Some((t, n)) = hit {
+                    image.put(
+                        v as usize * image.width + u as usize,
+                        t * ray_cam.z,
+                        n,
+                        Surface::Robot,
+                    );
+                }
             }
         }
     }

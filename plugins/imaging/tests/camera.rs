@@ -5,6 +5,7 @@ use nalgebra::Point3;
 use sono_imaging::camera::{
     CameraConfig, probe_from_wrist_camera, render_rgbd, world_from_overhead_camera,
 };
+use sono_imaging::raster::{Surface, robot_solids, without_robot};
 use sono_imaging::views::named_view;
 use sono_sim::world::shipped_world;
 
@@ -13,9 +14,19 @@ fn overhead_camera_sees_the_body_and_the_bed_at_their_heights() {
     let world = shipped_world("linear_l11_5", "default", 0).unwrap();
     let camera = world_from_overhead_camera(0.3);
     let frame = render_rgbd(&CameraConfig::overhead(), &camera, &world, 1);
-    let cloud = frame.point_cloud_world();
+    // The arm at home reaches over the chest: leave its pixels out (by the frame's ground truth).
+    let robot: Vec<bool> = frame.surface.iter().map(|s| *s == Surface::Robot).collect();
+    let robot_px = robot.iter().filter(|r| **r).count();
+    assert!(robot_px > 50, "the arm is in view ({robot_px} px)");
+    let mut masked = frame.clone();
+    for (d, r) in masked.depth_m.iter_mut().zip(&robot) {
+        if *r {
+            *d = f32::NAN;
+        }
+    }
+    let cloud = masked.point_cloud_world();
     assert!(
-        cloud.len() > frame.width * frame.height * 9 / 10,
+        cloud.len() > (frame.width * frame.height - robot_px) * 9 / 10,
         "{} valid of {}",
         cloud.len(),
         frame.width * frame.height
@@ -70,7 +81,9 @@ fn overhead_cloud_rebuilds_the_body_height_map() {
         &world,
         2,
     );
-    let cells = cell_heights(&frame.point_cloud_world(), 0.01);
+    // The robot's own points removed by its known geometry, as the scans do.
+    let cloud = without_robot(frame.point_cloud_world(), &robot_solids(&world), 0.02);
+    let cells = cell_heights(&cloud, 0.01);
     let mut errors: Vec<f64> = cells
         .iter()
         .filter_map(|((x, y), z)| {
