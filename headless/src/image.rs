@@ -1,4 +1,5 @@
-//! `image`: still frames of named views as PNG files (B-mode, label map) with their ground truth.
+//! `image`: still frames of named views or of a probe pose given on the command line, as PNG files
+//! (B-mode, label map, both RGB-D cameras) with their ground truth.
 
 use std::path::Path;
 
@@ -32,17 +33,32 @@ fn save_png<P: image::PixelWithColorType<Subpixel = u8>>(
 }
 
 /// The named view of `subject`, or an error listing the known ones.
-fn view_spec(subject: &Subject, body: &PatientBody, view: &str) -> Result<ViewSpec> {
-    let Some(spec) = named_view(subject, body, view) else {
+pub fn view_spec(subject: &Subject, view: &str) -> Result<ViewSpec> {
+    let body = PatientBody::from_subject(subject);
+    let Some(spec) = named_view(subject, &body, view) else {
         bail!("unknown view `{view}` (known: {})", VIEW_NAMES.join(", "));
     };
     Ok(spec)
 }
 
-/// Renders a named view of `subject` with the view's probe.
-pub fn render_view(subject: &Subject, view: &str, seed: u64) -> Result<UltrasoundFrame> {
+/// A probe pose given by the user: the probe at world `(x, y)` on the skin, its array turned
+/// `heading_deg` from the world y axis toward +x, tilted and pressed (see [`ViewSpec::on_skin`]).
+pub fn pose_spec(subject: &Subject, pose: &sono_imaging::views::SkinPose) -> Result<ViewSpec> {
     let body = PatientBody::from_subject(subject);
-    let spec = view_spec(subject, &body, view)?;
+    match ViewSpec::on_skin(&body, pose) {
+        Some(spec) => Ok(spec),
+        None => bail!(
+            "--at {},{}: no patient skin there (world metres: x along the body, head toward +x; y \
+             toward the patient's right)",
+            pose.x_m,
+            pose.y_m,
+        ),
+    }
+}
+
+/// Renders `spec` of `subject` with the view's probe.
+pub fn render_view(subject: &Subject, spec: &ViewSpec, seed: u64) -> Result<UltrasoundFrame> {
+    let body = PatientBody::from_subject(subject);
     let probe = ProbeSpec::load(&sono_sim::assets::probe(spec.probe))?;
     let face = probe.face_elements();
     let placed = spec.place(&face, &body);
@@ -60,12 +76,17 @@ pub fn render_view(subject: &Subject, view: &str, seed: u64) -> Result<Ultrasoun
     ))
 }
 
-/// Writes the wrist and overhead RGB-D frames (colour and depth PNGs) for a named view.
-pub fn write_cameras(subject: &Subject, view: &str, seed: u64, dir: &Path) -> Result<Vec<String>> {
+/// Writes the wrist and overhead RGB-D frames (colour and depth PNGs) for `spec`, named `view`.
+pub fn write_cameras(
+    subject: &Subject,
+    view: &str,
+    spec: &ViewSpec,
+    seed: u64,
+    dir: &Path,
+) -> Result<Vec<String>> {
     use sono_imaging::camera::{
         CameraConfig, RgbdFrame, probe_from_wrist_camera, render_rgbd, world_from_overhead_camera,
     };
-    let spec = view_spec(subject, &PatientBody::from_subject(subject), view)?;
     let robot = sono_sim::robot::config::RobotConfig::load(&sono_sim::assets::robot())?;
     let probe = ProbeSpec::load(&sono_sim::assets::probe(spec.probe))?;
     let mut world =
@@ -146,9 +167,16 @@ pub fn write_cameras(subject: &Subject, view: &str, seed: u64, dir: &Path) -> Re
     Ok(written)
 }
 
-/// Writes `VIEW.png`, `VIEW-labels.png` and `VIEW-truth.json` into `dir`; returns the paths written.
-pub fn write_view(subject: &Subject, view: &str, seed: u64, dir: &Path) -> Result<Vec<String>> {
-    let frame = render_view(subject, view, seed)?;
+/// Writes `VIEW.png`, `VIEW-labels.png` and `VIEW-truth.json` of `spec` into `dir`; returns the paths
+/// written.
+pub fn write_view(
+    subject: &Subject,
+    view: &str,
+    spec: &ViewSpec,
+    seed: u64,
+    dir: &Path,
+) -> Result<Vec<String>> {
+    let frame = render_view(subject, spec, seed)?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     let (w, h) = (frame.width, frame.height);
     let grey =

@@ -45,12 +45,47 @@ enum Command {
         #[arg(long)]
         quiet: bool,
     },
-    /// Render still images of a named view or of every view: B-mode, label map and truth, and the wrist
-    /// and overhead RGB-D cameras (colour and depth PNGs).
+    /// Render still images of a named view, of every view, or of a probe pose given with --at: B-mode,
+    /// label map and truth, and the wrist and overhead RGB-D cameras (colour and depth PNGs).
     Image {
-        /// View name (carotid-low, carotid-bifurcation, carotid-poor-contact) or "all".
-        #[arg(default_value = "all")]
-        view: String,
+        /// View name (carotid-low, carotid-bifurcation, carotid-poor-contact, liver-plane-1 to 8) or
+        /// "all"; with --at, the file name stem (default "pose").
+        view: Option<String>,
+        /// Probe position on the skin, world X,Y in metres (x along the body, head toward +x; y toward
+        /// the patient's right), instead of a named view.
+        #[arg(long, value_name = "X,Y", value_parser = parse_xy, allow_hyphen_values = true)]
+        at: Option<(f64, f64)>,
+        /// With --at: array direction, degrees from the world y axis toward +x (0 transverse, 90
+        /// sagittal).
+        #[arg(
+            long,
+            default_value_t = 0.0,
+            requires = "at",
+            allow_hyphen_values = true
+        )]
+        heading_deg: f64,
+        /// With --at: rocking tilt about the elevation axis (degrees; lifts one end of the array).
+        #[arg(
+            long,
+            default_value_t = 0.0,
+            requires = "at",
+            allow_hyphen_values = true
+        )]
+        tilt_deg: f64,
+        /// With --at: fanning tilt about the array axis (degrees; aims the beam toward +-elevation).
+        #[arg(
+            long,
+            default_value_t = 0.0,
+            requires = "at",
+            allow_hyphen_values = true
+        )]
+        fan_deg: f64,
+        /// With --at: pressing force (N).
+        #[arg(long, default_value_t = 5.0, requires = "at")]
+        force_n: f64,
+        /// With --at: probe (linear or curvilinear).
+        #[arg(long, default_value = "linear", value_parser = ["linear", "curvilinear"], requires = "at")]
+        probe: String,
         /// Subject preset name.
         #[arg(long, default_value = "default")]
         subject: String,
@@ -82,6 +117,21 @@ fn out(text: &str) {
 
 macro_rules! outln {
     ($($arg:tt)*) => { out(&(format!($($arg)*) + "\n")) };
+}
+
+/// `X,Y` in metres, both finite.
+fn parse_xy(text: &str) -> Result<(f64, f64), String> {
+    let parts: Vec<&str> = text.split(',').map(str::trim).collect();
+    let [x, y] = parts.as_slice() else {
+        return Err(format!("expected X,Y in metres, got `{text}`"));
+    };
+    let num = |v: &str| match v.parse::<f64>() {
+        Ok(n) if n.is_finite() => Ok(n),
+        _ => Err(format!(
+            "`{v}` in `{text}` is not a finite number of metres"
+        )),
+    };
+    Ok((num(x)?, num(y)?))
 }
 
 fn main() -> ExitCode {
@@ -150,6 +200,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Image {
             view,
+            at,
+            heading_deg,
+            tilt_deg,
+            fan_deg,
+            force_n,
+            probe,
             subject,
             split,
             subject_seed,
@@ -160,16 +216,39 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 (Some(split), Some(s)) => sono_sim::subject::Subject::generate(split.parse()?, s),
                 _ => sono_sim::subject::Subject::load(&sono_sim::assets::subject(&subject))?,
             };
-            let views: Vec<&str> = if view == "all" {
-                sono_imaging::views::VIEW_NAMES.to_vec()
+            use sonodojo_headless::image;
+            let views: Vec<(String, sono_imaging::views::ViewSpec)> = if let Some((x_m, y_m)) = at {
+                let pose = sono_imaging::views::SkinPose {
+                    x_m,
+                    y_m,
+                    heading_deg,
+                    tilt_deg,
+                    fan_deg,
+                    force_n,
+                    probe: if probe == "linear" {
+                        sono_imaging::views::LINEAR_PROBE
+                    } else {
+                        sono_imaging::views::CURVILINEAR_PROBE
+                    },
+                };
+                let name = view.unwrap_or_else(|| "pose".into());
+                vec![(name, image::pose_spec(&subject, &pose)?)]
             } else {
-                vec![view.as_str()]
+                let names: Vec<String> = match view.as_deref() {
+                    None | Some("all") => sono_imaging::views::VIEW_NAMES
+                        .iter()
+                        .map(|v| v.to_string())
+                        .collect(),
+                    Some(v) => vec![v.to_string()],
+                };
+                names
+                    .into_iter()
+                    .map(|v| image::view_spec(&subject, &v).map(|s| (v, s)))
+                    .collect::<anyhow::Result<_>>()?
             };
-            for v in views {
-                let mut written = sonodojo_headless::image::write_view(&subject, v, seed, &out)?;
-                written.extend(sonodojo_headless::image::write_cameras(
-                    &subject, v, seed, &out,
-                )?);
+            for (v, spec) in views {
+                let mut written = image::write_view(&subject, &v, &spec, seed, &out)?;
+                written.extend(image::write_cameras(&subject, &v, &spec, seed, &out)?);
                 outln!("{v}: wrote {}", written.join(", "));
             }
             Ok(())

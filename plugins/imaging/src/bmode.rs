@@ -145,7 +145,7 @@ impl ImagingConfig {
             },
             depth_m: 0.15,
             frequency_hz: 3.5e6,
-            samples_per_line: 384,
+            samples_per_line: 256,
             dynamic_range_db: 60.0,
             psf_axial_m: 0.0006,
             psf_lateral_m: 0.0015,

@@ -34,6 +34,26 @@ pub const VIEW_NAMES: [&str; 11] = [
     "liver-plane-8",
 ];
 
+/// The probe assets (`assets/probes/NAME.toml`) of the views.
+pub const LINEAR_PROBE: &str = "linear_l11_5";
+pub const CURVILINEAR_PROBE: &str = "curvilinear_c5_2";
+
+/// A probe placement given by the user (`sonodojo-headless image --at`): world position on the skin,
+/// array heading in the tangent plane, rocking and fanning tilts, pressing force and probe.
+#[derive(Clone, Copy, Debug)]
+pub struct SkinPose {
+    pub x_m: f64,
+    pub y_m: f64,
+    /// Array direction, from the world y axis toward +x, projected onto the tangent plane.
+    pub heading_deg: f64,
+    /// Rotation about the probe's elevation axis (y): rocks the array, lifting one end.
+    pub tilt_deg: f64,
+    /// Rotation about the probe's array axis (x): fans the beam toward elevation.
+    pub fan_deg: f64,
+    pub force_n: f64,
+    pub probe: &'static str,
+}
+
 /// Pressing force of the liver views (N).
 pub const LIVER_VIEW_FORCE_N: f64 = 12.0;
 
@@ -48,6 +68,22 @@ pub struct ViewSpec {
 }
 
 impl ViewSpec {
+    /// The view of a user's [`SkinPose`]; `None` where there is no skin at `(x, y)`.
+    pub fn on_skin(body: &PatientBody, pose: &SkinPose) -> Option<ViewSpec> {
+        let skin = skin_point(body, pose.x_m, pose.y_m)?;
+        let heading = pose.heading_deg.to_radians();
+        let hint = Vector3::new(heading.sin(), heading.cos(), 0.0);
+        let rotation = skin.probe_orientation(&hint)
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), pose.tilt_deg.to_radians())
+            * UnitQuaternion::from_axis_angle(&Vector3::x_axis(), pose.fan_deg.to_radians());
+        Some(ViewSpec {
+            skin,
+            rotation,
+            force_n: pose.force_n,
+            probe: pose.probe,
+        })
+    }
+
     /// The probe pressed onto the skin at this view (see [`press_onto_skin`]).
     pub fn place(&self, face: &[FaceElement], body: &PatientBody) -> StaticView {
         press_onto_skin(face, body, &self.skin, self.rotation, self.force_n)
@@ -63,7 +99,7 @@ pub fn named_view(subject: &Subject, body: &PatientBody, name: &str) -> Option<V
             * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), tilt_deg.to_radians()),
         skin,
         force_n,
-        probe: "linear_l11_5",
+        probe: LINEAR_PROBE,
     };
     match name {
         "carotid-low" => Some(carotid(carotid_scan_start(subject, body)?, 0.0, 5.0)),
@@ -82,7 +118,7 @@ pub fn named_view(subject: &Subject, body: &PatientBody, name: &str) -> Option<V
                 skin: t.skin,
                 rotation: t.rotation,
                 force_n: LIVER_VIEW_FORCE_N,
-                probe: "curvilinear_c5_2",
+                probe: CURVILINEAR_PROBE,
             })
         }
     }
@@ -130,5 +166,49 @@ pub fn press_onto_skin(
         world_from_probe,
         contact,
         pressing_force_n,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_user_pose_at_the_carotid_start_matches_the_named_view() {
+        let subject = Subject::load(&sono_sim::assets::subject("default")).unwrap();
+        let body = PatientBody::from_subject(&subject);
+        let named = named_view(&subject, &body, "carotid-low").unwrap();
+        let p = named.skin.position_m;
+        let pose = SkinPose {
+            x_m: p.x,
+            y_m: p.y,
+            heading_deg: 0.0,
+            tilt_deg: 0.0,
+            fan_deg: 0.0,
+            force_n: 5.0,
+            probe: LINEAR_PROBE,
+        };
+        let user = ViewSpec::on_skin(&body, &pose).unwrap();
+        assert!(user.rotation.angle_to(&named.rotation) < 1e-9);
+        assert!((user.skin.position_m - p).norm() < 1e-9);
+
+        // Turned sagittal: the array runs along the body; fanned: the beam leaves the skin normal.
+        let sagittal = ViewSpec::on_skin(
+            &body,
+            &SkinPose {
+                heading_deg: 90.0,
+                fan_deg: 10.0,
+                ..pose
+            },
+        )
+        .unwrap();
+        let array = sagittal.rotation * Vector3::x();
+        assert!(array.x.abs() > 0.95, "array {array:?}");
+        let beam = sagittal.rotation * Vector3::z();
+        let off_normal = beam.angle(&-named.skin.normal).to_degrees();
+        assert!((off_normal - 10.0).abs() < 0.5, "{off_normal} deg");
+
+        // No skin beyond the bed.
+        assert!(ViewSpec::on_skin(&body, &SkinPose { y_m: 2.0, ..pose }).is_none());
     }
 }
