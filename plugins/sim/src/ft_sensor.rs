@@ -15,7 +15,7 @@ use crate::error::SimError;
 use crate::robot::model::LinkInertia;
 
 /// A force and a moment, in a frame and about a point that the holder's name says.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct Wrench {
     pub force_n: Vector3<f64>,
     pub torque_nm: Vector3<f64>,
