@@ -7,7 +7,7 @@ use bevy::ecs::prelude::*;
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use sono_sim::ft_sensor::{PayloadEstimate, Wrench};
-use sono_sim::plugin::{JointTorqueCommand, Sensors, SimSystems, publish_sensors};
+use sono_sim::plugin::{JointTorqueCommand, Sensors, Sim, SimSystems, publish_sensors};
 
 use crate::breathing::BreathingDetector;
 use crate::force_impedance::{AxisMode, ForceImpedanceController, ImpedanceTarget};
@@ -17,7 +17,7 @@ use crate::kinematics::ArmKinematics;
 use crate::normal::{ContactPointEstimate, Facet, estimate_contact_point};
 use crate::routine::{ContactRoutine, ControlCommand};
 use crate::safety::{SafetyEvent, SafetyInputs, SafetyState, SafetySupervisor};
-use crate::target::{ProbeTarget, pose_is_finite};
+use crate::target::{DriveMode, OperatorInput, ProbeTarget, pose_is_finite};
 use crate::wrench::{contact_wrench_probe, pressing_force_n};
 
 /// Which controller turns Cartesian targets into torques.
@@ -64,6 +64,15 @@ pub struct ControlStatus {
     pub force_target_n: f64,
     pub inspiration_detected: Option<bool>,
     pub contact_point: Option<ContactPointEstimate>,
+}
+
+/// The operator's latest input (a person through a device, or the scripted sonographer). In assist mode
+/// the hand wrench acts on the probe and the force target replaces the routine's; in autonomous mode
+/// the input is ignored.
+#[derive(Resource, Debug, Default, Clone, Copy)]
+pub struct OperatorCommand {
+    pub mode: DriveMode,
+    pub input: OperatorInput,
 }
 
 /// The calibrated payload, once known.
@@ -127,6 +136,7 @@ impl Plugin for ControlPlugin {
         app.init_resource::<PayloadCompensation>()
             .init_resource::<ContactEstimate>()
             .init_resource::<ControlStatus>()
+            .init_resource::<OperatorCommand>()
             .add_message::<SafetyMessage>()
             .add_systems(
                 FixedUpdate,
@@ -136,7 +146,8 @@ impl Plugin for ControlPlugin {
             )
             .add_systems(FixedUpdate, run_routine.in_set(SimSystems::Decide))
             .add_systems(FixedUpdate, run_controllers.in_set(SimSystems::Control))
-            .add_systems(FixedUpdate, supervise.in_set(SimSystems::Safety));
+            .add_systems(FixedUpdate, supervise.in_set(SimSystems::Safety))
+            .add_systems(FixedUpdate, apply_hand_wrench.in_set(SimSystems::Actuate));
     }
 }
 
@@ -208,11 +219,36 @@ fn aligned_to_normal(
     UnitQuaternion::rotation_between(&z, normal_world).map_or(*target, |r| r * target)
 }
 
+/// `Actuate`: the operator's hand pushes on the probe in assist mode (a non-finite input or a held
+/// clutch pushes nothing). Outside assist mode the sim's hand wrench is left alone, but cleared once
+/// when assist mode ends.
+pub fn apply_hand_wrench(
+    operator: Res<OperatorCommand>,
+    sim: Option<ResMut<Sim>>,
+    mut was_assist: Local<bool>,
+) {
+    let Some(mut sim) = sim else { return };
+    let assist = operator.mode == DriveMode::Assist;
+    if assist {
+        let input = &operator.input;
+        let wrench = if input.is_finite() && !input.clutch {
+            input.hand_wrench_world
+        } else {
+            Wrench::default()
+        };
+        sim.0.set_hand_wrench(wrench);
+    } else if *was_assist {
+        sim.0.set_hand_wrench(Wrench::default());
+    }
+    *was_assist = assist;
+}
+
 /// `Control`: joint torques from the current command. Without a command, zero torque (the robot
 /// compensates gravity, so the arm stays where it is).
 pub fn run_controllers(
     controllers: Option<ResMut<Controllers>>,
     routine: Option<Res<ActiveRoutine>>,
+    operator: Res<OperatorCommand>,
     sensors: Res<Sensors>,
     estimate: Res<ContactEstimate>,
     mut status: ResMut<ControlStatus>,
@@ -244,6 +280,9 @@ pub fn run_controllers(
                 pressing_force_n: f,
             } = &mut target.z_mode
             {
+                if operator.mode == DriveMode::Assist && operator.input.force_target_n.is_finite() {
+                    *f = operator.input.force_target_n;
+                }
                 if status.inspiration_detected == Some(true) {
                     *f += c.breathing.as_ref().map_or(0.0, |b| b.config.force_boost_n);
                 }

@@ -41,6 +41,49 @@ impl Action {
     }
 }
 
+/// What the operator does at the probe this step: the device mapping's output and what the recorder
+/// keeps so that a replay can re-drive the simulation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct OperatorInput {
+    /// Hand wrench on the probe (world frame, about the probe face centre): assist mode.
+    pub hand_wrench_world: Wrench,
+    /// Probe twist (probe frame): teleop mode.
+    pub twist_linear_probe_m_per_s: nalgebra::Vector3<f64>,
+    pub twist_angular_probe_rad_per_s: nalgebra::Vector3<f64>,
+    /// Pressing force the force loop holds (N).
+    pub force_target_n: f64,
+    /// Clutch held: the device moves without moving the probe.
+    pub clutch: bool,
+}
+
+impl OperatorInput {
+    pub fn is_finite(&self) -> bool {
+        self.hand_wrench_world.is_finite()
+            && self
+                .twist_linear_probe_m_per_s
+                .iter()
+                .all(|v| v.is_finite())
+            && self
+                .twist_angular_probe_rad_per_s
+                .iter()
+                .all(|v| v.is_finite())
+            && self.force_target_n.is_finite()
+    }
+}
+
+/// How the probe is driven.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DriveMode {
+    /// Policy or scripted routine.
+    #[default]
+    Autonomous,
+    /// Zero-stiffness assist: the hand moves the probe, the force loop holds the contact.
+    Assist,
+    /// The device commands a probe twist.
+    Teleop,
+}
+
 /// Every component of a pose is finite.
 pub fn pose_is_finite(pose: &Isometry3<f64>) -> bool {
     let p = pose.translation.vector;
