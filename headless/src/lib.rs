@@ -1,5 +1,6 @@
 //! The headless runner: the same plugins as the app on `MinimalPlugins`, stepped by hand.
 
+pub mod collect;
 pub mod image;
 pub mod metrics;
 pub mod scan;

@@ -100,6 +100,29 @@ enum Command {
         #[arg(long, default_value = "out/images")]
         out: PathBuf,
     },
+    /// Record demonstrations of the scripted sonographer, one MCAP episode per subject of the split.
+    Collect {
+        /// Task (carotid; the liver planes come with the abdominal protocol).
+        #[arg(long, value_parser = ["carotid"], default_value = "carotid")]
+        task: String,
+        #[arg(long, value_parser = ["train", "val", "unseen"], default_value = "train")]
+        split: String,
+        #[arg(long, default_value_t = 1)]
+        episodes: usize,
+        /// Seed of the first generated subject (the next episodes take the following seeds).
+        #[arg(long, default_value_t = 0)]
+        subject_seed: u64,
+        /// Seed of the first episode (sensor noise, speckle, the sonographer's style and tremor).
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        #[arg(long, default_value = "out/demos")]
+        out: PathBuf,
+    },
+    /// Re-drive the simulation open loop with an episode's recorded operator input and compare the
+    /// probe trajectory with the recorded one.
+    Replay { episode: PathBuf },
+    /// Rewrite an episode cut short (recorder killed) as a valid, indexed MCAP with all it holds.
+    Recover { input: PathBuf, output: PathBuf },
     /// Print a generated subject as a preset TOML (save it under assets/subjects/ to reuse it).
     Subject {
         #[arg(long, value_parser = ["train", "val", "unseen"], default_value = "train")]
@@ -251,6 +274,69 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 written.extend(image::write_cameras(&subject, &v, &spec, seed, &out)?);
                 outln!("{v}: wrote {}", written.join(", "));
             }
+            Ok(())
+        }
+        Command::Collect {
+            task: _,
+            split,
+            episodes,
+            subject_seed,
+            seed,
+            out,
+        } => {
+            let outcomes = sonodojo_headless::collect::collect_carotid(
+                split.parse()?,
+                episodes,
+                subject_seed,
+                seed,
+                &out,
+                |o| {
+                    outln!(
+                        "{}: {} ({}), artery centred {:.1} % of {} frames (mean offset {:.2} mm), {:.1} s, {:.0} mm scanned",
+                        o.path.display(),
+                        if o.success { "success" } else { "failure" },
+                        o.reason,
+                        100.0 * o.centred_share,
+                        o.frames,
+                        o.mean_offset_mm,
+                        o.scan_duration_s,
+                        o.scanned_mm
+                    );
+                },
+            )?;
+            let ok = outcomes.iter().filter(|o| o.success).count();
+            outln!(
+                "{ok}/{} demonstrations reached the bifurcation; summary in {}",
+                outcomes.len(),
+                out.join("collect.json").display()
+            );
+            Ok(())
+        }
+        Command::Replay { episode } => {
+            let r = sonodojo_headless::collect::replay_episode(&episode)?;
+            outln!(
+                "{}: replayed {} inputs; probe pose vs recording over {} samples: max {:.3e} m, {:.3e} rad",
+                r.path.display(),
+                r.inputs_applied,
+                r.compared_poses,
+                r.max_position_error_m,
+                r.max_rotation_error_rad
+            );
+            Ok(())
+        }
+        Command::Recover { input, output } => {
+            let r = sono_record::recover::recover(&input, &output)?;
+            outln!(
+                "{} -> {}: {} messages on {} channels kept{}",
+                input.display(),
+                output.display(),
+                r.messages,
+                r.channels,
+                match &r.truncated {
+                    Some(why) if !r.was_complete => format!(" (input cut short: {why})"),
+                    _ => " (input was complete)".into(),
+                }
+            );
             Ok(())
         }
         Command::Subject { split, seed } => {

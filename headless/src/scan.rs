@@ -248,6 +248,17 @@ impl ScanApp {
         subject: Subject,
         out_dir: Option<&Path>,
     ) -> Result<Self> {
+        Self::with_extras(scenario, subject, out_dir, |_| {})
+    }
+
+    /// As [`ScanApp::with_subject`]; `extras` adds plugins, systems and resources before the app is
+    /// finished (demonstrators, recorders, replays).
+    pub fn with_extras(
+        scenario: &Scenario,
+        subject: Subject,
+        out_dir: Option<&Path>,
+        extras: impl FnOnce(&mut App),
+    ) -> Result<Self> {
         let robot = RobotConfig::load(&sono_sim::assets::robot())?;
         let probe = ProbeSpec::load(&sono_sim::assets::probe(&scenario.probe))?;
         let world = SimWorld::new(&robot, probe, subject, scenario.sim.clone(), scenario.seed)?;
@@ -355,6 +366,7 @@ impl ScanApp {
             })
             .insert_resource(Sim(world))
             .add_systems(FixedUpdate, record.in_set(SimSystems::Record));
+        extras(&mut app);
         app.finish();
         app.cleanup();
         let r = &scenario.routine;

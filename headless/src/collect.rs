@@ -1,0 +1,604 @@
+//! `collect`: demonstrations by the scripted sonographer, one MCAP episode each, and `replay`: an
+//! episode's recorded operator input re-driving the simulation open loop.
+//!
+//! An episode runs the demo scenario's calibration, approach and contact ramp; at the first step of the
+//! hold the force-impedance controller switches to assist mode (zero stiffness and damping, force loop
+//! along the probe axis), imaging starts, and the sonographer pushes on the probe until it ends the
+//! episode. Recording starts there too.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use bevy::app::{App, FixedUpdate};
+use bevy::ecs::prelude::*;
+use nalgebra::Isometry3;
+use serde::Serialize;
+use sono_control::plugin::{
+    ActiveRoutine, ContactEstimate, ControlStatus, Controllers, OperatorCommand, Safety,
+    run_routine,
+};
+use sono_control::routine::Phase;
+use sono_control::safety::SafetyKind;
+use sono_control::target::{Action, DriveMode, OperatorInput};
+use sono_imaging::anatomy::PatientAnatomy;
+use sono_imaging::bmode::{BmodeRenderer, ImagingConfig};
+use sono_imaging::camera::{CameraConfig, probe_from_wrist_camera, render_rgbd};
+use sono_imaging::plugin::{ImagingPlugin, LatestUltrasound, UltrasoundImager};
+use sono_imaging::speckle::ScatterField;
+use sono_record::messages::{
+    ControllerMode, FrameTransform, Image, JointState, LogLevel, LogLine, Pixels, Sample,
+};
+use sono_record::prelude::*;
+use sono_scan::metrics::CentringScore;
+use sono_scan::sonographer::{
+    ArteryInView, Perception, ProbeState, ScriptedSonographer, SonographerConfig, SonographerPhase,
+};
+use sono_sim::ft_sensor::Wrench;
+use sono_sim::plugin::{JointTorqueCommand, Sim, SimSystems};
+use sono_sim::subject::{Split, Subject};
+
+use crate::scan::ScanApp;
+use crate::scenario::Scenario;
+
+/// The scenario every carotid demonstration starts from.
+pub const CAROTID_DEMO_SCENARIO: &str = "carotid_demo";
+/// Probe pose samples per second in the recording (joint states and wrench go at 1 kHz).
+pub const POSE_RATE_HZ: u64 = 100;
+/// Decisions (actions) per second, as the policies will act.
+pub const ACTION_RATE_HZ: u64 = 10;
+
+/// Time of step `n` (ns) at the 1 kHz rate.
+fn step_ns(step: u64, dt_s: f64) -> u64 {
+    step * (dt_s * 1e9).round() as u64
+}
+
+/// The demonstrator in the app: the sonographer, when it started and how it scores.
+#[derive(Resource)]
+struct Demo {
+    sonographer: ScriptedSonographer,
+    /// Step at which assist mode began.
+    started_step: Option<u64>,
+    frames_seen: u64,
+    centring: CentringScore,
+    seed: u64,
+    /// Set when the sonographer ends the episode: (success, reason, sim time s).
+    ended: Option<(bool, &'static str, f64)>,
+}
+
+/// `Decide` (after the routine): at the first hold step switch to assist, then let the sonographer act.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "a Bevy system's parameters are its data access"
+)]
+fn drive_sonographer(
+    mut commands: Commands,
+    mut demo: ResMut<Demo>,
+    sim: Res<Sim>,
+    routine: Res<ActiveRoutine>,
+    latest: Option<Res<LatestUltrasound>>,
+    mut controllers: ResMut<Controllers>,
+    mut operator: ResMut<OperatorCommand>,
+) {
+    if demo.ended.is_some() {
+        return;
+    }
+    let s = sim.0.state();
+    if demo.started_step.is_none() {
+        if routine.routine.phase() != Phase::Hold {
+            return;
+        }
+        demo.started_step = Some(s.step);
+        start_assist(&mut controllers, &mut operator);
+        let imager = UltrasoundImager {
+            renderer: BmodeRenderer::new(ImagingConfig::for_probe(&sim.0.probe)),
+            anatomy: PatientAnatomy::new(&sim.0.subject),
+            scatter: ScatterField { seed: demo.seed },
+        };
+        commands.insert_resource(imager);
+    }
+    if let Some(latest) = latest
+        && latest.frames_rendered > demo.frames_seen
+        && let Some(frame) = &latest.frame
+    {
+        demo.frames_seen = latest.frames_rendered;
+        let t = &frame.truth;
+        let px_per_m = t.px_per_mm[0] * 1e3;
+        let centre_u = frame.width as f64 / 2.0;
+        let artery = t.artery().map(|a| ArteryInView {
+            lateral_offset_m: (a.centre_px[0] - centre_u) / px_per_m,
+            depth_m: a.centre_px[1] / (t.px_per_mm[1] * 1e3),
+        });
+        demo.centring
+            .push(artery.map(|a| (a.lateral_offset_m, a.lateral_offset_m * px_per_m)));
+        demo.sonographer.perceive(Perception {
+            time_s: latest.time_s,
+            artery,
+            bifurcation_visible: t.bifurcation_visible,
+            coupled_fraction: t.coupled_fraction,
+        });
+    }
+    let input = demo.sonographer.act(
+        &ProbeState {
+            time_s: s.time_s,
+            world_from_probe: s.world_from_probe,
+        },
+        sim.0.config.dt_s,
+    );
+    operator.input = input;
+    if let SonographerPhase::Done { success, reason } = demo.sonographer.phase() {
+        demo.ended = Some((success, reason, s.time_s));
+    }
+}
+
+/// Assist mode: the force-impedance controller with every stiffness and damping zero but the force loop.
+fn start_assist(controllers: &mut Controllers, operator: &mut OperatorCommand) {
+    let assist = controllers.force_impedance.gains.assist();
+    controllers.force_impedance.set_gains(assist);
+    operator.mode = DriveMode::Assist;
+}
+
+/// The episode being written, and what the recorder needs to remember between steps.
+#[derive(Resource)]
+struct Recording {
+    recorder: Option<EpisodeRecorder>,
+    started: bool,
+    frames_written: u64,
+    safety_written: usize,
+    /// Probe pose at the last decision time (ns) for the next action.
+    decision: Option<(u64, Isometry3<f64>)>,
+    camera_seed: u64,
+    controller: String,
+}
+
+/// `Record`: every step the wrench, joint states and the operator's input (stamped with the time the
+/// step began, when the input was applied); poses at 100 Hz; images, truth, wrist camera and the
+/// kinematic tree with each ultrasound frame; the action each 100 ms; mode changes, safety events and
+/// the demonstrator's marks as they happen.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "a Bevy system's parameters are its data access"
+)]
+fn record_episode(
+    mut rec: ResMut<Recording>,
+    sim: Res<Sim>,
+    operator: Res<OperatorCommand>,
+    estimate: Res<ContactEstimate>,
+    torque: Res<JointTorqueCommand>,
+    status: Res<ControlStatus>,
+    safety: Res<Safety>,
+    latest: Option<Res<LatestUltrasound>>,
+    demo: Option<ResMut<Demo>>,
+) {
+    if operator.mode != DriveMode::Assist {
+        return;
+    }
+    let world = &sim.0;
+    let s = world.state();
+    let dt_s = world.config.dt_s;
+    // This step began at step - 1: that is when the input acted.
+    let t_input = step_ns(s.step - 1, dt_s);
+    let t_now = step_ns(s.step, dt_s);
+    let rec = &mut *rec;
+    let Some(r) = rec.recorder.as_ref() else {
+        return;
+    };
+    if !rec.started {
+        rec.started = true;
+        r.record(
+            t_input,
+            Sample::Mode(ControllerMode {
+                controller: rec.controller.clone(),
+                mode: DriveMode::Assist,
+                force_target_n: operator.input.force_target_n,
+            }),
+        );
+    }
+    r.record(t_input, Sample::Operator(operator.input));
+    r.record(t_now, Sample::Wrench(estimate.0.unwrap_or_default()));
+    r.record(
+        t_now,
+        Sample::Joints(JointState {
+            names: (1..=7).map(|j| format!("panda_joint{j}")).collect(),
+            position_rad: s.q_rad.iter().copied().collect(),
+            velocity_rad_per_s: s.qd_rad_per_s.iter().copied().collect(),
+            effort_nm: torque.0.iter().copied().collect(),
+        }),
+    );
+    let steps_per = |hz: u64| ((1.0 / dt_s).round() as u64 / hz).max(1);
+    if s.step.is_multiple_of(steps_per(POSE_RATE_HZ)) {
+        r.record(t_now, Sample::ProbePose(s.world_from_probe));
+    }
+    if s.step.is_multiple_of(steps_per(ACTION_RATE_HZ)) {
+        // The action that was taken: the increment since the last decision, with the force asked for.
+        if let Some((t0, pose0)) = rec.decision {
+            let delta = pose0.inverse() * s.world_from_probe;
+            r.record(
+                t0,
+                Sample::Action(Action {
+                    probe_delta: delta,
+                    desired_wrench_probe: Wrench {
+                        force_n: nalgebra::Vector3::new(0.0, 0.0, -status.force_target_n),
+                        torque_nm: nalgebra::Vector3::zeros(),
+                    },
+                }),
+            );
+        }
+        rec.decision = Some((t_now, s.world_from_probe));
+    }
+    if let Some(latest) = latest
+        && latest.frames_rendered > rec.frames_written
+        && let Some(f) = &latest.frame
+    {
+        rec.frames_written = latest.frames_rendered;
+        r.record(
+            t_now,
+            Sample::Ultrasound(Image {
+                width: f.width as u32,
+                height: f.height as u32,
+                pixels: Pixels::Mono8(f.pixels.clone()),
+            }),
+        );
+        r.record(
+            t_now,
+            Sample::UltrasoundTruth(serde_json::to_value(&f.truth).unwrap_or_default()),
+        );
+        let cam = render_rgbd(
+            &CameraConfig::wrist(),
+            &(s.world_from_probe * probe_from_wrist_camera()),
+            world,
+            rec.camera_seed,
+        );
+        let (w, h) = (cam.width as u32, cam.height as u32);
+        r.record(
+            t_now,
+            Sample::WristColour(Image {
+                width: w,
+                height: h,
+                pixels: Pixels::Rgb8(cam.rgb),
+            }),
+        );
+        r.record(
+            t_now,
+            Sample::WristDepth(Image {
+                width: w,
+                height: h,
+                pixels: Pixels::Depth32F(cam.depth_m),
+            }),
+        );
+        let mut tf = vec![FrameTransform {
+            parent: "world".into(),
+            child: "panda_link0".into(),
+            parent_from_child: *world.world_from_base(),
+        }];
+        for (i, pose) in world.rapier_link_poses().iter().enumerate().skip(1) {
+            tf.push(FrameTransform {
+                parent: "world".into(),
+                child: format!("panda_link{i}"),
+                parent_from_child: *pose,
+            });
+        }
+        tf.push(FrameTransform {
+            parent: "world".into(),
+            child: "probe".into(),
+            parent_from_child: s.world_from_probe,
+        });
+        r.record(t_now, Sample::Transforms(tf));
+    }
+    for e in &safety.log[rec.safety_written..] {
+        let level = match e.kind {
+            SafetyKind::ForceWarning | SafetyKind::StaleTarget => LogLevel::Warning,
+            _ => LogLevel::Error,
+        };
+        r.record(
+            step_ns((e.time_s / dt_s).round() as u64, dt_s),
+            Sample::Safety(LogLine {
+                level,
+                name: "safety".into(),
+                message: format!("{:?}: {}", e.kind, e.message),
+            }),
+        );
+    }
+    rec.safety_written = safety.log.len();
+    if let Some(mut demo) = demo {
+        for (t, label) in demo.sonographer.take_marks() {
+            r.record(
+                step_ns((t / dt_s).round() as u64, dt_s),
+                Sample::Mark(LogLine {
+                    level: LogLevel::Info,
+                    name: "operator".into(),
+                    message: label,
+                }),
+            );
+            r.flush();
+        }
+    }
+}
+
+/// The outcome of one demonstration.
+#[derive(Clone, Debug, Serialize)]
+pub struct EpisodeOutcome {
+    pub path: PathBuf,
+    pub subject: String,
+    pub split: String,
+    pub subject_seed: Option<u64>,
+    pub seed: u64,
+    pub success: bool,
+    pub reason: String,
+    /// Share of the ultrasound frames during the scan with the artery centred
+    /// (`sono_scan::metrics::CENTRED_TOLERANCE_M`).
+    pub centred_share: f64,
+    pub mean_offset_mm: f64,
+    pub mean_offset_px: f64,
+    pub frames: u64,
+    pub scan_duration_s: f64,
+    pub scanned_mm: f64,
+    pub reaction_delay_s: f64,
+    pub messages: u64,
+    pub safety_events: usize,
+}
+
+/// The demo scenario for `subject` with episode `seed`.
+fn demo_scenario(seed: u64) -> Result<Scenario> {
+    let mut scenario = Scenario::find(CAROTID_DEMO_SCENARIO)?;
+    scenario.seed = seed;
+    Ok(scenario)
+}
+
+/// Records one carotid demonstration of the scripted sonographer to `path`.
+pub fn collect_carotid_episode(
+    subject: Subject,
+    subject_seed: Option<u64>,
+    seed: u64,
+    path: &Path,
+) -> Result<EpisodeOutcome> {
+    let scenario = demo_scenario(seed)?;
+    let meta = EpisodeMeta {
+        task: "carotid".into(),
+        subject: subject.id.clone(),
+        split: subject.split.as_str().into(),
+        subject_seed,
+        seed,
+        operator: "scripted-sonographer".into(),
+        device: "scripted".into(),
+        probe: scenario.probe.clone(),
+        controller: scenario.controller.as_str().into(),
+        extra: [("scenario".to_string(), scenario.name.clone())].into(),
+    };
+    let recorder = EpisodeRecorder::create(path, &meta, RecorderConfig::default())?;
+    let controller = scenario.controller.as_str().to_string();
+    let mut scan = ScanApp::with_extras(&scenario, subject, None, |app: &mut App| {
+        app.add_plugins(ImagingPlugin::default())
+            .insert_resource(Demo {
+                sonographer: ScriptedSonographer::new(SonographerConfig::default(), seed),
+                started_step: None,
+                frames_seen: 0,
+                centring: CentringScore::default(),
+                seed,
+                ended: None,
+            })
+            .insert_resource(Recording {
+                recorder: Some(recorder),
+                started: false,
+                frames_written: 0,
+                safety_written: 0,
+                decision: None,
+                camera_seed: seed,
+                controller,
+            })
+            .add_systems(
+                FixedUpdate,
+                drive_sonographer
+                    .in_set(SimSystems::Decide)
+                    .after(run_routine),
+            )
+            .add_systems(FixedUpdate, record_episode.in_set(SimSystems::Record));
+    })?;
+    let limit_s = scan.expected_duration_s() + SonographerConfig::default().max_duration_s + 10.0;
+    let ended = loop {
+        scan.update()?;
+        let world = scan.app.world();
+        if let Some(e) = world.resource::<Demo>().ended {
+            break e;
+        }
+        let t = scan.sim().state().time_s;
+        if t > limit_s {
+            bail!("the demonstration did not end in {limit_s:.0} s of simulated time");
+        }
+    };
+    let (success, reason, end_s) = ended;
+    let safety_events = scan.safety().log.len();
+    let dt_s = scan.sim().config.dt_s;
+    let world = scan.app.world_mut();
+    let demo = world.resource::<Demo>();
+    let start_s = demo.started_step.map_or(0.0, |n| n as f64 * dt_s);
+    let (centring, scanned_m, delay_s) = (
+        demo.centring,
+        demo.sonographer.scanned_m(),
+        demo.sonographer.reaction_delay_s(),
+    );
+    let recorder = world
+        .resource_mut::<Recording>()
+        .recorder
+        .take()
+        .context("the recorder was already closed")?;
+    let stats = recorder.finish(EpisodeResult {
+        success,
+        duration_s: end_s - start_s,
+        notes: reason.into(),
+    })?;
+    let subject = &scan.sim().subject;
+    Ok(EpisodeOutcome {
+        path: path.to_path_buf(),
+        subject: subject.id.clone(),
+        split: subject.split.as_str().into(),
+        subject_seed,
+        seed,
+        success,
+        reason: reason.into(),
+        centred_share: centring.centred_share(),
+        mean_offset_mm: centring.mean_offset_mm(),
+        mean_offset_px: centring.mean_offset_px(),
+        frames: centring.frames,
+        scan_duration_s: end_s - start_s,
+        scanned_mm: scanned_m * 1e3,
+        reaction_delay_s: delay_s,
+        messages: stats.messages,
+        safety_events,
+    })
+}
+
+/// `collect --task carotid --split S --episodes N`: subjects `first_subject_seed ..` of the split, one
+/// episode each, episode seeds `seed ..`.
+pub fn collect_carotid(
+    split: Split,
+    episodes: usize,
+    first_subject_seed: u64,
+    seed: u64,
+    out: &Path,
+    mut on_episode: impl FnMut(&EpisodeOutcome),
+) -> Result<Vec<EpisodeOutcome>> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut outcomes = Vec::with_capacity(episodes);
+    for k in 0..episodes as u64 {
+        let subject_seed = first_subject_seed + k;
+        let subject = Subject::generate(split, subject_seed);
+        let path = out.join(format!(
+            "carotid-{}-{subject_seed:04}-seed{}.mcap",
+            split.as_str(),
+            seed + k
+        ));
+        let outcome = collect_carotid_episode(subject, Some(subject_seed), seed + k, &path)?;
+        on_episode(&outcome);
+        outcomes.push(outcome);
+    }
+    let summary = out.join("collect.json");
+    std::fs::write(&summary, serde_json::to_string_pretty(&outcomes)? + "\n")
+        .with_context(|| format!("cannot write {}", summary.display()))?;
+    Ok(outcomes)
+}
+
+/// Recorded operator input, applied at the steps it was recorded for.
+#[derive(Resource)]
+struct ReplayInputs {
+    inputs: VecDeque<(u64, OperatorInput)>,
+    assist_from_ns: u64,
+    started: bool,
+}
+
+/// `Decide` (after the routine): the recorded input of this step, and assist mode from when it began.
+fn replay_inputs(
+    mut replay: ResMut<ReplayInputs>,
+    sim: Res<Sim>,
+    mut controllers: ResMut<Controllers>,
+    mut operator: ResMut<OperatorCommand>,
+) {
+    let t = step_ns(sim.0.state().step, sim.0.config.dt_s);
+    if !replay.started && t >= replay.assist_from_ns {
+        replay.started = true;
+        start_assist(&mut controllers, &mut operator);
+    }
+    while let Some(&(ti, input)) = replay.inputs.front() {
+        if ti > t {
+            break;
+        }
+        replay.inputs.pop_front();
+        if ti == t {
+            operator.input = input;
+        }
+    }
+}
+
+/// How closely a replay followed the recording.
+#[derive(Clone, Debug, Serialize)]
+pub struct ReplayReport {
+    pub path: PathBuf,
+    pub compared_poses: usize,
+    pub max_position_error_m: f64,
+    pub max_rotation_error_rad: f64,
+    pub inputs_applied: usize,
+}
+
+/// Re-drives the simulation with `path`'s recorded operator input (open loop) and compares the probe
+/// trajectory with the recorded one.
+pub fn replay_episode(path: &Path) -> Result<ReplayReport> {
+    let episode = Episode::open(path)?;
+    let meta = &episode.meta;
+    let subject = match (meta.split.parse::<Split>(), meta.subject_seed) {
+        (Ok(split), Some(seed)) => Subject::generate(split, seed),
+        _ => Subject::load(&sono_sim::assets::subject(&meta.subject))
+            .with_context(|| format!("{}: subject `{}`", path.display(), meta.subject))?,
+    };
+    let scenario_name = meta
+        .extra
+        .get("scenario")
+        .cloned()
+        .unwrap_or_else(|| CAROTID_DEMO_SCENARIO.into());
+    let mut scenario = Scenario::find(&scenario_name)?;
+    scenario.seed = meta.seed;
+    let inputs: VecDeque<(u64, OperatorInput)> = episode
+        .samples
+        .iter()
+        .filter_map(|(t, s)| match s {
+            Sample::Operator(i) => Some((*t, *i)),
+            _ => None,
+        })
+        .collect();
+    let Some(&(assist_from_ns, _)) = inputs.front() else {
+        bail!("{}: no operator input recorded", path.display());
+    };
+    let recorded: Vec<(u64, Isometry3<f64>)> = episode
+        .samples
+        .iter()
+        .filter_map(|(t, s)| match s {
+            Sample::ProbePose(p) => Some((*t, *p)),
+            _ => None,
+        })
+        .collect();
+    let n_inputs = inputs.len();
+    let end_ns = inputs.back().map_or(0, |(t, _)| *t);
+    let mut scan = ScanApp::with_extras(&scenario, subject, None, |app: &mut App| {
+        app.insert_resource(ReplayInputs {
+            inputs,
+            assist_from_ns,
+            started: false,
+        })
+        .add_systems(
+            FixedUpdate,
+            replay_inputs.in_set(SimSystems::Decide).after(run_routine),
+        );
+    })?;
+    let mut report = ReplayReport {
+        path: path.to_path_buf(),
+        compared_poses: 0,
+        max_position_error_m: 0.0,
+        max_rotation_error_rad: 0.0,
+        inputs_applied: n_inputs,
+    };
+    let mut next = 0;
+    while step_ns(scan.sim().state().step, scan.sim().config.dt_s) <= end_ns {
+        scan.update()?;
+        // Compare every recorded pose whose time this update passed (the app steps 10 ms at a time,
+        // poses are every 10 ms: compare at equal times only).
+        let s = scan.sim().state();
+        let now = step_ns(s.step, scan.sim().config.dt_s);
+        while next < recorded.len() && recorded[next].0 < now {
+            next += 1;
+        }
+        if next < recorded.len() && recorded[next].0 == now {
+            let p = &recorded[next].1;
+            report.compared_poses += 1;
+            report.max_position_error_m = report
+                .max_position_error_m
+                .max((p.translation.vector - s.world_from_probe.translation.vector).norm());
+            report.max_rotation_error_rad = report
+                .max_rotation_error_rad
+                .max(p.rotation.angle_to(&s.world_from_probe.rotation));
+            next += 1;
+        }
+    }
+    if report.compared_poses == 0 {
+        bail!("{}: no recorded probe pose to compare with", path.display());
+    }
+    Ok(report)
+}
