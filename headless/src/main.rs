@@ -123,6 +123,8 @@ enum Command {
     Replay { episode: PathBuf },
     /// Rewrite an episode cut short (recorder killed) as a valid, indexed MCAP with all it holds.
     Recover { input: PathBuf, output: PathBuf },
+    /// List the teleoperation devices: which are connected, and why the others are not usable.
+    Devices,
     /// Print a generated subject as a preset TOML (save it under assets/subjects/ to reuse it).
     Subject {
         #[arg(long, value_parser = ["train", "val", "unseen"], default_value = "train")]
@@ -337,6 +339,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     _ => " (input was complete)".into(),
                 }
             );
+            Ok(())
+        }
+        Command::Devices => {
+            use sono_teleop::plugin::{TeleopDevices, TeleopPlugin};
+            let (mut devices, mut teleop) = TeleopDevices::open(&TeleopPlugin::default());
+            devices.poll(&mut teleop, &Default::default());
+            for (name, status) in &teleop.status {
+                outln!("{name:>10}: {status}");
+            }
             Ok(())
         }
         Command::Subject { split, seed } => {

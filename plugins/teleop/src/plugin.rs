@@ -1,0 +1,454 @@
+//! The Bevy side: polls the devices once per frame, maps them, and in the fixed pipeline's `Decide`
+//! writes the operator's command (assist: hand wrench and force target; teleop: the probe target moved
+//! by the twist). Button actions go out as [`DeviceActionMessage`]s for the recorder and the UI; the
+//! e-stop goes straight to the safety supervisor.
+
+use std::collections::BTreeSet;
+
+use bevy::app::{App, FixedUpdate, Plugin, PreUpdate};
+use bevy::ecs::message::{Message, MessageWriter};
+use bevy::ecs::prelude::*;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use sono_control::force_impedance::{AxisMode, ForceImpedanceGains, ImpedanceTarget};
+use sono_control::plugin::{ActiveRoutine, Controllers, OperatorCommand, Safety, run_routine};
+use sono_control::routine::ControlCommand;
+use sono_control::target::{DriveMode, OperatorInput};
+use sono_sim::plugin::{Sim, SimSystems};
+
+#[cfg(feature = "hardware")]
+use crate::gamepad::{GamepadSource, GamepadStatus};
+use crate::haptic::HapticBridge;
+use crate::mapping::{
+    DeviceAction, DeviceMapping, DeviceState, Mapped, Mapper, Scales, keyboard_state,
+    operator_input,
+};
+#[cfg(feature = "hardware")]
+use crate::spacemouse::SpaceMouse;
+
+/// Which devices to open. A device that is absent is reported in [`Teleop::status`], never fatal.
+#[derive(Debug, Clone)]
+pub struct TeleopPlugin {
+    pub gamepad: bool,
+    pub keyboard: bool,
+    pub spacemouse: bool,
+    /// Address of the haptic bridge (loopback by default), or none.
+    pub haptic_address: Option<String>,
+}
+
+impl Default for TeleopPlugin {
+    fn default() -> Self {
+        Self {
+            gamepad: true,
+            keyboard: true,
+            spacemouse: true,
+            haptic_address: Some(crate::haptic::DEFAULT_ADDRESS.into()),
+        }
+    }
+}
+
+enum SourceKind {
+    #[cfg(feature = "hardware")]
+    Gamepad(GamepadSource),
+    Keyboard,
+    #[cfg(feature = "hardware")]
+    SpaceMouse(SpaceMouse),
+    Haptic(Box<HapticBridge>),
+}
+
+/// What the status says of a device this build cannot use.
+#[cfg(not(feature = "hardware"))]
+const NOT_BUILT_IN: &str =
+    "not built in: build with the `hardware` feature (needs libudev-dev), as the app does";
+
+/// A device error without the device's name in front (the status line already names it).
+#[cfg(feature = "hardware")]
+fn message(e: crate::error::TeleopError) -> String {
+    match e {
+        crate::error::TeleopError::Device { message, .. } => message,
+        other => other.to_string(),
+    }
+}
+
+struct Source {
+    name: &'static str,
+    kind: SourceKind,
+    mapper: Mapper,
+}
+
+/// The open devices. Device handles are not thread-safe, so this is a main-thread (non-send) resource;
+/// what they read is copied into [`Teleop`] each frame.
+pub struct TeleopDevices {
+    sources: Vec<Source>,
+}
+
+impl std::fmt::Debug for TeleopDevices {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let names: Vec<_> = self.sources.iter().map(|s| s.name).collect();
+        f.debug_struct("TeleopDevices")
+            .field("sources", &names)
+            .finish()
+    }
+}
+
+/// One device's reading this frame.
+#[derive(Clone, Debug)]
+struct DeviceFrame {
+    scales: Scales,
+    mapped: Mapped,
+}
+
+/// The keys held in the window (the app fills it from Bevy's keyboard input, by key code names such as
+/// `KeyW`).
+#[derive(Resource, Debug, Default, Clone)]
+pub struct KeyboardKeys(pub BTreeSet<String>);
+
+/// A device button went down.
+#[derive(Message, Debug, Clone, Copy, PartialEq, Eq)]
+pub struct DeviceActionMessage {
+    pub device: &'static str,
+    pub action: DeviceAction,
+}
+
+/// The devices, what they say, and whether they drive the probe.
+#[derive(Resource)]
+pub struct Teleop {
+    frames: Vec<DeviceFrame>,
+    /// What the devices drive when enabled: assist (hand wrench) or teleop (twist).
+    pub mode: DriveMode,
+    /// The devices drive the probe (otherwise a policy or routine does, and they only send actions).
+    pub enabled: bool,
+    /// One line per device, for the status bar: connected, or why not.
+    pub status: Vec<(String, String)>,
+    pub force_target_n: f64,
+    target: Option<Isometry3<f64>>,
+    /// The probe's pose at the last step and its velocity (world frame), for the hand's damping.
+    last_pose: Option<Isometry3<f64>>,
+    velocity_world: Vector3<f64>,
+    omega_world: Vector3<f64>,
+    /// The mode whose gains the controller has, and the gains it had before assist mode.
+    applied_mode: Option<DriveMode>,
+    tracking_gains: Option<ForceImpedanceGains>,
+}
+
+/// A device stands in for the sonographer's hand, so in assist mode it adds a hand's damping to its
+/// push: a held key or a deflected stick then moves the probe at a steady speed instead of
+/// accelerating it (the robot itself has no stiffness or damping in assist mode).
+pub const HAND_DAMPING_N_S_PER_M: f64 = 100.0;
+pub const HAND_ANGULAR_DAMPING_NM_S_PER_RAD: f64 = 0.5;
+
+impl std::fmt::Debug for Teleop {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Teleop")
+            .field("mode", &self.mode)
+            .field("enabled", &self.enabled)
+            .field("status", &self.status)
+            .finish_non_exhaustive()
+    }
+}
+
+impl TeleopDevices {
+    /// Opens what `plugin` asks for with the shipped mappings; absent devices are listed in the status.
+    pub fn open(plugin: &TeleopPlugin) -> (Self, Teleop) {
+        let mut sources = Vec::new();
+        let mut status = Vec::new();
+        let mut add = |name: &'static str, kind: Result<SourceKind, String>| {
+            let mapping = DeviceMapping::shipped(name).map_err(|e| e.to_string());
+            match (kind, mapping) {
+                (Ok(kind), Ok(mapping)) => {
+                    status.push((name.to_string(), "ready".to_string()));
+                    sources.push(Source {
+                        name,
+                        kind,
+                        mapper: Mapper::new(mapping),
+                    });
+                }
+                (Err(e), _) | (_, Err(e)) => status.push((name.to_string(), e)),
+            }
+        };
+        if plugin.gamepad {
+            #[cfg(feature = "hardware")]
+            add(
+                "gamepad",
+                GamepadSource::new()
+                    .map(SourceKind::Gamepad)
+                    .map_err(message),
+            );
+            #[cfg(not(feature = "hardware"))]
+            add("gamepad", Err(NOT_BUILT_IN.into()));
+        }
+        if plugin.keyboard {
+            add("keyboard", Ok(SourceKind::Keyboard));
+        }
+        if plugin.spacemouse {
+            #[cfg(feature = "hardware")]
+            add(
+                "spacemouse",
+                SpaceMouse::open_first()
+                    .map(SourceKind::SpaceMouse)
+                    .map_err(message),
+            );
+            #[cfg(not(feature = "hardware"))]
+            add("spacemouse", Err(NOT_BUILT_IN.into()));
+        }
+        if let Some(address) = &plugin.haptic_address {
+            add(
+                "haptic",
+                HapticBridge::bind(address)
+                    .map(|b| SourceKind::Haptic(Box::new(b)))
+                    .map_err(|e| e.to_string()),
+            );
+        }
+        (
+            Self { sources },
+            Teleop {
+                frames: Vec::new(),
+                mode: DriveMode::Assist,
+                enabled: false,
+                status,
+                force_target_n: 5.0,
+                target: None,
+                last_pose: None,
+                velocity_world: Vector3::zeros(),
+                omega_world: Vector3::zeros(),
+                applied_mode: None,
+                tracking_gains: None,
+            },
+        )
+    }
+
+    /// Polls every device, maps it into `teleop`, and returns the actions pressed this frame.
+    pub fn poll(
+        &mut self,
+        teleop: &mut Teleop,
+        keys: &BTreeSet<String>,
+    ) -> Vec<(&'static str, DeviceAction)> {
+        let mut actions = Vec::new();
+        teleop
+            .status
+            .retain(|(n, _)| !self.sources.iter().any(|s| s.name == n));
+        teleop.frames.clear();
+        for s in &mut self.sources {
+            let (state, line): (Option<DeviceState>, String) = match &mut s.kind {
+                #[cfg(feature = "hardware")]
+                SourceKind::Gamepad(g) => match g.poll() {
+                    GamepadStatus::Connected { name } => (g.state(), format!("connected: {name}")),
+                    GamepadStatus::NotConnected(why) => (None, why),
+                },
+                SourceKind::Keyboard => (
+                    Some(keyboard_state(keys.iter().map(String::as_str))),
+                    "ready".into(),
+                ),
+                #[cfg(feature = "hardware")]
+                SourceKind::SpaceMouse(m) => match m.poll() {
+                    Ok(st) => (Some(st), format!("connected: {}", m.name)),
+                    Err(e) => (None, message(e)),
+                },
+                SourceKind::Haptic(h) => {
+                    h.poll();
+                    let line = format!(
+                        "listening on {} ({} packets, {} dropped{})",
+                        h.local_address(),
+                        h.stats.accepted,
+                        h.stats.dropped(),
+                        h.last_error
+                            .map_or(String::new(), |e| format!(", last: {e}"))
+                    );
+                    (Some(h.state()), line)
+                }
+            };
+            teleop.status.push((s.name.to_string(), line));
+            let mapped = state.map_or_else(Mapped::default, |st| s.mapper.map(&st));
+            for a in &mapped.pressed {
+                let f = &s.mapper.mapping.force;
+                match a {
+                    DeviceAction::ForceUp => {
+                        teleop.force_target_n = (teleop.force_target_n + f.step_n).min(f.max_n)
+                    }
+                    DeviceAction::ForceDown => {
+                        teleop.force_target_n = (teleop.force_target_n - f.step_n).max(f.min_n)
+                    }
+                    DeviceAction::ModeToggle => {
+                        teleop.mode = match teleop.mode {
+                            DriveMode::Teleop => DriveMode::Assist,
+                            _ => DriveMode::Teleop,
+                        };
+                        teleop.target = None;
+                    }
+                    _ => {}
+                }
+                actions.push((s.name, *a));
+            }
+            teleop.frames.push(DeviceFrame {
+                scales: s.mapper.mapping.scales,
+                mapped,
+            });
+        }
+        actions
+    }
+
+    /// Sends the contact wrench to a connected haptic device.
+    pub fn send_feedback(&self, wrench_probe: &sono_sim::ft_sensor::Wrench, sim_time_ns: u64) {
+        for s in &self.sources {
+            if let SourceKind::Haptic(h) = &s.kind {
+                h.send_feedback(wrench_probe, wrench_probe.force_n.norm() > 0.2, sim_time_ns);
+            }
+        }
+    }
+}
+
+impl Teleop {
+    /// All devices' inputs summed (wrenches and twists add), with the shared force target.
+    pub fn operator_input(&self, world_from_probe: &Isometry3<f64>) -> OperatorInput {
+        let mut total = OperatorInput {
+            force_target_n: self.force_target_n,
+            ..Default::default()
+        };
+        for f in &self.frames {
+            let i = operator_input(
+                &f.scales,
+                &f.mapped,
+                self.mode,
+                self.force_target_n,
+                world_from_probe,
+            );
+            total.hand_wrench_world.force_n += i.hand_wrench_world.force_n;
+            total.hand_wrench_world.torque_nm += i.hand_wrench_world.torque_nm;
+            total.twist_linear_probe_m_per_s += i.twist_linear_probe_m_per_s;
+            total.twist_angular_probe_rad_per_s += i.twist_angular_probe_rad_per_s;
+            total.clutch |= i.clutch;
+        }
+        total
+    }
+}
+
+impl Plugin for TeleopPlugin {
+    fn build(&self, app: &mut App) {
+        app.init_resource::<KeyboardKeys>()
+            .add_message::<DeviceActionMessage>()
+            .add_systems(PreUpdate, poll_devices)
+            .add_systems(
+                FixedUpdate,
+                drive_probe.in_set(SimSystems::Decide).after(run_routine),
+            );
+    }
+
+    fn finish(&self, app: &mut App) {
+        let (devices, teleop) = TeleopDevices::open(self);
+        app.insert_non_send(devices).insert_resource(teleop);
+    }
+}
+
+/// Once a frame: read the devices, send their actions, press the e-stop, feed the haptic device back.
+fn poll_devices(
+    devices: Option<NonSendMut<TeleopDevices>>,
+    teleop: Option<ResMut<Teleop>>,
+    keys: Res<KeyboardKeys>,
+    safety: Option<ResMut<Safety>>,
+    sim: Option<Res<Sim>>,
+    mut messages: MessageWriter<DeviceActionMessage>,
+) {
+    let (Some(mut devices), Some(mut teleop)) = (devices, teleop) else {
+        return;
+    };
+    let actions = devices.poll(&mut teleop, &keys.0);
+    let mut safety = safety;
+    for (device, action) in actions {
+        if action == DeviceAction::EStop
+            && let Some(s) = safety.as_mut()
+        {
+            s.supervisor.estop();
+        }
+        messages.write(DeviceActionMessage { device, action });
+    }
+    if let Some(sim) = sim {
+        let s = sim.0.state();
+        devices.send_feedback(&s.true_contact_probe, (s.time_s * 1e9) as u64);
+    }
+}
+
+/// `Decide`: when the devices drive, the operator command (assist), or the routine's target moved by
+/// the twist (teleop; the routine is paused meanwhile).
+fn drive_probe(
+    teleop: Option<ResMut<Teleop>>,
+    sim: Option<Res<Sim>>,
+    routine: Option<ResMut<ActiveRoutine>>,
+    controllers: Option<ResMut<Controllers>>,
+    mut operator: ResMut<OperatorCommand>,
+) {
+    let (Some(mut teleop), Some(sim)) = (teleop, sim) else {
+        return;
+    };
+    if !teleop.enabled {
+        return;
+    }
+    // Assist mode: every stiffness and damping zero but the force loop; teleop mode tracks the moved
+    // target with the gains the controller had.
+    if let Some(mut c) = controllers
+        && teleop.applied_mode != Some(teleop.mode)
+    {
+        let t = &mut *teleop;
+        let tracking = t
+            .tracking_gains
+            .get_or_insert_with(|| c.force_impedance.gains.clone())
+            .clone();
+        let gains = if t.mode == DriveMode::Assist {
+            tracking.assist()
+        } else {
+            tracking
+        };
+        c.force_impedance.set_gains(gains);
+        t.applied_mode = Some(t.mode);
+    }
+    let s = sim.0.state();
+    let dt = sim.0.config.dt_s;
+    if let Some(last) = teleop.last_pose {
+        // Velocity over about 20 ms, as a hand feels it.
+        let a = 1.0 - (-dt / 0.02f64).exp();
+        let v = (s.world_from_probe.translation.vector - last.translation.vector) / dt;
+        let w = last.rotation
+            * (last.rotation.inverse() * s.world_from_probe.rotation).scaled_axis()
+            / dt;
+        let t = &mut *teleop;
+        t.velocity_world += a * (v - t.velocity_world);
+        t.omega_world += a * (w - t.omega_world);
+    }
+    teleop.last_pose = Some(s.world_from_probe);
+    let mut input = teleop.operator_input(&s.world_from_probe);
+    if teleop.mode == DriveMode::Assist && !input.clutch {
+        input.hand_wrench_world.force_n -= HAND_DAMPING_N_S_PER_M * teleop.velocity_world;
+        input.hand_wrench_world.torque_nm -= HAND_ANGULAR_DAMPING_NM_S_PER_RAD * teleop.omega_world;
+        // The hand pushes along the skin; the force loop owns the probe axis.
+        let z = s.world_from_probe.rotation * Vector3::z();
+        let f = input.hand_wrench_world.force_n;
+        input.hand_wrench_world.force_n = f - z * z.dot(&f);
+    }
+    operator.mode = teleop.mode;
+    operator.input = input;
+    let Some(mut routine) = routine else { return };
+    routine.paused = teleop.mode == DriveMode::Teleop;
+    if teleop.mode != DriveMode::Teleop {
+        teleop.target = None;
+        return;
+    }
+    let target = teleop.target.get_or_insert(s.world_from_probe);
+    if !input.clutch {
+        let step = Isometry3::from_parts(
+            Translation3::from(input.twist_linear_probe_m_per_s * dt),
+            UnitQuaternion::from_scaled_axis(input.twist_angular_probe_rad_per_s * dt),
+        );
+        *target *= step;
+    }
+    // Never lead the probe by more than 2 cm: the target waits while the arm catches up.
+    let lead = target.translation.vector - s.world_from_probe.translation.vector;
+    if lead.norm() > 0.02 {
+        target.translation.vector =
+            s.world_from_probe.translation.vector + lead * (0.02 / lead.norm());
+    }
+    routine.command = Some(ControlCommand::Cartesian(ImpedanceTarget {
+        world_from_probe: *target,
+        z_mode: AxisMode::Force {
+            pressing_force_n: input.force_target_n,
+        },
+    }));
+    routine.command_stamp_s = s.time_s;
+}

@@ -1,0 +1,91 @@
+//! Teleoperation through the plugin in the scan app: keys held in the window move the probe in assist
+//! mode (hand wrench, the force loop keeps the contact) and in teleop mode (probe twist).
+
+use sono_control::routine::Phase;
+use sono_control::target::DriveMode;
+use sono_teleop::plugin::{KeyboardKeys, Teleop, TeleopPlugin};
+use sonodojo_headless::scan::ScanApp;
+use sonodojo_headless::scenario::Scenario;
+
+fn app_in_contact() -> ScanApp {
+    let scenario = Scenario::find("carotid_demo").unwrap();
+    let subject = scenario.subject.resolve().unwrap();
+    let mut scan = ScanApp::with_extras(&scenario, subject, None, |app| {
+        app.add_plugins(TeleopPlugin {
+            gamepad: false,
+            keyboard: true,
+            spacemouse: false,
+            haptic_address: None,
+        });
+    })
+    .unwrap();
+    while scan.routine().phase() != Phase::Hold {
+        scan.update().unwrap();
+        assert!(scan.sim().state().time_s < 60.0, "no contact");
+    }
+    for _ in 0..100 {
+        scan.update().unwrap();
+    }
+    scan
+}
+
+fn hold_keys(scan: &mut ScanApp, keys: &[&str], seconds: f64) -> (f64, f64) {
+    scan.app.world_mut().resource_mut::<KeyboardKeys>().0 =
+        keys.iter().map(|k| k.to_string()).collect();
+    let mut worst_force_error: f64 = 0.0;
+    let steps = (seconds / 0.01) as usize;
+    for i in 0..steps {
+        scan.update().unwrap();
+        if i > steps / 4 {
+            let f = scan.sim().state().true_pressing_force_n();
+            worst_force_error = worst_force_error.max((f - 5.0).abs());
+        }
+    }
+    (worst_force_error, scan.sim().state().time_s)
+}
+
+#[test]
+fn keys_move_the_probe_in_assist_and_in_teleop_mode() {
+    let mut scan = app_in_contact();
+    {
+        let mut t = scan.app.world_mut().resource_mut::<Teleop>();
+        t.enabled = true;
+        t.mode = DriveMode::Assist;
+    }
+    // Assist (the plugin gives the controller zero stiffness and damping but the force loop).
+    let p0 = scan.sim().state().world_from_probe;
+    let (force_error, _) = hold_keys(&mut scan, &["KeyD"], 1.0);
+    let p1 = scan.sim().state().world_from_probe;
+    let moved = p0.inverse() * p1;
+    eprintln!(
+        "assist, KeyD for 1 s: moved {:.1} mm along the array, {:.1} mm across; force within {force_error:.2} N of 5 N",
+        moved.translation.x * 1e3,
+        moved.translation.y * 1e3
+    );
+    assert!(moved.translation.x > 0.005, "{:?}", moved.translation);
+    assert!(moved.translation.y.abs() < 0.5 * moved.translation.x);
+    assert!(force_error < 1.0, "{force_error}");
+    hold_keys(&mut scan, &[], 0.5);
+
+    // Teleop: KeyW drives the probe along its elevation axis at 10 mm/s.
+    scan.app.world_mut().resource_mut::<Teleop>().mode = DriveMode::Teleop;
+    let p0 = scan.sim().state().world_from_probe;
+    hold_keys(&mut scan, &["KeyW"], 1.0);
+    let moved = p0.inverse() * scan.sim().state().world_from_probe;
+    eprintln!(
+        "teleop, KeyW for 1 s: moved {:.1} mm along elevation, {:.1} mm along the array",
+        moved.translation.y * 1e3,
+        moved.translation.x * 1e3
+    );
+    assert!(moved.translation.y > 0.005, "{:?}", moved.translation);
+    // The clutch held: no motion.
+    hold_keys(&mut scan, &[], 0.5);
+    let p0 = scan.sim().state().world_from_probe;
+    hold_keys(&mut scan, &["KeyW", "ShiftLeft"], 1.0);
+    let moved = p0.inverse() * scan.sim().state().world_from_probe;
+    assert!(
+        moved.translation.vector.norm() < 0.002,
+        "{:?}",
+        moved.translation
+    );
+}
