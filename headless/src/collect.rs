@@ -30,6 +30,7 @@ use sono_record::messages::{
     ControllerMode, FrameTransform, Image, JointState, LogLevel, LogLine, Pixels, Sample,
 };
 use sono_record::prelude::*;
+use sono_scan::liver::{LiverConfig, LiverPerception, LiverSonographer, PlaneGoal, PlaneVisit};
 use sono_scan::metrics::CentringScore;
 use sono_scan::sonographer::{
     ArteryInView, Perception, ProbeState, ScriptedSonographer, SonographerConfig, SonographerPhase,
@@ -39,7 +40,7 @@ use sono_sim::plugin::{JointTorqueCommand, Sim, SimSystems};
 use sono_sim::subject::{Split, Subject};
 
 use crate::scan::ScanApp;
-use crate::scenario::Scenario;
+use crate::scenario::{Landmark, Scenario};
 
 /// The scenario every carotid demonstration starts from.
 pub const CAROTID_DEMO_SCENARIO: &str = "carotid_demo";
@@ -53,17 +54,39 @@ fn step_ns(step: u64, dt_s: f64) -> u64 {
     step * (dt_s * 1e9).round() as u64
 }
 
+/// The scripted sonographer of a task.
+enum Demonstrator {
+    Carotid(Box<ScriptedSonographer>),
+    Liver(Box<LiverSonographer>),
+}
+
+impl Demonstrator {
+    fn take_marks(&mut self) -> Vec<(f64, String)> {
+        match self {
+            Demonstrator::Carotid(s) => s.take_marks(),
+            Demonstrator::Liver(s) => s.take_marks(),
+        }
+    }
+
+    fn reaction_delay_s(&self) -> f64 {
+        match self {
+            Demonstrator::Carotid(s) => s.reaction_delay_s(),
+            Demonstrator::Liver(s) => s.reaction_delay_s(),
+        }
+    }
+}
+
 /// The demonstrator in the app: the sonographer, when it started and how it scores.
 #[derive(Resource)]
 struct Demo {
-    sonographer: ScriptedSonographer,
+    sonographer: Demonstrator,
     /// Step at which assist mode began.
     started_step: Option<u64>,
     frames_seen: u64,
     centring: CentringScore,
     seed: u64,
     /// Set when the sonographer ends the episode: (success, reason, sim time s).
-    ended: Option<(bool, &'static str, f64)>,
+    ended: Option<(bool, String, f64)>,
 }
 
 /// `Decide` (after the routine): at the first hold step switch to assist, then let the sonographer act.
@@ -103,30 +126,60 @@ fn drive_sonographer(
     {
         demo.frames_seen = latest.frames_rendered;
         let t = &frame.truth;
-        let px_per_m = t.px_per_mm[0] * 1e3;
-        let centre_u = frame.width as f64 / 2.0;
-        let artery = t.artery().map(|a| ArteryInView {
-            lateral_offset_m: (a.centre_px[0] - centre_u) / px_per_m,
-            depth_m: a.centre_px[1] / (t.px_per_mm[1] * 1e3),
-        });
-        demo.centring
-            .push(artery.map(|a| (a.lateral_offset_m, a.lateral_offset_m * px_per_m)));
-        demo.sonographer.perceive(Perception {
-            time_s: latest.time_s,
-            artery,
-            bifurcation_visible: t.bifurcation_visible,
-            coupled_fraction: t.coupled_fraction,
-        });
+        let demo = &mut *demo;
+        match &mut demo.sonographer {
+            Demonstrator::Carotid(sonographer) => {
+                let px_per_m = t.px_per_mm[0] * 1e3;
+                let centre_u = frame.width as f64 / 2.0;
+                let artery = t.artery().map(|a| ArteryInView {
+                    lateral_offset_m: (a.centre_px[0] - centre_u) / px_per_m,
+                    depth_m: a.centre_px[1] / (t.px_per_mm[1] * 1e3),
+                });
+                demo.centring
+                    .push(artery.map(|a| (a.lateral_offset_m, a.lateral_offset_m * px_per_m)));
+                sonographer.perceive(Perception {
+                    time_s: latest.time_s,
+                    artery,
+                    bifurcation_visible: t.bifurcation_visible,
+                    coupled_fraction: t.coupled_fraction,
+                });
+            }
+            Demonstrator::Liver(sonographer) => {
+                demo.centring.push(None);
+                sonographer.perceive(LiverPerception {
+                    time_s: latest.time_s,
+                    liver_plane: t.liver_plane,
+                    coupled_fraction: t.coupled_fraction,
+                });
+            }
+        }
     }
-    let input = demo.sonographer.act(
-        &ProbeState {
-            time_s: s.time_s,
-            world_from_probe: s.world_from_probe,
-        },
-        sim.0.config.dt_s,
-    );
+    let probe = ProbeState {
+        time_s: s.time_s,
+        world_from_probe: s.world_from_probe,
+    };
+    let dt_s = sim.0.config.dt_s;
+    let (input, ended) = match &mut demo.sonographer {
+        Demonstrator::Carotid(sonographer) => {
+            let input = sonographer.act(&probe, dt_s);
+            let ended = match sonographer.phase() {
+                SonographerPhase::Done { success, reason } => Some((success, reason.to_string())),
+                _ => None,
+            };
+            (input, ended)
+        }
+        Demonstrator::Liver(sonographer) => {
+            let input = sonographer.act(&probe, dt_s);
+            let ended = sonographer.done().then(|| {
+                let found = sonographer.visits().iter().filter(|v| v.found).count();
+                let total = sonographer.visits().len();
+                (found == total, format!("{found} of {total} planes found"))
+            });
+            (input, ended)
+        }
+    };
     operator.input = input;
-    if let SonographerPhase::Done { success, reason } = demo.sonographer.phase() {
+    if let Some((success, reason)) = ended {
         demo.ended = Some((success, reason, s.time_s));
     }
 }
@@ -315,9 +368,40 @@ fn record_episode(
     }
 }
 
+/// The demonstration tasks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Task {
+    /// Transverse carotid scan from the lower neck to the bifurcation (UltraDP).
+    Carotid,
+    /// The eight liver standard planes (the abdominal system).
+    Liver,
+}
+
+impl Task {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Task::Carotid => "carotid",
+            Task::Liver => "liver",
+        }
+    }
+}
+
+impl std::str::FromStr for Task {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "carotid" => Ok(Task::Carotid),
+            "liver" => Ok(Task::Liver),
+            other => bail!("unknown task `{other}` (known: carotid, liver)"),
+        }
+    }
+}
+
 /// The outcome of one demonstration.
 #[derive(Clone, Debug, Serialize)]
 pub struct EpisodeOutcome {
+    pub task: Task,
     pub path: PathBuf,
     pub subject: String,
     pub split: String,
@@ -325,7 +409,7 @@ pub struct EpisodeOutcome {
     pub seed: u64,
     pub success: bool,
     pub reason: String,
-    /// Share of the ultrasound frames during the scan with the artery centred
+    /// Carotid: share of the ultrasound frames during the scan with the artery centred
     /// (`sono_scan::metrics::CENTRED_TOLERANCE_M`).
     pub centred_share: f64,
     pub mean_offset_mm: f64,
@@ -333,28 +417,68 @@ pub struct EpisodeOutcome {
     pub frames: u64,
     pub scan_duration_s: f64,
     pub scanned_mm: f64,
+    /// Liver: each plane, found or not, and how long its search took.
+    pub planes: Vec<PlaneVisit>,
     pub reaction_delay_s: f64,
     pub messages: u64,
     pub safety_events: usize,
 }
 
-/// The demo scenario for `subject` with episode `seed`.
-fn demo_scenario(seed: u64) -> Result<Scenario> {
-    let mut scenario = Scenario::find(CAROTID_DEMO_SCENARIO)?;
+/// The scenario a task's demonstrations start from.
+pub const LIVER_DEMO_SCENARIO: &str = "liver_demo";
+
+/// The scenario of `task` with episode `seed`, its start placed for `subject`: the liver protocol
+/// starts over plane 1's skin site.
+fn demo_scenario(task: Task, subject: &Subject, seed: u64) -> Result<Scenario> {
+    let mut scenario = Scenario::find(match task {
+        Task::Carotid => CAROTID_DEMO_SCENARIO,
+        Task::Liver => LIVER_DEMO_SCENARIO,
+    })?;
     scenario.seed = seed;
+    if task == Task::Liver {
+        let goals = liver_goals(subject)?;
+        let p = goals[0].world_from_probe.translation.vector;
+        scenario.landmark = Landmark::SkinAbove { x_m: p.x, y_m: p.y };
+    }
     Ok(scenario)
 }
 
-/// Records one carotid demonstration of the scripted sonographer to `path`.
-pub fn collect_carotid_episode(
+/// The liver planes of `subject` in the paper's order (1-6, 7, 8), as target poses.
+fn liver_goals(subject: &Subject) -> Result<Vec<PlaneGoal>> {
+    use sono_imaging::planes::LiverPlanes;
+    use sono_imaging::torso::TorsoAnatomy;
+    let body = sono_sim::patient::body::PatientBody::from_subject(subject);
+    let planes = LiverPlanes::new(subject, &body, &TorsoAnatomy::new(subject));
+    (1..=8)
+        .map(|n| {
+            let t = planes
+                .target(n)
+                .with_context(|| format!("subject `{}` has no target for plane {n}", subject.id))?;
+            Ok(PlaneGoal {
+                plane: n,
+                world_from_probe: t.world_from_probe(),
+            })
+        })
+        .collect()
+}
+
+/// Records one demonstration of the scripted sonographer on `task` to `path`.
+pub fn collect_episode(
+    task: Task,
     subject: Subject,
     subject_seed: Option<u64>,
     seed: u64,
     path: &Path,
 ) -> Result<EpisodeOutcome> {
-    let scenario = demo_scenario(seed)?;
+    let scenario = demo_scenario(task, &subject, seed)?;
+    let mut extra: std::collections::BTreeMap<String, String> =
+        [("scenario".to_string(), scenario.name.clone())].into();
+    if let Landmark::SkinAbove { x_m, y_m } = scenario.landmark {
+        extra.insert("landmark_x_m".into(), format!("{x_m:?}"));
+        extra.insert("landmark_y_m".into(), format!("{y_m:?}"));
+    }
     let meta = EpisodeMeta {
-        task: "carotid".into(),
+        task: task.as_str().into(),
         subject: subject.id.clone(),
         split: subject.split.as_str().into(),
         subject_seed,
@@ -363,14 +487,29 @@ pub fn collect_carotid_episode(
         device: "scripted".into(),
         probe: scenario.probe.clone(),
         controller: scenario.controller.as_str().into(),
-        extra: [("scenario".to_string(), scenario.name.clone())].into(),
+        extra,
+    };
+    let sonographer = match task {
+        Task::Carotid => Demonstrator::Carotid(Box::new(ScriptedSonographer::new(
+            SonographerConfig::default(),
+            seed,
+        ))),
+        Task::Liver => Demonstrator::Liver(Box::new(LiverSonographer::new(
+            liver_goals(&subject)?,
+            LiverConfig::default(),
+            seed,
+        ))),
+    };
+    let max_demo_s = match task {
+        Task::Carotid => SonographerConfig::default().max_duration_s,
+        Task::Liver => 8.0 * LiverConfig::default().plane_timeout_s,
     };
     let recorder = EpisodeRecorder::create(path, &meta, RecorderConfig::default())?;
     let controller = scenario.controller.as_str().to_string();
     let mut scan = ScanApp::with_extras(&scenario, subject, None, |app: &mut App| {
         app.add_plugins(ImagingPlugin::default())
             .insert_resource(Demo {
-                sonographer: ScriptedSonographer::new(SonographerConfig::default(), seed),
+                sonographer,
                 started_step: None,
                 frames_seen: 0,
                 centring: CentringScore::default(),
@@ -394,11 +533,11 @@ pub fn collect_carotid_episode(
             )
             .add_systems(FixedUpdate, record_episode.in_set(SimSystems::Record));
     })?;
-    let limit_s = scan.expected_duration_s() + SonographerConfig::default().max_duration_s + 10.0;
+    let limit_s = scan.expected_duration_s() + max_demo_s + 10.0;
     let ended = loop {
         scan.update()?;
         let world = scan.app.world();
-        if let Some(e) = world.resource::<Demo>().ended {
+        if let Some(e) = world.resource::<Demo>().ended.clone() {
             break e;
         }
         let t = scan.sim().state().time_s;
@@ -412,11 +551,12 @@ pub fn collect_carotid_episode(
     let world = scan.app.world_mut();
     let demo = world.resource::<Demo>();
     let start_s = demo.started_step.map_or(0.0, |n| n as f64 * dt_s);
-    let (centring, scanned_m, delay_s) = (
-        demo.centring,
-        demo.sonographer.scanned_m(),
-        demo.sonographer.reaction_delay_s(),
-    );
+    let centring = demo.centring;
+    let delay_s = demo.sonographer.reaction_delay_s();
+    let (scanned_m, planes) = match &demo.sonographer {
+        Demonstrator::Carotid(s) => (s.scanned_m(), Vec::new()),
+        Demonstrator::Liver(s) => (0.0, s.visits().to_vec()),
+    };
     let recorder = world
         .resource_mut::<Recording>()
         .recorder
@@ -425,32 +565,45 @@ pub fn collect_carotid_episode(
     let stats = recorder.finish(EpisodeResult {
         success,
         duration_s: end_s - start_s,
-        notes: reason.into(),
+        notes: reason.clone(),
     })?;
     let subject = &scan.sim().subject;
     Ok(EpisodeOutcome {
+        task,
         path: path.to_path_buf(),
         subject: subject.id.clone(),
         split: subject.split.as_str().into(),
         subject_seed,
         seed,
         success,
-        reason: reason.into(),
+        reason,
         centred_share: centring.centred_share(),
         mean_offset_mm: centring.mean_offset_mm(),
         mean_offset_px: centring.mean_offset_px(),
         frames: centring.frames,
         scan_duration_s: end_s - start_s,
         scanned_mm: scanned_m * 1e3,
+        planes,
         reaction_delay_s: delay_s,
         messages: stats.messages,
         safety_events,
     })
 }
 
-/// `collect --task carotid --split S --episodes N`: subjects `first_subject_seed ..` of the split, one
+/// Records one carotid demonstration (see [`collect_episode`]).
+pub fn collect_carotid_episode(
+    subject: Subject,
+    subject_seed: Option<u64>,
+    seed: u64,
+    path: &Path,
+) -> Result<EpisodeOutcome> {
+    collect_episode(Task::Carotid, subject, subject_seed, seed, path)
+}
+
+/// `collect --task T --split S --episodes N`: subjects `first_subject_seed ..` of the split, one
 /// episode each, episode seeds `seed ..`.
-pub fn collect_carotid(
+pub fn collect(
+    task: Task,
     split: Split,
     episodes: usize,
     first_subject_seed: u64,
@@ -464,11 +617,12 @@ pub fn collect_carotid(
         let subject_seed = first_subject_seed + k;
         let subject = Subject::generate(split, subject_seed);
         let path = out.join(format!(
-            "carotid-{}-{subject_seed:04}-seed{}.mcap",
+            "{}-{}-{subject_seed:04}-seed{}.mcap",
+            task.as_str(),
             split.as_str(),
             seed + k
         ));
-        let outcome = collect_carotid_episode(subject, Some(subject_seed), seed + k, &path)?;
+        let outcome = collect_episode(task, subject, Some(subject_seed), seed + k, &path)?;
         on_episode(&outcome);
         outcomes.push(outcome);
     }
@@ -476,6 +630,26 @@ pub fn collect_carotid(
     std::fs::write(&summary, serde_json::to_string_pretty(&outcomes)? + "\n")
         .with_context(|| format!("cannot write {}", summary.display()))?;
     Ok(outcomes)
+}
+
+/// Carotid demonstrations (see [`collect`]).
+pub fn collect_carotid(
+    split: Split,
+    episodes: usize,
+    first_subject_seed: u64,
+    seed: u64,
+    out: &Path,
+    on_episode: impl FnMut(&EpisodeOutcome),
+) -> Result<Vec<EpisodeOutcome>> {
+    collect(
+        Task::Carotid,
+        split,
+        episodes,
+        first_subject_seed,
+        seed,
+        out,
+        on_episode,
+    )
 }
 
 /// Recorded operator input, applied at the steps it was recorded for.
@@ -536,6 +710,16 @@ pub fn replay_episode(path: &Path) -> Result<ReplayReport> {
         .unwrap_or_else(|| CAROTID_DEMO_SCENARIO.into());
     let mut scenario = Scenario::find(&scenario_name)?;
     scenario.seed = meta.seed;
+    let coordinate = |k: &str| {
+        meta.extra.get(k).map(|v| {
+            v.parse::<f64>().with_context(|| {
+                format!("{}: metadata `{k}` = `{v}` is not a number", path.display())
+            })
+        })
+    };
+    if let (Some(x), Some(y)) = (coordinate("landmark_x_m"), coordinate("landmark_y_m")) {
+        scenario.landmark = Landmark::SkinAbove { x_m: x?, y_m: y? };
+    }
     let inputs: VecDeque<(u64, OperatorInput)> = episode
         .samples
         .iter()

@@ -102,8 +102,8 @@ enum Command {
     },
     /// Record demonstrations of the scripted sonographer, one MCAP episode per subject of the split.
     Collect {
-        /// Task (carotid; the liver planes come with the abdominal protocol).
-        #[arg(long, value_parser = ["carotid"], default_value = "carotid")]
+        /// Task: carotid (lower neck to the bifurcation) or liver (the eight standard planes).
+        #[arg(long, value_parser = ["carotid", "liver"], default_value = "carotid")]
         task: String,
         #[arg(long, value_parser = ["train", "val", "unseen"], default_value = "train")]
         split: String,
@@ -279,20 +279,37 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Collect {
-            task: _,
+            task,
             split,
             episodes,
             subject_seed,
             seed,
             out,
         } => {
-            let outcomes = sonodojo_headless::collect::collect_carotid(
+            let outcomes = sonodojo_headless::collect::collect(
+                task.parse()?,
                 split.parse()?,
                 episodes,
                 subject_seed,
                 seed,
                 &out,
                 |o| {
+                    if o.task == sonodojo_headless::collect::Task::Liver {
+                        let found: Vec<String> = o
+                            .planes
+                            .iter()
+                            .map(|p| format!("{}{}", p.plane, if p.found { "" } else { "?" }))
+                            .collect();
+                        outln!(
+                            "{}: {} ({}), planes {} in {:.1} s",
+                            o.path.display(),
+                            if o.success { "success" } else { "failure" },
+                            o.reason,
+                            found.join(" "),
+                            o.scan_duration_s
+                        );
+                        return;
+                    }
                     outln!(
                         "{}: {} ({}), artery centred {:.1} % of {} frames (mean offset {:.2} mm), {:.1} s, {:.0} mm scanned",
                         o.path.display(),
@@ -308,7 +325,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             )?;
             let ok = outcomes.iter().filter(|o| o.success).count();
             outln!(
-                "{ok}/{} demonstrations reached the bifurcation; summary in {}",
+                "{ok}/{} demonstrations succeeded; summary in {}",
                 outcomes.len(),
                 out.join("collect.json").display()
             );

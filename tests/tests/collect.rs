@@ -124,3 +124,37 @@ fn two_episodes_on_one_subject_are_different_demonstrations() {
     );
     assert!(apart > 1e-3, "the demonstrations are the same path");
 }
+
+#[test]
+fn the_scripted_liver_demo_visits_the_standard_planes() {
+    use sonodojo_headless::collect::{Task, collect};
+    let dir = tempfile::tempdir().unwrap();
+    let outcomes = collect(Task::Liver, Split::Train, 1, 40, 100, dir.path(), |_| {}).unwrap();
+    let o = &outcomes[0];
+    let found: Vec<u8> = o
+        .planes
+        .iter()
+        .filter(|p| p.found)
+        .map(|p| p.plane)
+        .collect();
+    eprintln!(
+        "{}: {} ({}), planes found {found:?}, searches {:?} s, {:.1} s in all",
+        o.subject,
+        o.success,
+        o.reason,
+        o.planes
+            .iter()
+            .map(|p| (p.search_s * 10.0).round() / 10.0)
+            .collect::<Vec<_>>(),
+        o.scan_duration_s
+    );
+    assert_eq!(o.planes.len(), 8, "every plane is tried");
+    assert!(found.len() >= 6, "found only {found:?}");
+    assert_eq!(o.safety_events, 0);
+    // The marks name the planes; the episode replays onto the recorded trajectory.
+    let ep = Episode::open(&o.path).unwrap();
+    let marks = ep.topic("/marks").count();
+    assert_eq!(marks, 8);
+    let r = replay_episode(&o.path).unwrap();
+    assert!(r.max_position_error_m < 1e-9, "{r:?}");
+}

@@ -16,11 +16,10 @@ use std::collections::VecDeque;
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use serde::Serialize;
 use sono_control::target::OperatorInput;
-use sono_sim::ft_sensor::Wrench;
 
+use crate::hand::{Hand, HandConfig};
 use crate::metrics::CENTRED_TOLERANCE_M;
 
 /// What the sonographer reads off one ultrasound frame.
@@ -107,6 +106,22 @@ pub struct SonographerConfig {
     pub decision_period_s: f64,
 }
 
+impl SonographerConfig {
+    /// The hand loops of this configuration.
+    pub fn hand(&self) -> HandConfig {
+        HandConfig {
+            velocity_p_n_s_per_m: self.velocity_p_n_s_per_m,
+            velocity_i_n_per_m: self.velocity_i_n_per_m,
+            max_hand_force_n: self.max_hand_force_n,
+            orientation_stiffness_nm_per_rad: self.orientation_stiffness_nm_per_rad,
+            orientation_damping_nm_s_per_rad: self.orientation_damping_nm_s_per_rad,
+            max_hand_torque_nm: self.max_hand_torque_nm,
+            tremor_force_n: self.tremor_force_n,
+            tremor_torque_nm: self.tremor_torque_nm,
+        }
+    }
+}
+
 impl Default for SonographerConfig {
     fn default() -> Self {
         Self {
@@ -139,34 +154,6 @@ impl Default for SonographerConfig {
     }
 }
 
-/// Band-limited noise: white noise through two first-order low-passes minus a slower one (a band
-/// around a person's physiological tremor, 8-12 Hz).
-#[derive(Clone, Debug)]
-struct Tremor {
-    fast: [Vector3<f64>; 2],
-    slow: Vector3<f64>,
-}
-
-impl Tremor {
-    fn new() -> Self {
-        Self {
-            fast: [Vector3::zeros(); 2],
-            slow: Vector3::zeros(),
-        }
-    }
-
-    /// Next value for unit-variance white input `w`, scaled to about `rms`.
-    fn step(&mut self, w: Vector3<f64>, dt_s: f64, rms: f64) -> Vector3<f64> {
-        let a = |fc: f64| 1.0 - (-2.0 * std::f64::consts::PI * fc * dt_s).exp();
-        let (af, asl) = (a(12.0), a(6.0));
-        self.fast[0] += af * (w - self.fast[0]);
-        self.fast[1] += af * (self.fast[0] - self.fast[1]);
-        self.slow += asl * (self.fast[1] - self.slow);
-        // The band's gain for white noise at 1 kHz is about 0.09: rescale to the asked rms.
-        (self.fast[1] - self.slow) * (rms / 0.09)
-    }
-}
-
 /// The privileged carotid demonstrator.
 #[derive(Clone, Debug)]
 pub struct ScriptedSonographer {
@@ -179,9 +166,7 @@ pub struct ScriptedSonographer {
     phase: SonographerPhase,
     start: Option<ProbeState>,
     last: Option<ProbeState>,
-    velocity_world: Vector3<f64>,
-    omega_probe: Vector3<f64>,
-    velocity_integral: Vector3<f64>,
+    hand: Hand,
     /// Lateral speed and tilt rate the current correction asks for.
     lateral_speed_m_per_s: f64,
     tilt_rad: f64,
@@ -193,8 +178,6 @@ pub struct ScriptedSonographer {
     bifurcation_since_s: Option<f64>,
     /// When the artery was first centred (the sweep starts after `confirm_s` more).
     centred_since_s: Option<f64>,
-    tremor_force: Tremor,
-    tremor_torque: Tremor,
     marks: Vec<(f64, String)>,
 }
 
@@ -206,6 +189,7 @@ impl ScriptedSonographer {
         let tilt_share = draw(&mut rng, config.tilt_share);
         let lateral_gain_per_s = draw(&mut rng, config.lateral_gain_per_s);
         let force_target_n = config.force_target_n;
+        let hand = Hand::new(config.hand());
         Self {
             config,
             rng,
@@ -216,9 +200,7 @@ impl ScriptedSonographer {
             phase: SonographerPhase::Scanning,
             start: None,
             last: None,
-            velocity_world: Vector3::zeros(),
-            omega_probe: Vector3::zeros(),
-            velocity_integral: Vector3::zeros(),
+            hand,
             lateral_speed_m_per_s: 0.0,
             tilt_rad: 0.0,
             tilt_rate_rad_per_s: 0.0,
@@ -228,8 +210,6 @@ impl ScriptedSonographer {
             last_artery_s: f64::NEG_INFINITY,
             bifurcation_since_s: None,
             centred_since_s: None,
-            tremor_force: Tremor::new(),
-            tremor_torque: Tremor::new(),
             marks: Vec::new(),
         }
     }
@@ -316,51 +296,15 @@ impl ScriptedSonographer {
         } else {
             Vector3::zeros()
         };
-        let tangent = |v: Vector3<f64>| v - z_probe * z_probe.dot(&v);
-        let e = tangent(v_des - self.velocity_world);
-        self.velocity_integral += e * dt_s;
-        let i_max = self.config.max_hand_force_n / self.config.velocity_i_n_per_m.max(1e-9);
-        self.velocity_integral = self.velocity_integral.map(|v| v.clamp(-i_max, i_max));
-        let w = |rng: &mut ChaCha8Rng| {
-            let n = Normal::new(0.0, 1.0).unwrap_or_else(|_| unreachable!("unit normal"));
-            Vector3::new(n.sample(rng), n.sample(rng), n.sample(rng))
-        };
-        let tremor_f = {
-            let white = w(&mut self.rng);
-            self.tremor_force
-                .step(white, dt_s, self.config.tremor_force_n)
-        };
-        let tremor_t = {
-            let white = w(&mut self.rng);
-            self.tremor_torque
-                .step(white, dt_s, self.config.tremor_torque_nm)
-        };
-        let mut force = self.config.velocity_p_n_s_per_m * e
-            + self.config.velocity_i_n_per_m * self.velocity_integral
-            + tangent(tremor_f);
-        let f_max = self.config.max_hand_force_n;
-        if force.norm() > f_max {
-            force *= f_max / force.norm();
-        }
         // Orientation: the start orientation tilted about the probe's elevation axis by the tilt the
         // corrections asked for.
         self.tilt_rad = (self.tilt_rad + self.tilt_rate_rad_per_s * dt_s)
             .clamp(-self.config.max_tilt_rad, self.config.max_tilt_rad);
         let target = start.world_from_probe.rotation
             * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), self.tilt_rad);
-        let error_probe = (r.inverse() * target).scaled_axis();
-        let mut torque_probe = self.config.orientation_stiffness_nm_per_rad * error_probe
-            - self.config.orientation_damping_nm_s_per_rad * self.omega_probe
-            + tremor_t;
-        let t_max = self.config.max_hand_torque_nm;
-        if torque_probe.norm() > t_max {
-            torque_probe *= t_max / torque_probe.norm();
-        }
+        let wrench = self.hand.push(&mut self.rng, probe, v_des, &target, dt_s);
         OperatorInput {
-            hand_wrench_world: Wrench {
-                force_n: force,
-                torque_nm: r * torque_probe,
-            },
+            hand_wrench_world: wrench,
             twist_linear_probe_m_per_s: Vector3::zeros(),
             twist_angular_probe_rad_per_s: Vector3::zeros(),
             force_target_n: self.force_target_n,
@@ -369,19 +313,7 @@ impl ScriptedSonographer {
     }
 
     fn estimate_motion(&mut self, probe: &ProbeState, dt_s: f64) {
-        if let Some(last) = self.last {
-            let dt = (probe.time_s - last.time_s).max(dt_s).max(1e-6);
-            let v = (probe.world_from_probe.translation.vector
-                - last.world_from_probe.translation.vector)
-                / dt;
-            let w = (last.world_from_probe.rotation.inverse() * probe.world_from_probe.rotation)
-                .scaled_axis()
-                / dt;
-            // A hand feels motion over some 20 ms.
-            let a = 1.0 - (-dt / 0.02).exp();
-            self.velocity_world += a * (v - self.velocity_world);
-            self.omega_probe += a * (w - self.omega_probe);
-        }
+        self.hand.feel(probe, dt_s);
         self.last = Some(*probe);
     }
 
@@ -468,25 +400,6 @@ impl ScriptedSonographer {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn tremor_has_about_the_asked_rms_and_no_offset() {
-        let mut t = Tremor::new();
-        let mut rng = ChaCha8Rng::seed_from_u64(1);
-        let n = Normal::new(0.0, 1.0).unwrap();
-        let (mut sum, mut sq) = (0.0, 0.0);
-        let steps = 200_000;
-        for _ in 0..steps {
-            let w = Vector3::new(n.sample(&mut rng), n.sample(&mut rng), n.sample(&mut rng));
-            let v = t.step(w, 1e-3, 0.1).x;
-            sum += v;
-            sq += v * v;
-        }
-        let mean = sum / steps as f64;
-        let rms = (sq / steps as f64 - mean * mean).sqrt();
-        assert!(mean.abs() < 0.01, "mean {mean}");
-        assert!((0.05..0.2).contains(&rms), "rms {rms}");
-    }
 
     #[test]
     fn it_reacts_only_after_its_delay_and_stops_at_the_bifurcation() {
