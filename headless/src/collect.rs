@@ -55,7 +55,7 @@ fn step_ns(step: u64, dt_s: f64) -> u64 {
 }
 
 /// The scripted sonographer of a task.
-enum Demonstrator {
+pub(crate) enum Demonstrator {
     Carotid(Box<ScriptedSonographer>),
     Liver(Box<LiverSonographer>),
 }
@@ -78,7 +78,7 @@ impl Demonstrator {
 
 /// The demonstrator in the app: the sonographer, when it started and how it scores.
 #[derive(Resource)]
-struct Demo {
+pub(crate) struct Demo {
     sonographer: Demonstrator,
     /// Step at which assist mode began.
     started_step: Option<u64>,
@@ -185,7 +185,7 @@ fn drive_sonographer(
 }
 
 /// Assist mode: the force-impedance controller with every stiffness and damping zero but the force loop.
-fn start_assist(controllers: &mut Controllers, operator: &mut OperatorCommand) {
+pub(crate) fn start_assist(controllers: &mut Controllers, operator: &mut OperatorCommand) {
     let assist = controllers.force_impedance.gains.assist();
     controllers.force_impedance.set_gains(assist);
     operator.mode = DriveMode::Assist;
@@ -193,15 +193,43 @@ fn start_assist(controllers: &mut Controllers, operator: &mut OperatorCommand) {
 
 /// The episode being written, and what the recorder needs to remember between steps.
 #[derive(Resource)]
-struct Recording {
-    recorder: Option<EpisodeRecorder>,
-    started: bool,
+pub(crate) struct Recording {
+    pub(crate) sink: Sink,
+    /// The file whose first sample (the controller mode) has been written.
+    started: Option<PathBuf>,
     frames_written: u64,
     safety_written: usize,
     /// Probe pose at the last decision time (ns) for the next action.
     decision: Option<(u64, Isometry3<f64>)>,
     camera_seed: u64,
     controller: String,
+}
+
+/// Where the samples go: one episode (collection), or the operator's session (teleoperation).
+pub(crate) enum Sink {
+    Episode(Option<EpisodeRecorder>),
+    Session(Box<sono_record::session::RecordingSession>),
+}
+
+impl Recording {
+    pub(crate) fn new(sink: Sink, camera_seed: u64, controller: String) -> Self {
+        Self {
+            sink,
+            started: None,
+            frames_written: 0,
+            safety_written: 0,
+            decision: None,
+            camera_seed,
+            controller,
+        }
+    }
+
+    fn recorder(&self) -> Option<&EpisodeRecorder> {
+        match &self.sink {
+            Sink::Episode(r) => r.as_ref(),
+            Sink::Session(s) => s.recorder(),
+        }
+    }
 }
 
 /// `Record`: every step the wrench, joint states and the operator's input (stamped with the time the
@@ -212,7 +240,7 @@ struct Recording {
     clippy::too_many_arguments,
     reason = "a Bevy system's parameters are its data access"
 )]
-fn record_episode(
+pub(crate) fn record_episode(
     mut rec: ResMut<Recording>,
     sim: Res<Sim>,
     operator: Res<OperatorCommand>,
@@ -223,7 +251,7 @@ fn record_episode(
     latest: Option<Res<LatestUltrasound>>,
     demo: Option<ResMut<Demo>>,
 ) {
-    if operator.mode != DriveMode::Assist {
+    if operator.mode == DriveMode::Autonomous {
         return;
     }
     let world = &sim.0;
@@ -232,17 +260,29 @@ fn record_episode(
     // This step began at step - 1: that is when the input acted.
     let t_input = step_ns(s.step - 1, dt_s);
     let t_now = step_ns(s.step, dt_s);
-    let rec = &mut *rec;
-    let Some(r) = rec.recorder.as_ref() else {
+    let Some(path) = rec.recorder().map(|r| r.path().to_path_buf()) else {
+        rec.started = None;
         return;
     };
-    if !rec.started {
-        rec.started = true;
+    let rec = &mut *rec;
+    let new_episode = rec.started.as_ref() != Some(&path);
+    if new_episode {
+        // A new episode: its first sample says how the probe is driven; decisions start afresh.
+        rec.started = Some(path);
+        rec.decision = None;
+        rec.safety_written = safety.log.len();
+    }
+    let r = match &rec.sink {
+        Sink::Episode(r) => r.as_ref(),
+        Sink::Session(s) => s.recorder(),
+    };
+    let Some(r) = r else { return };
+    if new_episode {
         r.record(
             t_input,
             Sample::Mode(ControllerMode {
                 controller: rec.controller.clone(),
-                mode: DriveMode::Assist,
+                mode: operator.mode,
                 force_target_n: operator.input.force_target_n,
             }),
         );
@@ -429,7 +469,7 @@ pub const LIVER_DEMO_SCENARIO: &str = "liver_demo";
 
 /// The scenario of `task` with episode `seed`, its start placed for `subject`: the liver protocol
 /// starts over plane 1's skin site.
-fn demo_scenario(task: Task, subject: &Subject, seed: u64) -> Result<Scenario> {
+pub(crate) fn demo_scenario(task: Task, subject: &Subject, seed: u64) -> Result<Scenario> {
     let mut scenario = Scenario::find(match task {
         Task::Carotid => CAROTID_DEMO_SCENARIO,
         Task::Liver => LIVER_DEMO_SCENARIO,
@@ -516,15 +556,11 @@ pub fn collect_episode(
                 seed,
                 ended: None,
             })
-            .insert_resource(Recording {
-                recorder: Some(recorder),
-                started: false,
-                frames_written: 0,
-                safety_written: 0,
-                decision: None,
-                camera_seed: seed,
+            .insert_resource(Recording::new(
+                Sink::Episode(Some(recorder)),
+                seed,
                 controller,
-            })
+            ))
             .add_systems(
                 FixedUpdate,
                 drive_sonographer
@@ -557,11 +593,11 @@ pub fn collect_episode(
         Demonstrator::Carotid(s) => (s.scanned_m(), Vec::new()),
         Demonstrator::Liver(s) => (0.0, s.visits().to_vec()),
     };
-    let recorder = world
-        .resource_mut::<Recording>()
-        .recorder
-        .take()
-        .context("the recorder was already closed")?;
+    let recorder = match &mut world.resource_mut::<Recording>().sink {
+        Sink::Episode(r) => r.take(),
+        Sink::Session(_) => None,
+    }
+    .context("the recorder was already closed")?;
     let stats = recorder.finish(EpisodeResult {
         success,
         duration_s: end_s - start_s,

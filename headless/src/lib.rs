@@ -5,3 +5,4 @@ pub mod image;
 pub mod metrics;
 pub mod scan;
 pub mod scenario;
+pub mod teleop;

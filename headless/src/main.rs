@@ -123,6 +123,33 @@ enum Command {
     Replay { episode: PathBuf },
     /// Rewrite an episode cut short (recorder killed) as a valid, indexed MCAP with all it holds.
     Recover { input: PathBuf, output: PathBuf },
+    /// Demonstrate with a gamepad, SpaceMouse or haptic device in real time; the device's buttons start,
+    /// stop, discard and mark episodes (MCAP files in --out).
+    Teleop {
+        #[arg(long, value_parser = ["carotid", "liver"], default_value = "carotid")]
+        task: String,
+        /// Subject preset name.
+        #[arg(long, default_value = "default")]
+        subject: String,
+        /// A generated subject from this split instead of the preset.
+        #[arg(long, value_parser = ["train", "val", "unseen"], requires = "subject_seed")]
+        split: Option<String>,
+        #[arg(long, requires = "split")]
+        subject_seed: Option<u64>,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Who demonstrates (goes into each episode's metadata and file name).
+        #[arg(long, default_value = "operator")]
+        operator: String,
+        /// Simulated seconds to run after contact (the session then ends, saving an episode in progress).
+        #[arg(long, default_value_t = 600.0)]
+        duration_s: f64,
+        /// Address of the haptic bridge (loopback by default).
+        #[arg(long, default_value = sono_teleop::haptic::DEFAULT_ADDRESS)]
+        haptic: String,
+        #[arg(long, default_value = "out/teleop")]
+        out: PathBuf,
+    },
     /// List the teleoperation devices: which are connected, and why the others are not usable.
     Devices,
     /// Print a generated subject as a preset TOML (save it under assets/subjects/ to reuse it).
@@ -356,6 +383,41 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     _ => " (input was complete)".into(),
                 }
             );
+            Ok(())
+        }
+        Command::Teleop {
+            task,
+            subject,
+            split,
+            subject_seed,
+            seed,
+            operator,
+            duration_s,
+            haptic,
+            out,
+        } => {
+            let subject = match (split, subject_seed) {
+                (Some(split), Some(s)) => sono_sim::subject::Subject::generate(split.parse()?, s),
+                _ => sono_sim::subject::Subject::load(&sono_sim::assets::subject(&subject))?,
+            };
+            let options = sonodojo_headless::teleop::TeleopOptions {
+                task: task.parse()?,
+                subject,
+                subject_seed,
+                seed,
+                out,
+                operator,
+                devices: sono_teleop::plugin::TeleopPlugin {
+                    gamepad: true,
+                    keyboard: false,
+                    spacemouse: true,
+                    haptic_address: Some(haptic),
+                },
+                real_time: true,
+            };
+            let saved =
+                sonodojo_headless::teleop::run_teleop(&options, duration_s, |l| outln!("{l}"))?;
+            outln!("{} episodes saved", saved.len());
             Ok(())
         }
         Command::Devices => {

@@ -17,6 +17,7 @@ pub mod messages;
 pub mod reader;
 pub mod recover;
 pub mod schema;
+pub mod session;
 pub mod writer;
 
 pub mod prelude {
