@@ -14,29 +14,22 @@ use bevy::app::{App, FixedUpdate};
 use bevy::ecs::prelude::*;
 use nalgebra::Isometry3;
 use serde::Serialize;
-use sono_control::plugin::{
-    ActiveRoutine, ContactEstimate, ControlStatus, Controllers, OperatorCommand, Safety,
-    run_routine,
-};
+use sono_control::plugin::{ActiveRoutine, Controllers, OperatorCommand, run_routine};
 use sono_control::routine::Phase;
-use sono_control::safety::SafetyKind;
-use sono_control::target::{Action, DriveMode, OperatorInput};
+use sono_control::target::{DriveMode, OperatorInput};
 use sono_imaging::anatomy::PatientAnatomy;
 use sono_imaging::bmode::{BmodeRenderer, ImagingConfig};
-use sono_imaging::camera::{CameraConfig, probe_from_wrist_camera, render_rgbd};
 use sono_imaging::plugin::{ImagingPlugin, LatestUltrasound, UltrasoundImager};
 use sono_imaging::speckle::ScatterField;
-use sono_record::messages::{
-    ControllerMode, FrameTransform, Image, JointState, LogLevel, LogLine, Pixels, Sample,
-};
+use sono_record::messages::Sample;
+use sono_record::plugin::{Marks, RecordPlugin, Recording, Sink, step_ns};
 use sono_record::prelude::*;
 use sono_scan::liver::{LiverConfig, LiverPerception, LiverSonographer, PlaneGoal, PlaneVisit};
 use sono_scan::metrics::CentringScore;
 use sono_scan::sonographer::{
     ArteryInView, Perception, ProbeState, ScriptedSonographer, SonographerConfig, SonographerPhase,
 };
-use sono_sim::ft_sensor::Wrench;
-use sono_sim::plugin::{JointTorqueCommand, Sim, SimSystems};
+use sono_sim::plugin::{Sim, SimSystems};
 use sono_sim::subject::{Split, Subject};
 
 use crate::scan::ScanApp;
@@ -44,15 +37,6 @@ use crate::scenario::{Landmark, Scenario};
 
 /// The scenario every carotid demonstration starts from.
 pub const CAROTID_DEMO_SCENARIO: &str = "carotid_demo";
-/// Probe pose samples per second in the recording (joint states and wrench go at 1 kHz).
-pub const POSE_RATE_HZ: u64 = 100;
-/// Decisions (actions) per second, as the policies will act.
-pub const ACTION_RATE_HZ: u64 = 10;
-
-/// Time of step `n` (ns) at the 1 kHz rate.
-fn step_ns(step: u64, dt_s: f64) -> u64 {
-    step * (dt_s * 1e9).round() as u64
-}
 
 /// The scripted sonographer of a task.
 pub(crate) enum Demonstrator {
@@ -102,6 +86,7 @@ fn drive_sonographer(
     latest: Option<Res<LatestUltrasound>>,
     mut controllers: ResMut<Controllers>,
     mut operator: ResMut<OperatorCommand>,
+    mut marks: ResMut<Marks>,
 ) {
     if demo.ended.is_some() {
         return;
@@ -179,6 +164,7 @@ fn drive_sonographer(
         }
     };
     operator.input = input;
+    marks.0.extend(demo.sonographer.take_marks());
     if let Some((success, reason)) = ended {
         demo.ended = Some((success, reason, s.time_s));
     }
@@ -189,223 +175,6 @@ pub(crate) fn start_assist(controllers: &mut Controllers, operator: &mut Operato
     let assist = controllers.force_impedance.gains.assist();
     controllers.force_impedance.set_gains(assist);
     operator.mode = DriveMode::Assist;
-}
-
-/// The episode being written, and what the recorder needs to remember between steps.
-#[derive(Resource)]
-pub(crate) struct Recording {
-    pub(crate) sink: Sink,
-    /// The file whose first sample (the controller mode) has been written.
-    started: Option<PathBuf>,
-    frames_written: u64,
-    safety_written: usize,
-    /// Probe pose at the last decision time (ns) for the next action.
-    decision: Option<(u64, Isometry3<f64>)>,
-    camera_seed: u64,
-    controller: String,
-}
-
-/// Where the samples go: one episode (collection), or the operator's session (teleoperation).
-pub(crate) enum Sink {
-    Episode(Option<EpisodeRecorder>),
-    Session(Box<sono_record::session::RecordingSession>),
-}
-
-impl Recording {
-    pub(crate) fn new(sink: Sink, camera_seed: u64, controller: String) -> Self {
-        Self {
-            sink,
-            started: None,
-            frames_written: 0,
-            safety_written: 0,
-            decision: None,
-            camera_seed,
-            controller,
-        }
-    }
-
-    fn recorder(&self) -> Option<&EpisodeRecorder> {
-        match &self.sink {
-            Sink::Episode(r) => r.as_ref(),
-            Sink::Session(s) => s.recorder(),
-        }
-    }
-}
-
-/// `Record`: every step the wrench, joint states and the operator's input (stamped with the time the
-/// step began, when the input was applied); poses at 100 Hz; images, truth, wrist camera and the
-/// kinematic tree with each ultrasound frame; the action each 100 ms; mode changes, safety events and
-/// the demonstrator's marks as they happen.
-#[allow(
-    clippy::too_many_arguments,
-    reason = "a Bevy system's parameters are its data access"
-)]
-pub(crate) fn record_episode(
-    mut rec: ResMut<Recording>,
-    sim: Res<Sim>,
-    operator: Res<OperatorCommand>,
-    estimate: Res<ContactEstimate>,
-    torque: Res<JointTorqueCommand>,
-    status: Res<ControlStatus>,
-    safety: Res<Safety>,
-    latest: Option<Res<LatestUltrasound>>,
-    demo: Option<ResMut<Demo>>,
-) {
-    if operator.mode == DriveMode::Autonomous {
-        return;
-    }
-    let world = &sim.0;
-    let s = world.state();
-    let dt_s = world.config.dt_s;
-    // This step began at step - 1: that is when the input acted.
-    let t_input = step_ns(s.step - 1, dt_s);
-    let t_now = step_ns(s.step, dt_s);
-    let Some(path) = rec.recorder().map(|r| r.path().to_path_buf()) else {
-        rec.started = None;
-        return;
-    };
-    let rec = &mut *rec;
-    let new_episode = rec.started.as_ref() != Some(&path);
-    if new_episode {
-        // A new episode: its first sample says how the probe is driven; decisions start afresh.
-        rec.started = Some(path);
-        rec.decision = None;
-        rec.safety_written = safety.log.len();
-    }
-    let r = match &rec.sink {
-        Sink::Episode(r) => r.as_ref(),
-        Sink::Session(s) => s.recorder(),
-    };
-    let Some(r) = r else { return };
-    if new_episode {
-        r.record(
-            t_input,
-            Sample::Mode(ControllerMode {
-                controller: rec.controller.clone(),
-                mode: operator.mode,
-                force_target_n: operator.input.force_target_n,
-            }),
-        );
-    }
-    r.record(t_input, Sample::Operator(operator.input));
-    r.record(t_now, Sample::Wrench(estimate.0.unwrap_or_default()));
-    r.record(
-        t_now,
-        Sample::Joints(JointState {
-            names: (1..=7).map(|j| format!("panda_joint{j}")).collect(),
-            position_rad: s.q_rad.iter().copied().collect(),
-            velocity_rad_per_s: s.qd_rad_per_s.iter().copied().collect(),
-            effort_nm: torque.0.iter().copied().collect(),
-        }),
-    );
-    let steps_per = |hz: u64| ((1.0 / dt_s).round() as u64 / hz).max(1);
-    if s.step.is_multiple_of(steps_per(POSE_RATE_HZ)) {
-        r.record(t_now, Sample::ProbePose(s.world_from_probe));
-    }
-    if s.step.is_multiple_of(steps_per(ACTION_RATE_HZ)) {
-        // The action that was taken: the increment since the last decision, with the force asked for.
-        if let Some((t0, pose0)) = rec.decision {
-            let delta = pose0.inverse() * s.world_from_probe;
-            r.record(
-                t0,
-                Sample::Action(Action {
-                    probe_delta: delta,
-                    desired_wrench_probe: Wrench {
-                        force_n: nalgebra::Vector3::new(0.0, 0.0, -status.force_target_n),
-                        torque_nm: nalgebra::Vector3::zeros(),
-                    },
-                }),
-            );
-        }
-        rec.decision = Some((t_now, s.world_from_probe));
-    }
-    if let Some(latest) = latest
-        && latest.frames_rendered > rec.frames_written
-        && let Some(f) = &latest.frame
-    {
-        rec.frames_written = latest.frames_rendered;
-        r.record(
-            t_now,
-            Sample::Ultrasound(Image {
-                width: f.width as u32,
-                height: f.height as u32,
-                pixels: Pixels::Mono8(f.pixels.clone()),
-            }),
-        );
-        r.record(
-            t_now,
-            Sample::UltrasoundTruth(serde_json::to_value(&f.truth).unwrap_or_default()),
-        );
-        let cam = render_rgbd(
-            &CameraConfig::wrist(),
-            &(s.world_from_probe * probe_from_wrist_camera()),
-            world,
-            rec.camera_seed,
-        );
-        let (w, h) = (cam.width as u32, cam.height as u32);
-        r.record(
-            t_now,
-            Sample::WristColour(Image {
-                width: w,
-                height: h,
-                pixels: Pixels::Rgb8(cam.rgb),
-            }),
-        );
-        r.record(
-            t_now,
-            Sample::WristDepth(Image {
-                width: w,
-                height: h,
-                pixels: Pixels::Depth32F(cam.depth_m),
-            }),
-        );
-        let mut tf = vec![FrameTransform {
-            parent: "world".into(),
-            child: "panda_link0".into(),
-            parent_from_child: *world.world_from_base(),
-        }];
-        for (i, pose) in world.rapier_link_poses().iter().enumerate().skip(1) {
-            tf.push(FrameTransform {
-                parent: "world".into(),
-                child: format!("panda_link{i}"),
-                parent_from_child: *pose,
-            });
-        }
-        tf.push(FrameTransform {
-            parent: "world".into(),
-            child: "probe".into(),
-            parent_from_child: s.world_from_probe,
-        });
-        r.record(t_now, Sample::Transforms(tf));
-    }
-    for e in &safety.log[rec.safety_written..] {
-        let level = match e.kind {
-            SafetyKind::ForceWarning | SafetyKind::StaleTarget => LogLevel::Warning,
-            _ => LogLevel::Error,
-        };
-        r.record(
-            step_ns((e.time_s / dt_s).round() as u64, dt_s),
-            Sample::Safety(LogLine {
-                level,
-                name: "safety".into(),
-                message: format!("{:?}: {}", e.kind, e.message),
-            }),
-        );
-    }
-    rec.safety_written = safety.log.len();
-    if let Some(mut demo) = demo {
-        for (t, label) in demo.sonographer.take_marks() {
-            r.record(
-                step_ns((t / dt_s).round() as u64, dt_s),
-                Sample::Mark(LogLine {
-                    level: LogLevel::Info,
-                    name: "operator".into(),
-                    message: label,
-                }),
-            );
-            r.flush();
-        }
-    }
 }
 
 /// The demonstration tasks.
@@ -547,7 +316,7 @@ pub fn collect_episode(
     let recorder = EpisodeRecorder::create(path, &meta, RecorderConfig::default())?;
     let controller = scenario.controller.as_str().to_string();
     let mut scan = ScanApp::with_extras(&scenario, subject, None, |app: &mut App| {
-        app.add_plugins(ImagingPlugin::default())
+        app.add_plugins((ImagingPlugin::default(), RecordPlugin))
             .insert_resource(Demo {
                 sonographer,
                 started_step: None,
@@ -566,8 +335,7 @@ pub fn collect_episode(
                 drive_sonographer
                     .in_set(SimSystems::Decide)
                     .after(run_routine),
-            )
-            .add_systems(FixedUpdate, record_episode.in_set(SimSystems::Record));
+            );
     })?;
     let limit_s = scan.expected_duration_s() + max_demo_s + 10.0;
     let ended = loop {

@@ -25,7 +25,9 @@ use sono_sim::subject::Subject;
 use sono_teleop::mapping::DeviceAction;
 use sono_teleop::plugin::{DeviceActionMessage, Teleop, TeleopPlugin};
 
-use crate::collect::{Recording, Sink, Task, demo_scenario, record_episode, start_assist};
+use sono_record::plugin::{RecordPlugin, Recording, Sink};
+
+use crate::collect::{Task, demo_scenario, start_assist};
 use crate::scan::ScanApp;
 
 #[derive(Clone, Debug)]
@@ -139,7 +141,7 @@ pub fn teleop_app(o: &TeleopOptions) -> Result<ScanApp> {
     let controller = scenario.controller.as_str().to_string();
     let devices = o.devices.clone();
     ScanApp::with_extras(&scenario, o.subject.clone(), None, move |app: &mut App| {
-        app.add_plugins((ImagingPlugin::default(), devices))
+        app.add_plugins((ImagingPlugin::default(), RecordPlugin, devices))
             .init_resource::<SessionLog>()
             .init_resource::<Started>()
             .insert_resource(Recording::new(
@@ -151,7 +153,6 @@ pub fn teleop_app(o: &TeleopOptions) -> Result<ScanApp> {
                 FixedUpdate,
                 hand_over.in_set(SimSystems::Decide).after(run_routine),
             )
-            .add_systems(FixedUpdate, record_episode.in_set(SimSystems::Record))
             .add_systems(Update, session_buttons);
     })
 }

@@ -9,11 +9,14 @@
 //! closed at least once a second of simulated time, so a killed recorder leaves a file readable up to its
 //! last closed chunk; [`reader::Episode`] reads such files, and [`recover::recover`] rewrites them with
 //! their index. [`loader`] yields training windows of observations and actions from a folder of episodes.
+//! [`session::RecordingSession`] is an operator's run of episodes (start, stop, discard, mark), and
+//! [`plugin::RecordPlugin`] records from the app's pipeline.
 
 pub mod cdr;
 pub mod error;
 pub mod loader;
 pub mod messages;
+pub mod plugin;
 pub mod reader;
 pub mod recover;
 pub mod schema;

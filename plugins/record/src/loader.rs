@@ -95,11 +95,7 @@ pub fn episode_steps(episode: &Episode) -> Vec<Step> {
         wrench: None,
     };
     let mut steps = Vec::new();
-    // In time order (an action is logged at the start of its increment, after later observations);
-    // equal times keep file order.
-    let mut in_time: Vec<&(TimeNs, Sample)> = episode.samples.iter().collect();
-    in_time.sort_by_key(|(t, _)| *t);
-    for (t, s) in in_time {
+    for (t, s) in episode.in_time_order() {
         match s {
             Sample::Ultrasound(im) => obs.ultrasound = Some(im.clone()),
             Sample::UltrasoundTruth(v) => obs.ultrasound_truth = Some(v.clone()),

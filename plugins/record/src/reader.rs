@@ -184,6 +184,14 @@ impl Episode {
             .map(|(t, s)| (*t, s))
     }
 
+    /// Every sample in time order (to play an episode's observations back); equal times keep file
+    /// order. An action is logged with the time its increment began, after later observations.
+    pub fn in_time_order(&self) -> Vec<&(TimeNs, Sample)> {
+        let mut v: Vec<&(TimeNs, Sample)> = self.samples.iter().collect();
+        v.sort_by_key(|(t, _)| *t);
+        v
+    }
+
     /// Simulated time of the last sample (ns).
     pub fn end_ns(&self) -> TimeNs {
         self.samples.last().map_or(0, |(t, _)| *t)
