@@ -98,12 +98,7 @@ fn drive_sonographer(
         }
         demo.started_step = Some(s.step);
         start_assist(&mut controllers, &mut operator);
-        let imager = UltrasoundImager {
-            renderer: BmodeRenderer::new(ImagingConfig::for_probe(&sim.0.probe)),
-            anatomy: PatientAnatomy::new(&sim.0.subject),
-            scatter: ScatterField { seed: demo.seed },
-        };
-        commands.insert_resource(imager);
+        commands.insert_resource(imager_for(&sim.0, demo.seed));
     }
     if let Some(latest) = latest
         && latest.frames_rendered > demo.frames_seen
@@ -167,6 +162,15 @@ fn drive_sonographer(
     marks.0.extend(demo.sonographer.take_marks());
     if let Some((success, reason)) = ended {
         demo.ended = Some((success, reason, s.time_s));
+    }
+}
+
+/// The ultrasound imager of the sim's probe and subject (imaging starts when it is inserted).
+pub(crate) fn imager_for(world: &sono_sim::world::SimWorld, scatter_seed: u64) -> UltrasoundImager {
+    UltrasoundImager {
+        renderer: BmodeRenderer::new(ImagingConfig::for_probe(&world.probe)),
+        anatomy: PatientAnatomy::new(&world.subject),
+        scatter: ScatterField { seed: scatter_seed },
     }
 }
 

@@ -171,6 +171,18 @@ macro_rules! outln {
     ($($arg:tt)*) => { out(&(format!($($arg)*) + "\n")) };
 }
 
+/// A generated subject when a split and seed are given, else the preset named `preset`.
+fn resolve_subject(
+    preset: &str,
+    split: Option<&str>,
+    seed: Option<u64>,
+) -> anyhow::Result<sono_sim::subject::Subject> {
+    Ok(match (split, seed) {
+        (Some(split), Some(s)) => sono_sim::subject::Subject::generate(split.parse()?, s),
+        _ => sono_sim::subject::Subject::load(&sono_sim::assets::subject(preset))?,
+    })
+}
+
 /// `X,Y` in metres, both finite.
 fn parse_xy(text: &str) -> Result<(f64, f64), String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
@@ -264,10 +276,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             out,
         } => {
-            let subject = match (split, subject_seed) {
-                (Some(split), Some(s)) => sono_sim::subject::Subject::generate(split.parse()?, s),
-                _ => sono_sim::subject::Subject::load(&sono_sim::assets::subject(&subject))?,
-            };
+            let subject = resolve_subject(&subject, split.as_deref(), subject_seed)?;
             use sonodojo_headless::image;
             let views: Vec<(String, sono_imaging::views::ViewSpec)> = if let Some((x_m, y_m)) = at {
                 let pose = sono_imaging::views::SkinPose {
@@ -396,10 +405,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             haptic,
             out,
         } => {
-            let subject = match (split, subject_seed) {
-                (Some(split), Some(s)) => sono_sim::subject::Subject::generate(split.parse()?, s),
-                _ => sono_sim::subject::Subject::load(&sono_sim::assets::subject(&subject))?,
-            };
+            let subject = resolve_subject(&subject, split.as_deref(), subject_seed)?;
             let options = sonodojo_headless::teleop::TeleopOptions {
                 task: task.parse()?,
                 subject,

@@ -14,10 +14,7 @@ use bevy::ecs::message::MessageReader;
 use bevy::ecs::prelude::*;
 use sono_control::plugin::{ActiveRoutine, Controllers, OperatorCommand, run_routine};
 use sono_control::routine::Phase;
-use sono_imaging::anatomy::PatientAnatomy;
-use sono_imaging::bmode::{BmodeRenderer, ImagingConfig};
-use sono_imaging::plugin::{ImagingPlugin, UltrasoundImager};
-use sono_imaging::speckle::ScatterField;
+use sono_imaging::plugin::ImagingPlugin;
 use sono_record::prelude::*;
 use sono_record::session::{RecordingSession, SessionAction, SessionEvent};
 use sono_sim::plugin::{Sim, SimSystems};
@@ -27,7 +24,7 @@ use sono_teleop::plugin::{DeviceActionMessage, Teleop, TeleopPlugin};
 
 use sono_record::plugin::{RecordPlugin, Recording, Sink};
 
-use crate::collect::{Task, demo_scenario, start_assist};
+use crate::collect::{Task, demo_scenario, imager_for, start_assist};
 use crate::scan::ScanApp;
 
 #[derive(Clone, Debug)]
@@ -72,11 +69,7 @@ fn hand_over(
     started.0 = true;
     start_assist(&mut controllers, &mut operator);
     teleop.enabled = true;
-    commands.insert_resource(UltrasoundImager {
-        renderer: BmodeRenderer::new(ImagingConfig::for_probe(&sim.0.probe)),
-        anatomy: PatientAnatomy::new(&sim.0.subject),
-        scatter: ScatterField { seed: 0 },
-    });
+    commands.insert_resource(imager_for(&sim.0, 0));
     log.0.push(format!(
         "{:.1} s: in contact; the devices drive the probe (assist mode)",
         sim.0.state().time_s

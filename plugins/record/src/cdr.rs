@@ -160,12 +160,10 @@ impl<'a> CdrReader<'a> {
     }
 }
 
-/// The ROS 2 message definitions, as the `ros2msg` schema encoding wants them (dependencies after
-/// `MSG:` separators).
-pub const WRENCH_STAMPED_SCHEMA: &str = "\
-std_msgs/Header header
-geometry_msgs/Wrench wrench
-================================================================================
+/// `std_msgs/Header` and what it uses, as a `ros2msg` dependency block.
+macro_rules! header_definitions {
+    () => {
+        "================================================================================
 MSG: std_msgs/Header
 builtin_interfaces/Time stamp
 string frame_id
@@ -173,7 +171,18 @@ string frame_id
 MSG: builtin_interfaces/Time
 int32 sec
 uint32 nanosec
-================================================================================
+"
+    };
+}
+
+/// The ROS 2 message definitions, as the `ros2msg` schema encoding wants them (dependencies after
+/// `MSG:` separators).
+pub const WRENCH_STAMPED_SCHEMA: &str = concat!(
+    "std_msgs/Header header
+geometry_msgs/Wrench wrench
+",
+    header_definitions!(),
+    "================================================================================
 MSG: geometry_msgs/Wrench
 geometry_msgs/Vector3 force
 geometry_msgs/Vector3 torque
@@ -182,23 +191,18 @@ MSG: geometry_msgs/Vector3
 float64 x
 float64 y
 float64 z
-";
+"
+);
 
-pub const JOINT_STATE_SCHEMA: &str = "\
-std_msgs/Header header
+pub const JOINT_STATE_SCHEMA: &str = concat!(
+    "std_msgs/Header header
 string[] name
 float64[] position
 float64[] velocity
 float64[] effort
-================================================================================
-MSG: std_msgs/Header
-builtin_interfaces/Time stamp
-string frame_id
-================================================================================
-MSG: builtin_interfaces/Time
-int32 sec
-uint32 nanosec
-";
+",
+    header_definitions!()
+);
 
 #[cfg(test)]
 mod tests {

@@ -9,6 +9,39 @@ use sono_sim::ft_sensor::Wrench;
 
 use crate::sonographer::ProbeState;
 
+/// What a person sees, a reaction delay late: frames queue up and the newest one old enough is the one
+/// acted on.
+#[derive(Clone, Debug)]
+pub struct Delayed<T> {
+    pub delay_s: f64,
+    queue: std::collections::VecDeque<(f64, T)>,
+}
+
+impl<T: Copy> Delayed<T> {
+    pub fn new(delay_s: f64) -> Self {
+        Self {
+            delay_s,
+            queue: std::collections::VecDeque::new(),
+        }
+    }
+
+    /// A frame of simulated time `time_s`.
+    pub fn push(&mut self, time_s: f64, frame: T) {
+        self.queue.push_back((time_s, frame));
+    }
+
+    /// The newest frame at least `delay_s` old at `now_s` (older ones are dropped).
+    pub fn seen(&mut self, now_s: f64) -> Option<T> {
+        while self.queue.len() > 1 && self.queue[1].0 <= now_s - self.delay_s {
+            self.queue.pop_front();
+        }
+        self.queue
+            .front()
+            .filter(|(t, _)| *t <= now_s - self.delay_s)
+            .map(|(_, f)| *f)
+    }
+}
+
 /// The hand's loops.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct HandConfig {

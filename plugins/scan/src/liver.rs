@@ -5,15 +5,13 @@
 //! reaction delay late) for `confirm_s`. A plane not found within `plane_timeout_s` is marked missed
 //! and the next one is tried, as a sonographer would move on.
 
-use std::collections::VecDeque;
-
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use sono_control::target::OperatorInput;
 
-use crate::hand::{Hand, HandConfig};
+use crate::hand::{Delayed, Hand, HandConfig};
 use crate::sonographer::{ProbeState, SonographerConfig};
 
 /// One plane to visit: its number and target pose (world from probe, on the skin).
@@ -61,7 +59,7 @@ impl Default for LiverConfig {
             plane_timeout_s: 20.0,
             hand: HandConfig {
                 max_hand_torque_nm: 1.5,
-                ..carotid.hand()
+                ..carotid.hand
             },
         }
     }
@@ -83,7 +81,7 @@ pub struct LiverSonographer {
     rng: ChaCha8Rng,
     delay_s: f64,
     hand: Hand,
-    seen: VecDeque<LiverPerception>,
+    seen: Delayed<LiverPerception>,
     current: usize,
     search_start_s: Option<f64>,
     showing_since_s: Option<f64>,
@@ -119,7 +117,7 @@ impl LiverSonographer {
             rng,
             delay_s,
             hand,
-            seen: VecDeque::new(),
+            seen: Delayed::new(delay_s),
             current: 0,
             search_start_s: None,
             showing_since_s: None,
@@ -129,7 +127,7 @@ impl LiverSonographer {
     }
 
     pub fn perceive(&mut self, p: LiverPerception) {
-        self.seen.push_back(p);
+        self.seen.push(p.time_s, p);
     }
 
     pub fn reaction_delay_s(&self) -> f64 {
@@ -155,13 +153,7 @@ impl LiverSonographer {
     }
 
     fn perceived(&mut self, now_s: f64) -> Option<LiverPerception> {
-        while self.seen.len() > 1 && self.seen[1].time_s <= now_s - self.delay_s {
-            self.seen.pop_front();
-        }
-        self.seen
-            .front()
-            .copied()
-            .filter(|p| p.time_s <= now_s - self.delay_s)
+        self.seen.seen(now_s)
     }
 
     /// One 1 kHz step.

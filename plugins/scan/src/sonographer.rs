@@ -11,15 +11,13 @@
 //! Per-episode style (delay, tilt preference, gains) and tremor come from the episode seed, so two
 //! episodes on the same subject are different valid demonstrations.
 
-use std::collections::VecDeque;
-
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use sono_control::target::OperatorInput;
 
-use crate::hand::{Hand, HandConfig};
+use crate::hand::{Delayed, Hand, HandConfig};
 use crate::metrics::CENTRED_TOLERANCE_M;
 
 /// What the sonographer reads off one ultrasound frame.
@@ -73,22 +71,13 @@ pub struct SonographerConfig {
     pub max_force_target_n: f64,
     /// Lateral speed per metre of artery offset (1/s), drawn per episode in this range.
     pub lateral_gain_per_s: (f64, f64),
-    /// Hand velocity loop: proportional (N s/m) and integral (N/m) gains, force limit (N).
-    pub velocity_p_n_s_per_m: f64,
-    pub velocity_i_n_per_m: f64,
-    pub max_hand_force_n: f64,
-    /// Hand orientation loop about the probe axes (N m/rad, N m s/rad), torque limit (N m).
-    pub orientation_stiffness_nm_per_rad: f64,
-    pub orientation_damping_nm_s_per_rad: f64,
-    pub max_hand_torque_nm: f64,
+    /// The hand's velocity and orientation loops and its tremor.
+    pub hand: HandConfig,
     /// Reaction delay range (s).
     pub reaction_delay_s: (f64, f64),
     /// Share of corrections made by tilting rather than translating, range per episode.
     pub tilt_share: (f64, f64),
     pub max_tilt_rad: f64,
-    /// Tremor: band-limited noise on the hand force (N rms) and torque (N m rms) around 9 Hz.
-    pub tremor_force_n: f64,
-    pub tremor_torque_nm: f64,
     /// Overshoots: how often (1/s), how much larger the correction, how long (s).
     pub overshoot_rate_per_s: f64,
     pub overshoot_gain: f64,
@@ -106,22 +95,6 @@ pub struct SonographerConfig {
     pub decision_period_s: f64,
 }
 
-impl SonographerConfig {
-    /// The hand loops of this configuration.
-    pub fn hand(&self) -> HandConfig {
-        HandConfig {
-            velocity_p_n_s_per_m: self.velocity_p_n_s_per_m,
-            velocity_i_n_per_m: self.velocity_i_n_per_m,
-            max_hand_force_n: self.max_hand_force_n,
-            orientation_stiffness_nm_per_rad: self.orientation_stiffness_nm_per_rad,
-            orientation_damping_nm_s_per_rad: self.orientation_damping_nm_s_per_rad,
-            max_hand_torque_nm: self.max_hand_torque_nm,
-            tremor_force_n: self.tremor_force_n,
-            tremor_torque_nm: self.tremor_torque_nm,
-        }
-    }
-}
-
 impl Default for SonographerConfig {
     fn default() -> Self {
         Self {
@@ -129,17 +102,19 @@ impl Default for SonographerConfig {
             force_target_n: 5.0,
             max_force_target_n: 8.0,
             lateral_gain_per_s: (1.0, 1.8),
-            velocity_p_n_s_per_m: 400.0,
-            velocity_i_n_per_m: 3000.0,
-            max_hand_force_n: 10.0,
-            orientation_stiffness_nm_per_rad: 3.0,
-            orientation_damping_nm_s_per_rad: 0.15,
-            max_hand_torque_nm: 0.8,
+            hand: HandConfig {
+                velocity_p_n_s_per_m: 400.0,
+                velocity_i_n_per_m: 3000.0,
+                max_hand_force_n: 10.0,
+                orientation_stiffness_nm_per_rad: 3.0,
+                orientation_damping_nm_s_per_rad: 0.15,
+                max_hand_torque_nm: 0.8,
+                tremor_force_n: 0.12,
+                tremor_torque_nm: 0.004,
+            },
             reaction_delay_s: (0.15, 0.35),
             tilt_share: (0.0, 0.4),
             max_tilt_rad: 8f64.to_radians(),
-            tremor_force_n: 0.12,
-            tremor_torque_nm: 0.004,
             overshoot_rate_per_s: 0.08,
             overshoot_gain: 2.5,
             overshoot_duration_s: 0.6,
@@ -162,7 +137,7 @@ pub struct ScriptedSonographer {
     delay_s: f64,
     tilt_share: f64,
     lateral_gain_per_s: f64,
-    seen: VecDeque<Perception>,
+    seen: Delayed<Perception>,
     phase: SonographerPhase,
     start: Option<ProbeState>,
     last: Option<ProbeState>,
@@ -189,14 +164,14 @@ impl ScriptedSonographer {
         let tilt_share = draw(&mut rng, config.tilt_share);
         let lateral_gain_per_s = draw(&mut rng, config.lateral_gain_per_s);
         let force_target_n = config.force_target_n;
-        let hand = Hand::new(config.hand());
+        let hand = Hand::new(config.hand);
         Self {
             config,
             rng,
             delay_s,
             tilt_share,
             lateral_gain_per_s,
-            seen: VecDeque::new(),
+            seen: Delayed::new(delay_s),
             phase: SonographerPhase::Scanning,
             start: None,
             last: None,
@@ -230,18 +205,12 @@ impl ScriptedSonographer {
 
     /// A new ultrasound frame (it is acted on `reaction_delay_s` later).
     pub fn perceive(&mut self, p: Perception) {
-        self.seen.push_back(p);
+        self.seen.push(p.time_s, p);
     }
 
     /// The newest frame old enough to have been reacted to.
     fn perceived(&mut self, now_s: f64) -> Option<Perception> {
-        while self.seen.len() > 1 && self.seen[1].time_s <= now_s - self.delay_s {
-            self.seen.pop_front();
-        }
-        self.seen
-            .front()
-            .copied()
-            .filter(|p| p.time_s <= now_s - self.delay_s)
+        self.seen.seen(now_s)
     }
 
     /// Distance scanned up the neck so far (m).
