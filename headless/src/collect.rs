@@ -33,7 +33,7 @@ use sono_sim::plugin::{Sim, SimSystems};
 use sono_sim::subject::{Split, Subject};
 
 use crate::scan::ScanApp;
-use crate::scenario::{Landmark, Scenario};
+use crate::scenario::{Landmark, Scenario, resolve_subject};
 
 /// The scenario every carotid demonstration starts from.
 pub const CAROTID_DEMO_SCENARIO: &str = "carotid_demo";
@@ -506,11 +506,8 @@ pub struct ReplayReport {
 pub fn replay_episode(path: &Path) -> Result<ReplayReport> {
     let episode = Episode::open(path)?;
     let meta = &episode.meta;
-    let subject = match (meta.split.parse::<Split>(), meta.subject_seed) {
-        (Ok(split), Some(seed)) => Subject::generate(split, seed),
-        _ => Subject::load(&sono_sim::assets::subject(&meta.subject))
-            .with_context(|| format!("{}: subject `{}`", path.display(), meta.subject))?,
-    };
+    let subject = resolve_subject(&meta.subject, Some(&meta.split), meta.subject_seed)
+        .with_context(|| format!("{}: subject `{}`", path.display(), meta.subject))?;
     let scenario_name = meta
         .extra
         .get("scenario")

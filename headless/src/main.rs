@@ -86,14 +86,8 @@ enum Command {
         /// With --at: probe (linear or curvilinear).
         #[arg(long, default_value = "linear", value_parser = ["linear", "curvilinear"], requires = "at")]
         probe: String,
-        /// Subject preset name.
-        #[arg(long, default_value = "default")]
-        subject: String,
-        /// Use a generated subject from this split instead of the preset.
-        #[arg(long, value_parser = ["train", "val", "unseen"], requires = "subject_seed")]
-        split: Option<String>,
-        #[arg(long, requires = "split")]
-        subject_seed: Option<u64>,
+        #[command(flatten)]
+        who: SubjectArgs,
         /// Scatterer-field seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -128,14 +122,8 @@ enum Command {
     Teleop {
         #[arg(long, value_parser = ["carotid", "liver"], default_value = "carotid")]
         task: String,
-        /// Subject preset name.
-        #[arg(long, default_value = "default")]
-        subject: String,
-        /// A generated subject from this split instead of the preset.
-        #[arg(long, value_parser = ["train", "val", "unseen"], requires = "subject_seed")]
-        split: Option<String>,
-        #[arg(long, requires = "split")]
-        subject_seed: Option<u64>,
+        #[command(flatten)]
+        who: SubjectArgs,
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// Who demonstrates (goes into each episode's metadata and file name).
@@ -171,16 +159,27 @@ macro_rules! outln {
     ($($arg:tt)*) => { out(&(format!($($arg)*) + "\n")) };
 }
 
-/// A generated subject when a split and seed are given, else the preset named `preset`.
-fn resolve_subject(
-    preset: &str,
-    split: Option<&str>,
-    seed: Option<u64>,
-) -> anyhow::Result<sono_sim::subject::Subject> {
-    Ok(match (split, seed) {
-        (Some(split), Some(s)) => sono_sim::subject::Subject::generate(split.parse()?, s),
-        _ => sono_sim::subject::Subject::load(&sono_sim::assets::subject(preset))?,
-    })
+/// Which patient: a preset, or a generated subject of a split.
+#[derive(clap::Args, Debug)]
+struct SubjectArgs {
+    /// Subject preset name.
+    #[arg(long, default_value = "default")]
+    subject: String,
+    /// Use a generated subject from this split instead of the preset.
+    #[arg(long, value_parser = ["train", "val", "unseen"], requires = "subject_seed")]
+    split: Option<String>,
+    #[arg(long, requires = "split")]
+    subject_seed: Option<u64>,
+}
+
+impl SubjectArgs {
+    fn resolve(&self) -> anyhow::Result<sono_sim::subject::Subject> {
+        sonodojo_headless::scenario::resolve_subject(
+            &self.subject,
+            self.split.as_deref(),
+            self.subject_seed,
+        )
+    }
 }
 
 /// `X,Y` in metres, both finite.
@@ -270,13 +269,11 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             fan_deg,
             force_n,
             probe,
-            subject,
-            split,
-            subject_seed,
+            who,
             seed,
             out,
         } => {
-            let subject = resolve_subject(&subject, split.as_deref(), subject_seed)?;
+            let subject = who.resolve()?;
             use sonodojo_headless::image;
             let views: Vec<(String, sono_imaging::views::ViewSpec)> = if let Some((x_m, y_m)) = at {
                 let pose = sono_imaging::views::SkinPose {
@@ -396,20 +393,17 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Teleop {
             task,
-            subject,
-            split,
-            subject_seed,
+            who,
             seed,
             operator,
             duration_s,
             haptic,
             out,
         } => {
-            let subject = resolve_subject(&subject, split.as_deref(), subject_seed)?;
             let options = sonodojo_headless::teleop::TeleopOptions {
                 task: task.parse()?,
-                subject,
-                subject_seed,
+                subject: who.resolve()?,
+                subject_seed: who.subject_seed,
                 seed,
                 out,
                 operator,

@@ -32,6 +32,14 @@ impl SubjectChoice {
     }
 }
 
+/// A generated subject when a split and seed are given, else the preset named `preset`.
+pub fn resolve_subject(preset: &str, split: Option<&str>, seed: Option<u64>) -> Result<Subject> {
+    Ok(match (split, seed) {
+        (Some(split), Some(seed)) => Subject::generate(split.parse()?, seed),
+        _ => Subject::load(&sono_sim::assets::subject(preset))?,
+    })
+}
+
 /// Where the probe first touches the skin.
 #[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
 #[serde(rename_all = "snake_case")]

@@ -169,3 +169,37 @@ mod tests {
         assert!((rate_limit(0.0, 10.0, 1.25, 1.0) - 1.25).abs() < 1e-12);
     }
 }
+
+/// The probe's velocity as a hand feels it: finite differences of successive poses, low-passed over
+/// `time_constant_s`. Linear velocity in the world frame, angular velocity in the probe frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ProbeMotion {
+    pub time_constant_s: f64,
+    last: Option<(f64, Isometry3<f64>)>,
+    pub velocity_world: Vector3<f64>,
+    pub omega_probe: Vector3<f64>,
+}
+
+impl ProbeMotion {
+    pub fn new(time_constant_s: f64) -> Self {
+        Self {
+            time_constant_s,
+            last: None,
+            velocity_world: Vector3::zeros(),
+            omega_probe: Vector3::zeros(),
+        }
+    }
+
+    /// A new pose at `time_s`; steps shorter than `min_dt_s` count as `min_dt_s`.
+    pub fn update(&mut self, time_s: f64, world_from_probe: &Isometry3<f64>, min_dt_s: f64) {
+        if let Some((t0, last)) = self.last {
+            let dt = (time_s - t0).max(min_dt_s).max(1e-6);
+            let v = (world_from_probe.translation.vector - last.translation.vector) / dt;
+            let w = (last.rotation.inverse() * world_from_probe.rotation).scaled_axis() / dt;
+            let a = 1.0 - (-dt / self.time_constant_s).exp();
+            self.velocity_world += a * (v - self.velocity_world);
+            self.omega_probe += a * (w - self.omega_probe);
+        }
+        self.last = Some((time_s, *world_from_probe));
+    }
+}

@@ -68,6 +68,16 @@ pub enum Sink {
     Session(Box<RecordingSession>),
 }
 
+impl Sink {
+    /// The episode being recorded, if any.
+    pub fn recorder(&self) -> Option<&EpisodeRecorder> {
+        match self {
+            Sink::Episode(r) => r.as_ref(),
+            Sink::Session(s) => s.recorder(),
+        }
+    }
+}
+
 impl Recording {
     pub fn new(sink: Sink, camera_seed: u64, controller: String) -> Self {
         Self {
@@ -82,10 +92,7 @@ impl Recording {
     }
 
     pub fn recorder(&self) -> Option<&EpisodeRecorder> {
-        match &self.sink {
-            Sink::Episode(r) => r.as_ref(),
-            Sink::Session(s) => s.recorder(),
-        }
+        self.sink.recorder()
     }
 }
 
@@ -132,11 +139,10 @@ pub fn record_samples(
         rec.decision = None;
         rec.safety_written = safety.log.len();
     }
-    let r = match &rec.sink {
-        Sink::Episode(r) => r.as_ref(),
-        Sink::Session(s) => s.recorder(),
+    // The sink alone, so that the other fields stay free to update below.
+    let Some(r) = rec.sink.recorder() else {
+        return;
     };
-    let Some(r) = r else { return };
     if new_episode {
         r.record(
             t_input,

@@ -5,6 +5,7 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
+use sono_control::filters::ProbeMotion;
 use sono_sim::ft_sensor::Wrench;
 
 use crate::sonographer::ProbeState;
@@ -90,9 +91,8 @@ impl Tremor {
 #[derive(Clone, Debug)]
 pub struct Hand {
     pub config: HandConfig,
-    last: Option<ProbeState>,
-    pub(crate) velocity_world: Vector3<f64>,
-    pub(crate) omega_probe: Vector3<f64>,
+    /// What the hand feels of the probe's motion (over some 20 ms).
+    motion: ProbeMotion,
     velocity_integral: Vector3<f64>,
     tremor_force: Tremor,
     tremor_torque: Tremor,
@@ -102,9 +102,7 @@ impl Hand {
     pub fn new(config: HandConfig) -> Self {
         Self {
             config,
-            last: None,
-            velocity_world: Vector3::zeros(),
-            omega_probe: Vector3::zeros(),
+            motion: ProbeMotion::new(0.02),
             velocity_integral: Vector3::zeros(),
             tremor_force: Tremor::new(),
             tremor_torque: Tremor::new(),
@@ -113,20 +111,8 @@ impl Hand {
 
     /// Feels the probe's motion since the last step.
     pub fn feel(&mut self, probe: &ProbeState, dt_s: f64) {
-        if let Some(last) = self.last {
-            let dt = (probe.time_s - last.time_s).max(dt_s).max(1e-6);
-            let v = (probe.world_from_probe.translation.vector
-                - last.world_from_probe.translation.vector)
-                / dt;
-            let w = (last.world_from_probe.rotation.inverse() * probe.world_from_probe.rotation)
-                .scaled_axis()
-                / dt;
-            // A hand feels motion over some 20 ms.
-            let a = 1.0 - (-dt / 0.02).exp();
-            self.velocity_world += a * (v - self.velocity_world);
-            self.omega_probe += a * (w - self.omega_probe);
-        }
-        self.last = Some(*probe);
+        self.motion
+            .update(probe.time_s, &probe.world_from_probe, dt_s);
     }
 
     /// The push toward `v_des_world` (along the skin: the probe-axis part is left to the force loop)
@@ -143,7 +129,7 @@ impl Hand {
         let r = probe.world_from_probe.rotation;
         let z_probe = r * Vector3::z();
         let tangent = |v: Vector3<f64>| v - z_probe * z_probe.dot(&v);
-        let e = tangent(v_des_world - self.velocity_world);
+        let e = tangent(v_des_world - self.motion.velocity_world);
         self.velocity_integral += e * dt_s;
         let i_max = c.max_hand_force_n / c.velocity_i_n_per_m.max(1e-9);
         self.velocity_integral = self.velocity_integral.map(|v| v.clamp(-i_max, i_max));
@@ -167,7 +153,7 @@ impl Hand {
         }
         let error_probe = (r.inverse() * target).scaled_axis();
         let mut torque_probe = c.orientation_stiffness_nm_per_rad * error_probe
-            - c.orientation_damping_nm_s_per_rad * self.omega_probe
+            - c.orientation_damping_nm_s_per_rad * self.motion.omega_probe
             + tremor_t;
         if torque_probe.norm() > c.max_hand_torque_nm {
             torque_probe *= c.max_hand_torque_nm / torque_probe.norm();

@@ -90,6 +90,17 @@ pub struct ForceSteps {
     pub max_n: f64,
 }
 
+impl ForceSteps {
+    /// The force target after `action` (force up or down, within the limits); others leave it.
+    pub fn after(&self, force_target_n: f64, action: DeviceAction) -> f64 {
+        match action {
+            DeviceAction::ForceUp => (force_target_n + self.step_n).min(self.max_n),
+            DeviceAction::ForceDown => (force_target_n - self.step_n).max(self.min_n),
+            _ => force_target_n,
+        }
+    }
+}
+
 /// A mapping file (`assets/devices/NAME.toml`), as written.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -283,17 +294,8 @@ impl Mapper {
         }
         out.channels = out.channels.map(|v| v.clamp(-1.0, 1.0));
         self.held = state.buttons.clone();
-        let f = &m.force;
         for a in &out.pressed {
-            match a {
-                DeviceAction::ForceUp => {
-                    self.force_target_n = (self.force_target_n + f.step_n).min(f.max_n)
-                }
-                DeviceAction::ForceDown => {
-                    self.force_target_n = (self.force_target_n - f.step_n).max(f.min_n)
-                }
-                _ => {}
-            }
+            self.force_target_n = m.force.after(self.force_target_n, *a);
         }
         out
     }

@@ -9,6 +9,7 @@ use bevy::app::{App, FixedUpdate, Plugin, PreUpdate};
 use bevy::ecs::message::{Message, MessageWriter};
 use bevy::ecs::prelude::*;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use sono_control::filters::ProbeMotion;
 use sono_control::force_impedance::{AxisMode, ForceImpedanceGains, ImpedanceTarget};
 use sono_control::plugin::{ActiveRoutine, Controllers, OperatorCommand, Safety, run_routine};
 use sono_control::routine::ControlCommand;
@@ -121,10 +122,8 @@ pub struct Teleop {
     pub status: Vec<(String, String)>,
     pub force_target_n: f64,
     target: Option<Isometry3<f64>>,
-    /// The probe's pose at the last step and its velocity (world frame), for the hand's damping.
-    last_pose: Option<Isometry3<f64>>,
-    velocity_world: Vector3<f64>,
-    omega_world: Vector3<f64>,
+    /// The probe's velocity as a hand feels it, for the hand's damping.
+    motion: ProbeMotion,
     /// The mode whose gains the controller has, and the gains it had before assist mode.
     applied_mode: Option<DriveMode>,
     tracking_gains: Option<ForceImpedanceGains>,
@@ -207,9 +206,7 @@ impl TeleopDevices {
                 status,
                 force_target_n: 5.0,
                 target: None,
-                last_pose: None,
-                velocity_world: Vector3::zeros(),
-                omega_world: Vector3::zeros(),
+                motion: ProbeMotion::new(0.02),
                 applied_mode: None,
                 tracking_gains: None,
             },
@@ -259,22 +256,14 @@ impl TeleopDevices {
             teleop.status.push((s.name.to_string(), line));
             let mapped = state.map_or_else(Mapped::default, |st| s.mapper.map(&st));
             for a in &mapped.pressed {
-                let f = &s.mapper.mapping.force;
-                match a {
-                    DeviceAction::ForceUp => {
-                        teleop.force_target_n = (teleop.force_target_n + f.step_n).min(f.max_n)
-                    }
-                    DeviceAction::ForceDown => {
-                        teleop.force_target_n = (teleop.force_target_n - f.step_n).max(f.min_n)
-                    }
-                    DeviceAction::ModeToggle => {
-                        teleop.mode = match teleop.mode {
-                            DriveMode::Teleop => DriveMode::Assist,
-                            _ => DriveMode::Teleop,
-                        };
-                        teleop.target = None;
-                    }
-                    _ => {}
+                // The target is shared by all devices; each steps it by its own mapping.
+                teleop.force_target_n = s.mapper.mapping.force.after(teleop.force_target_n, *a);
+                if *a == DeviceAction::ModeToggle {
+                    teleop.mode = match teleop.mode {
+                        DriveMode::Teleop => DriveMode::Assist,
+                        _ => DriveMode::Teleop,
+                    };
+                    teleop.target = None;
                 }
                 actions.push((s.name, *a));
             }
@@ -401,22 +390,12 @@ fn drive_probe(
     }
     let s = sim.0.state();
     let dt = sim.0.config.dt_s;
-    if let Some(last) = teleop.last_pose {
-        // Velocity over about 20 ms, as a hand feels it.
-        let a = 1.0 - (-dt / 0.02f64).exp();
-        let v = (s.world_from_probe.translation.vector - last.translation.vector) / dt;
-        let w = last.rotation
-            * (last.rotation.inverse() * s.world_from_probe.rotation).scaled_axis()
-            / dt;
-        let t = &mut *teleop;
-        t.velocity_world += a * (v - t.velocity_world);
-        t.omega_world += a * (w - t.omega_world);
-    }
-    teleop.last_pose = Some(s.world_from_probe);
+    teleop.motion.update(s.time_s, &s.world_from_probe, dt);
     let mut input = teleop.operator_input(&s.world_from_probe);
     if teleop.mode == DriveMode::Assist && !input.clutch {
-        input.hand_wrench_world.force_n -= HAND_DAMPING_N_S_PER_M * teleop.velocity_world;
-        input.hand_wrench_world.torque_nm -= HAND_ANGULAR_DAMPING_NM_S_PER_RAD * teleop.omega_world;
+        let omega_world = s.world_from_probe.rotation * teleop.motion.omega_probe;
+        input.hand_wrench_world.force_n -= HAND_DAMPING_N_S_PER_M * teleop.motion.velocity_world;
+        input.hand_wrench_world.torque_nm -= HAND_ANGULAR_DAMPING_NM_S_PER_RAD * omega_world;
         // The hand pushes along the skin; the force loop owns the probe axis.
         let z = s.world_from_probe.rotation * Vector3::z();
         let f = input.hand_wrench_world.force_n;
