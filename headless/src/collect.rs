@@ -73,12 +73,25 @@ pub(crate) struct Demo {
     ended: Option<(bool, String, f64)>,
 }
 
+impl Demo {
+    pub(crate) fn new(sonographer: Demonstrator, seed: u64) -> Self {
+        Self {
+            sonographer,
+            started_step: None,
+            frames_seen: 0,
+            centring: CentringScore::default(),
+            seed,
+            ended: None,
+        }
+    }
+}
+
 /// `Decide` (after the routine): at the first hold step switch to assist, then let the sonographer act.
 #[allow(
     clippy::too_many_arguments,
     reason = "a Bevy system's parameters are its data access"
 )]
-fn drive_sonographer(
+pub(crate) fn drive_sonographer(
     mut commands: Commands,
     mut demo: ResMut<Demo>,
     sim: Res<Sim>,
@@ -109,14 +122,13 @@ fn drive_sonographer(
         let demo = &mut *demo;
         match &mut demo.sonographer {
             Demonstrator::Carotid(sonographer) => {
-                let px_per_m = t.px_per_mm[0] * 1e3;
-                let centre_u = frame.width as f64 / 2.0;
-                let artery = t.artery().map(|a| ArteryInView {
-                    lateral_offset_m: (a.centre_px[0] - centre_u) / px_per_m,
-                    depth_m: a.centre_px[1] / (t.px_per_mm[1] * 1e3),
-                });
+                let offset = t.artery_offset(frame.width);
                 demo.centring
-                    .push(artery.map(|a| (a.lateral_offset_m, a.lateral_offset_m * px_per_m)));
+                    .push(offset.map(|a| (a.lateral_m, a.lateral_px)));
+                let artery = offset.map(|a| ArteryInView {
+                    lateral_offset_m: a.lateral_m,
+                    depth_m: a.depth_m,
+                });
                 sonographer.perceive(Perception {
                     time_s: latest.time_s,
                     artery,
@@ -257,7 +269,7 @@ pub(crate) fn demo_scenario(task: Task, subject: &Subject, seed: u64) -> Result<
 }
 
 /// The liver planes of `subject` in the paper's order (1-6, 7, 8), as target poses.
-fn liver_goals(subject: &Subject) -> Result<Vec<PlaneGoal>> {
+pub(crate) fn liver_goals(subject: &Subject) -> Result<Vec<PlaneGoal>> {
     use sono_imaging::planes::LiverPlanes;
     use sono_imaging::torso::TorsoAnatomy;
     let body = sono_sim::patient::body::PatientBody::from_subject(subject);
@@ -321,19 +333,8 @@ pub fn collect_episode(
     let controller = scenario.controller.as_str().to_string();
     let mut scan = ScanApp::with_extras(&scenario, subject, None, |app: &mut App| {
         app.add_plugins((ImagingPlugin::default(), RecordPlugin))
-            .insert_resource(Demo {
-                sonographer,
-                started_step: None,
-                frames_seen: 0,
-                centring: CentringScore::default(),
-                seed,
-                ended: None,
-            })
-            .insert_resource(Recording::new(
-                Sink::Episode(Some(recorder)),
-                seed,
-                controller,
-            ))
+            .insert_resource(Demo::new(sonographer, seed))
+            .insert_resource(Recording::new(Sink::Episode(Some(recorder)), controller))
             .add_systems(
                 FixedUpdate,
                 drive_sonographer
@@ -503,9 +504,9 @@ pub struct ReplayReport {
 
 /// Re-drives the simulation with `path`'s recorded operator input (open loop) and compares the probe
 /// trajectory with the recorded one.
-pub fn replay_episode(path: &Path) -> Result<ReplayReport> {
-    let episode = Episode::open(path)?;
-    let meta = &episode.meta;
+/// The scenario and subject an episode was recorded with (from its metadata).
+pub fn episode_scenario(episode: &Episode) -> Result<(Scenario, Subject)> {
+    let (meta, path) = (&episode.meta, &episode.path);
     let subject = resolve_subject(&meta.subject, Some(&meta.split), meta.subject_seed)
         .with_context(|| format!("{}: subject `{}`", path.display(), meta.subject))?;
     let scenario_name = meta
@@ -525,6 +526,12 @@ pub fn replay_episode(path: &Path) -> Result<ReplayReport> {
     if let (Some(x), Some(y)) = (coordinate("landmark_x_m"), coordinate("landmark_y_m")) {
         scenario.landmark = Landmark::SkinAbove { x_m: x?, y_m: y? };
     }
+    Ok((scenario, subject))
+}
+
+pub fn replay_episode(path: &Path) -> Result<ReplayReport> {
+    let episode = Episode::open(path)?;
+    let (scenario, subject) = episode_scenario(&episode)?;
     let inputs: VecDeque<(u64, OperatorInput)> = episode
         .samples
         .iter()

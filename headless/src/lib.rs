@@ -2,6 +2,7 @@
 
 pub mod collect;
 pub mod image;
+pub mod live;
 pub mod metrics;
 pub mod scan;
 pub mod scenario;

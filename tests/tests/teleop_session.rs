@@ -7,7 +7,8 @@ use sono_sim::subject::{Split, Subject};
 use sono_teleop::mapping::DeviceAction;
 use sono_teleop::plugin::{DeviceActionMessage, KeyboardKeys, TeleopPlugin};
 use sonodojo_headless::collect::Task;
-use sonodojo_headless::teleop::{SessionLog, TeleopOptions, teleop_app};
+use sonodojo_headless::live::SessionLog;
+use sonodojo_headless::teleop::{TeleopOptions, teleop_app};
 
 fn press(scan: &mut sonodojo_headless::scan::ScanApp, action: DeviceAction) {
     scan.app

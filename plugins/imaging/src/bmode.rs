@@ -219,7 +219,7 @@ impl ImagingConfig {
 }
 
 /// Ground truth of one lumen in the image.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LumenTruth {
     pub label: Label,
     /// Centre (u right, v down) in pixels, and radius in pixels along u and v.
@@ -228,7 +228,7 @@ pub struct LumenTruth {
 }
 
 /// Ground truth of a frame.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FrameTruth {
     /// Pixels per mm along u (lateral) and v (depth).
     pub px_per_mm: [f64; 2],
@@ -262,6 +262,26 @@ impl FrameTruth {
                     .find(|l| l.label == Label::InternalCarotid)
             })
     }
+
+    /// Where the artery's centre is against the image centre line, for an image `width_px` wide.
+    pub fn artery_offset(&self, width_px: usize) -> Option<ArteryOffset> {
+        let a = self.artery()?;
+        let lateral_px = a.centre_px[0] - width_px as f64 / 2.0;
+        Some(ArteryOffset {
+            lateral_px,
+            lateral_m: lateral_px / (self.px_per_mm[0] * 1e3),
+            depth_m: a.centre_px[1] / (self.px_per_mm[1] * 1e3),
+        })
+    }
+}
+
+/// The artery's centre in an image: lateral offset from the centre line (+ toward +x probe, image
+/// right) and depth below the face.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ArteryOffset {
+    pub lateral_px: f64,
+    pub lateral_m: f64,
+    pub depth_m: f64,
 }
 
 /// One ultrasound frame: grey image, label map, truth.

@@ -78,9 +78,18 @@ pub const LINK_RADII_M: [f64; 8] = [0.07, 0.065, 0.065, 0.06, 0.06, 0.055, 0.05,
 /// The robot as the cameras see it: a capsule between consecutive link origins, one from the flange to
 /// the probe's mount (sensor and holder), and the probe head as a box from the face up 90 mm.
 pub fn robot_solids(world: &sono_sim::world::SimWorld) -> Vec<Solid> {
-    let q = world.state().q_rad;
+    let s = world.state();
+    robot_solids_at(world, &s.q_rad, &s.world_from_probe)
+}
+
+/// [`robot_solids`] of `world`'s arm and probe at joint positions `q` (a recorded episode's, say).
+pub fn robot_solids_at(
+    world: &sono_sim::world::SimWorld,
+    q: &sono_sim::robot::model::JointVector,
+    world_from_probe: &Isometry3<f64>,
+) -> Vec<Solid> {
     let base = world.world_from_base();
-    let poses = world.model.link_poses(&q);
+    let poses = world.model.link_poses(q);
     let mut out = Vec::new();
     for (i, pair) in poses.windows(2).enumerate() {
         let (a, b) = (base * pair[0], base * pair[1]);
@@ -90,7 +99,7 @@ pub fn robot_solids(world: &sono_sim::world::SimWorld) -> Vec<Solid> {
             radius_m: LINK_RADII_M[i.min(LINK_RADII_M.len() - 1)],
         });
     }
-    let probe = world.state().world_from_probe;
+    let probe = *world_from_probe;
     let mount = base * poses[world.mount_frame().link] * world.mount_frame().link_from_frame;
     out.push(Solid::Capsule {
         a: poses.last().map_or(mount.translation.vector.into(), |p| {

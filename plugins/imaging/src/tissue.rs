@@ -4,7 +4,7 @@
 //! Burger-style scatter parameters mu0 / mu1 / sigma (Burger et al. IEEE TMI 2013). Rows marked there as
 //! unverified (muscle scatter, thyroid) are documented defaults.
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// What a point of the patient is made of.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
@@ -74,7 +74,7 @@ impl Tissue {
 }
 
 /// Classes of the per-pixel label map.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[repr(u8)]
 pub enum Label {
     Background = 0,

@@ -11,8 +11,7 @@ use nalgebra::Isometry3;
 use sono_control::plugin::{ContactEstimate, ControlStatus, OperatorCommand, Safety};
 use sono_control::safety::SafetyKind;
 use sono_control::target::{Action, DriveMode};
-use sono_imaging::camera::{CameraConfig, probe_from_wrist_camera, render_rgbd};
-use sono_imaging::plugin::LatestUltrasound;
+use sono_imaging::plugin::{LatestUltrasound, LatestWristCamera};
 use sono_sim::ft_sensor::Wrench;
 use sono_sim::plugin::{JointTorqueCommand, Sim, SimSystems};
 
@@ -57,7 +56,6 @@ pub struct Recording {
     safety_written: usize,
     /// Probe pose at the last decision time (ns) for the next action.
     decision: Option<(u64, Isometry3<f64>)>,
-    camera_seed: u64,
     controller: String,
 }
 
@@ -79,14 +77,13 @@ impl Sink {
 }
 
 impl Recording {
-    pub fn new(sink: Sink, camera_seed: u64, controller: String) -> Self {
+    pub fn new(sink: Sink, controller: String) -> Self {
         Self {
             sink,
             started: None,
             frames_written: 0,
             safety_written: 0,
             decision: None,
-            camera_seed,
             controller,
         }
     }
@@ -113,6 +110,7 @@ pub fn record_samples(
     status: Res<ControlStatus>,
     safety: Res<Safety>,
     latest: Option<Res<LatestUltrasound>>,
+    wrist: Option<Res<LatestWristCamera>>,
     mut marks: ResMut<Marks>,
 ) {
     let Some(mut rec) = rec else { return };
@@ -202,29 +200,30 @@ pub fn record_samples(
             t_now,
             Sample::UltrasoundTruth(serde_json::to_value(&f.truth).unwrap_or_default()),
         );
-        let cam = render_rgbd(
-            &CameraConfig::wrist(),
-            &(s.world_from_probe * probe_from_wrist_camera()),
-            world,
-            rec.camera_seed,
-        );
-        let (w, h) = (cam.width as u32, cam.height as u32);
-        r.record(
-            t_now,
-            Sample::WristColour(Image {
-                width: w,
-                height: h,
-                pixels: Pixels::Rgb8(cam.rgb),
-            }),
-        );
-        r.record(
-            t_now,
-            Sample::WristDepth(Image {
-                width: w,
-                height: h,
-                pixels: Pixels::Depth32F(cam.depth_m),
-            }),
-        );
+        // The wrist camera's frame of the same instant (absent when imaging runs without it).
+        let cam = wrist
+            .as_ref()
+            .filter(|w| w.frame_index == latest.frames_rendered)
+            .and_then(|w| w.frame.clone());
+        if let Some(cam) = cam {
+            let (w, h) = (cam.width as u32, cam.height as u32);
+            r.record(
+                t_now,
+                Sample::WristColour(Image {
+                    width: w,
+                    height: h,
+                    pixels: Pixels::Rgb8(cam.rgb),
+                }),
+            );
+            r.record(
+                t_now,
+                Sample::WristDepth(Image {
+                    width: w,
+                    height: h,
+                    pixels: Pixels::Depth32F(cam.depth_m),
+                }),
+            );
+        }
         let mut tf = vec![FrameTransform {
             parent: "world".into(),
             child: "panda_link0".into(),

@@ -20,7 +20,7 @@ use sono_sim::plugin::{Sim, SimSystems};
 use crate::gamepad::{GamepadSource, GamepadStatus};
 use crate::haptic::HapticBridge;
 use crate::mapping::{
-    DeviceAction, DeviceMapping, DeviceState, Mapped, Mapper, Scales, keyboard_state,
+    DeviceAction, DeviceMapping, DeviceState, ForceSteps, Mapped, Mapper, Scales, keyboard_state,
     operator_input,
 };
 #[cfg(feature = "hardware")]
@@ -257,14 +257,7 @@ impl TeleopDevices {
             let mapped = state.map_or_else(Mapped::default, |st| s.mapper.map(&st));
             for a in &mapped.pressed {
                 // The target is shared by all devices; each steps it by its own mapping.
-                teleop.force_target_n = s.mapper.mapping.force.after(teleop.force_target_n, *a);
-                if *a == DeviceAction::ModeToggle {
-                    teleop.mode = match teleop.mode {
-                        DriveMode::Teleop => DriveMode::Assist,
-                        _ => DriveMode::Teleop,
-                    };
-                    teleop.target = None;
-                }
+                teleop.press(*a, &s.mapper.mapping.force);
                 actions.push((s.name, *a));
             }
             teleop.frames.push(DeviceFrame {
@@ -286,6 +279,19 @@ impl TeleopDevices {
 }
 
 impl Teleop {
+    /// A button went down (on a device, or in the app's window): the mode switch and the force steps
+    /// act here; the other actions go to whoever listens for [`DeviceActionMessage`]s.
+    pub fn press(&mut self, action: DeviceAction, force: &ForceSteps) {
+        self.force_target_n = force.after(self.force_target_n, action);
+        if action == DeviceAction::ModeToggle {
+            self.mode = match self.mode {
+                DriveMode::Teleop => DriveMode::Assist,
+                _ => DriveMode::Teleop,
+            };
+            self.target = None;
+        }
+    }
+
     /// All devices' inputs summed (wrenches and twists add), with the shared force target.
     pub fn operator_input(&self, world_from_probe: &Isometry3<f64>) -> OperatorInput {
         let mut total = OperatorInput {

@@ -1,0 +1,473 @@
+//! The simulation thread: the headless live session ([`sonodojo_headless::live`]), paced against the wall
+//! clock, publishing a [`View`] for the window and taking [`SimCommand`]s from it. The 1 kHz loop never
+//! waits for rendering and rendering never waits for it: they share only the latest view.
+
+use std::collections::{BTreeSet, VecDeque};
+use std::sync::mpsc::{Receiver, Sender, TryRecvError, channel};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use bevy::ecs::schedule::SingleThreadedExecutor;
+use sono_control::plugin::ControllerKind;
+use sono_control::plugin::{
+    ActiveRoutine, ContactEstimate, ControlStatus, Controllers, OperatorCommand,
+};
+use sono_control::safety::SafetyState;
+use sono_imaging::plugin::{LatestUltrasound, LatestWristCamera};
+use sono_imaging::raster::robot_solids;
+use sono_record::plugin::{Recording, Sink};
+use sono_teleop::mapping::{DeviceAction, ForceSteps};
+use sono_teleop::plugin::{DeviceActionMessage, KeyboardKeys, Teleop};
+use sonodojo_headless::live::{LiveOptions, SessionLog, Started, live_app};
+use sonodojo_headless::scan::ScanApp;
+
+use crate::clock::{Pace, Pacer, RateMeter};
+use crate::view::{RgbImage, SessionView, Source, UltrasoundImage, View, WrenchSample};
+
+/// What the window asks of the simulation.
+#[derive(Debug)]
+pub enum SimCommand {
+    Run,
+    Pause,
+    /// Advance one update (10 ms) while paused.
+    Step,
+    SetSpeed(f64),
+    /// Before contact, run as fast as the CPU allows (calibration and approach).
+    FastSetup(bool),
+    /// The window's keys held now (Bevy key code names).
+    Keys(BTreeSet<String>),
+    /// A button: record, stop, discard, mark, mode, e-stop (the same path as a device's buttons).
+    Button(DeviceAction),
+    /// A new episode: the same or another task, subject, decider.
+    Reset(Box<LiveOptions>),
+    Quit,
+}
+
+/// The window's force buttons step the target like the keyboard mapping's.
+pub const WINDOW_FORCE_STEPS: ForceSteps = ForceSteps {
+    default_n: 5.0,
+    step_n: 0.5,
+    min_n: 1.0,
+    max_n: 15.0,
+};
+
+/// Seconds of wrench history kept for the plots.
+pub const HISTORY_S: f64 = 10.0;
+
+/// The running simulation thread.
+#[derive(Debug)]
+pub struct SimLink {
+    pub commands: Sender<SimCommand>,
+    pub view: Arc<Mutex<View>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl SimLink {
+    /// Starts the thread with a first episode (errors show in the view).
+    pub fn start(options: LiveOptions, running: bool) -> Self {
+        let (tx, rx) = channel();
+        let view = Arc::new(Mutex::new(View::default()));
+        let shared = view.clone();
+        let thread = std::thread::Builder::new()
+            .name("sonodojo-sim".into())
+            .spawn(move || SimThread::new(shared, running).run(options, rx))
+            .ok();
+        if thread.is_none() {
+            set_error(&view, "could not start the simulation thread".into());
+        }
+        Self {
+            commands: tx,
+            view,
+            thread,
+        }
+    }
+
+    pub fn send(&self, command: SimCommand) {
+        // The thread only ends on Quit or a panic (whose message the view already has).
+        let _ = self.commands.send(command);
+    }
+
+    /// A copy of the newest view.
+    pub fn latest(&self) -> View {
+        self.view
+            .lock()
+            .map(|v| v.clone())
+            .unwrap_or_else(|p| p.into_inner().clone())
+    }
+
+    /// Stops the thread, closing the episode being recorded (it is saved, not lost).
+    pub fn quit(&mut self) {
+        self.send(SimCommand::Quit);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for SimLink {
+    fn drop(&mut self) {
+        self.quit();
+    }
+}
+
+fn set_error(view: &Arc<Mutex<View>>, message: String) {
+    if let Ok(mut v) = view.lock() {
+        v.error = Some(message);
+        v.running = false;
+    }
+}
+
+struct SimThread {
+    shared: Arc<Mutex<View>>,
+    running: bool,
+    fast_setup: bool,
+    step_once: bool,
+    pacer: Pacer,
+    rtf: RateMeter,
+    history: VecDeque<WrenchSample>,
+    ultrasound: (u64, Option<Arc<UltrasoundImage>>),
+    wrist: (u64, Option<Arc<RgbImage>>),
+    error: Option<String>,
+    body: Option<Arc<sono_sim::patient::body::PatientBody>>,
+    options: Option<LiveOptions>,
+    epoch: Instant,
+    last_publish_s: f64,
+}
+
+impl SimThread {
+    fn new(shared: Arc<Mutex<View>>, running: bool) -> Self {
+        Self {
+            shared,
+            running,
+            fast_setup: true,
+            step_once: false,
+            pacer: Pacer::new(1.0),
+            rtf: RateMeter::new(1.0),
+            history: VecDeque::new(),
+            ultrasound: (0, None),
+            wrist: (0, None),
+            error: None,
+            body: None,
+            options: None,
+            epoch: Instant::now(),
+            last_publish_s: f64::NEG_INFINITY,
+        }
+    }
+
+    fn wall_s(&self) -> f64 {
+        self.epoch.elapsed().as_secs_f64()
+    }
+
+    fn build(&mut self, options: LiveOptions) -> Option<ScanApp> {
+        self.history.clear();
+        self.ultrasound = (0, None);
+        self.wrist = (0, None);
+        self.rtf.clear();
+        self.pacer.restart();
+        self.error = None;
+        self.body = Some(Arc::new(
+            sono_sim::patient::body::PatientBody::from_subject(&options.subject),
+        ));
+        self.options = Some(options.clone());
+        match live_app(&options) {
+            Ok(mut scan) => {
+                // One thread per episode's physics, as in the headless runner: deterministic.
+                scan.app.edit_schedule(bevy::app::FixedUpdate, |s| {
+                    s.set_executor(SingleThreadedExecutor::new());
+                });
+                Some(scan)
+            }
+            Err(e) => {
+                self.error = Some(format!("{e:#}"));
+                None
+            }
+        }
+    }
+
+    fn run(mut self, options: LiveOptions, rx: Receiver<SimCommand>) {
+        let mut scan = self.build(options);
+        loop {
+            // Commands first.
+            loop {
+                match rx.try_recv() {
+                    Ok(SimCommand::Quit) | Err(TryRecvError::Disconnected) => {
+                        if let Some(scan) = scan.as_mut() {
+                            close_session(scan);
+                        }
+                        return;
+                    }
+                    Ok(SimCommand::Reset(o)) => {
+                        if let Some(old) = scan.as_mut() {
+                            close_session(old);
+                        }
+                        scan = self.build(*o);
+                    }
+                    Ok(c) => {
+                        if let Some(scan) = scan.as_mut() {
+                            self.apply(c, scan);
+                        }
+                    }
+                    Err(TryRecvError::Empty) => break,
+                }
+            }
+            let Some(app) = scan.as_mut() else {
+                self.publish(None);
+                std::thread::sleep(Duration::from_millis(20));
+                continue;
+            };
+            let advance = if self.error.is_some() {
+                false
+            } else if self.step_once {
+                self.step_once = false;
+                true
+            } else if !self.running {
+                false
+            } else if self.fast_setup && !app.app.world().resource::<Started>().0 {
+                self.pacer.restart();
+                true
+            } else {
+                match self.pacer.pace(self.wall_s(), app.sim().state().time_s) {
+                    Pace::Step => true,
+                    Pace::Wait(s) => {
+                        std::thread::sleep(Duration::from_secs_f64(s.min(0.005)));
+                        false
+                    }
+                }
+            };
+            if advance {
+                if let Err(e) = app.update() {
+                    self.error = Some(format!("{e:#}"));
+                }
+                self.collect(app);
+            } else if !self.running || self.error.is_some() {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            let wall = self.wall_s();
+            self.rtf.push(wall, app.sim().state().time_s);
+            if wall - self.last_publish_s >= 1.0 / 120.0 {
+                self.last_publish_s = wall;
+                self.publish(Some(app));
+            }
+        }
+    }
+
+    fn apply(&mut self, command: SimCommand, scan: &mut ScanApp) {
+        match command {
+            SimCommand::Run => {
+                self.running = true;
+                self.pacer.restart();
+            }
+            SimCommand::Pause => self.running = false,
+            SimCommand::Step => self.step_once = true,
+            SimCommand::SetSpeed(s) => self.pacer.set_speed(s),
+            SimCommand::FastSetup(on) => self.fast_setup = on,
+            SimCommand::Keys(keys) => {
+                scan.app.world_mut().insert_resource(KeyboardKeys(keys));
+            }
+            SimCommand::Button(action) => {
+                let world = scan.app.world_mut();
+                // What a device's button does inside the teleop plugin, the window's does here.
+                match action {
+                    DeviceAction::ModeToggle | DeviceAction::ForceUp | DeviceAction::ForceDown => {
+                        if let Some(mut t) = world.get_resource_mut::<Teleop>() {
+                            t.press(action, &WINDOW_FORCE_STEPS);
+                        }
+                    }
+                    DeviceAction::EStop => {
+                        world
+                            .resource_mut::<sono_control::plugin::Safety>()
+                            .supervisor
+                            .estop();
+                    }
+                    _ => {}
+                }
+                // Record, discard, mark (and the e-stop's log line) go the device buttons' way.
+                world.write_message(DeviceActionMessage {
+                    device: "window",
+                    action,
+                });
+            }
+            SimCommand::Reset(_) | SimCommand::Quit => {}
+        }
+    }
+
+    /// After an update: the wrench sample and any new images.
+    fn collect(&mut self, scan: &ScanApp) {
+        let world = scan.app.world();
+        let t = scan.sim().state().time_s;
+        if let Some(w) = world.resource::<ContactEstimate>().0 {
+            self.history.push_back(WrenchSample {
+                time_s: t,
+                wrench: w,
+            });
+        }
+        while self
+            .history
+            .front()
+            .is_some_and(|s| t - s.time_s > HISTORY_S)
+        {
+            self.history.pop_front();
+        }
+        let latest = world.resource::<LatestUltrasound>();
+        if latest.frames_rendered != self.ultrasound.0
+            && let Some(f) = &latest.frame
+        {
+            self.ultrasound = (
+                latest.frames_rendered,
+                Some(Arc::new(UltrasoundImage {
+                    width: f.width,
+                    height: f.height,
+                    pixels: f.pixels.clone(),
+                    truth: Some(f.truth.clone()),
+                    time_s: latest.time_s,
+                })),
+            );
+        }
+        let wrist = world.resource::<LatestWristCamera>();
+        if wrist.frame_index != self.wrist.0
+            && let Some(f) = &wrist.frame
+        {
+            self.wrist = (
+                wrist.frame_index,
+                Some(Arc::new(RgbImage {
+                    width: f.width,
+                    height: f.height,
+                    rgb: f.rgb.clone(),
+                })),
+            );
+        }
+    }
+
+    fn publish(&self, scan: Option<&ScanApp>) {
+        let view = match scan {
+            Some(scan) => self.view_of(scan),
+            None => View {
+                source: Source::Live,
+                error: self.error.clone(),
+                ..View::default()
+            },
+        };
+        match self.shared.lock() {
+            Ok(mut v) => *v = view,
+            Err(p) => *p.into_inner() = view,
+        }
+    }
+
+    fn view_of(&self, scan: &ScanApp) -> View {
+        let world = scan.app.world();
+        let sim = scan.sim();
+        let s = sim.state();
+        let controllers = world.resource::<Controllers>();
+        let status = world.resource::<ControlStatus>();
+        let routine = world.resource::<ActiveRoutine>();
+        let operator = world.resource::<OperatorCommand>();
+        let safety = scan.safety();
+        let teleop = world.get_resource::<Teleop>();
+        let options = self.options.as_ref();
+        let session = match &world.resource::<Recording>().sink {
+            Sink::Session(session) => SessionView {
+                recording: session.current_path().map(|p| p.display().to_string()),
+                saved: session.saved.len(),
+                discarded: session.discarded,
+                log: world.resource::<SessionLog>().0.clone(),
+            },
+            Sink::Episode(_) => SessionView::default(),
+        };
+        View {
+            source: Source::Live,
+            time_s: s.time_s,
+            step: s.step,
+            phase: format!("{:?}", routine.routine.phase()),
+            task: options
+                .map(|o| o.task.as_str().to_string())
+                .unwrap_or_default(),
+            subject: sim.subject.id.clone(),
+            split: sim.subject.split.as_str().into(),
+            bmi: Some(sim.subject.bmi),
+            decider: options
+                .map(|o| o.decider.label().to_string())
+                .unwrap_or_default(),
+            probe: sim.probe.name.clone(),
+            controller: controllers.active.as_str().into(),
+            drive_mode: operator.mode,
+            gains: gains_of(controllers),
+            force_target_n: status.force_target_n,
+            world_from_probe: s.world_from_probe,
+            solids: robot_solids(sim),
+            body: self.body.clone(),
+            wrench: world.resource::<ContactEstimate>().0,
+            history: Arc::new(self.history.iter().copied().collect()),
+            in_contact: s.contact.contact_fraction() > 0.0,
+            safety: safety_label(safety.supervisor.state()).into(),
+            safety_events: safety.log.len(),
+            ultrasound: self.ultrasound.1.clone(),
+            ultrasound_index: self.ultrasound.0,
+            wrist: self.wrist.1.clone(),
+            wrist_index: self.wrist.0,
+            session,
+            devices: teleop.map(|t| t.status.clone()).unwrap_or_default(),
+            real_time_factor: self.rtf.rate().unwrap_or(0.0),
+            running: self.running && self.error.is_none(),
+            error: self.error.clone(),
+        }
+    }
+}
+
+fn close_session(scan: &mut ScanApp) {
+    let t_ns = sono_record::prelude::ns_from_s(scan.sim().state().time_s);
+    if let Sink::Session(session) = &mut scan.app.world_mut().resource_mut::<Recording>().sink
+        && let Err(e) = session.close(t_ns)
+    {
+        eprintln!("error: closing the recording: {e}");
+    }
+}
+
+fn safety_label(state: &SafetyState) -> &'static str {
+    match state {
+        SafetyState::Normal => "normal",
+        SafetyState::Holding(_) => "holding",
+        SafetyState::Retracting { .. } => "retracting",
+        SafetyState::Stopped(_) => "stopped",
+    }
+}
+
+/// The active controller's main gains, for the controller panel.
+fn gains_of(c: &Controllers) -> Vec<(String, String)> {
+    match c.active {
+        ControllerKind::ForceImpedance => {
+            let g = &c.force_impedance.gains;
+            let k = g.translational_stiffness_n_per_m;
+            let r = g.rotational_stiffness_nm_per_rad;
+            vec![
+                (
+                    "translational stiffness".into(),
+                    format!("{:.0} {:.0} {:.0} N/m", k[0], k[1], k[2]),
+                ),
+                (
+                    "rotational stiffness".into(),
+                    format!("{:.1} {:.1} {:.1} N m/rad", r[0], r[1], r[2]),
+                ),
+                ("force kp".into(), format!("{:.3}", g.force_kp)),
+                ("force ki".into(), format!("{:.3} /s", g.force_ki_per_s)),
+                (
+                    "force damping".into(),
+                    format!("{:.0} N s/m", g.force_damping_ns_per_m),
+                ),
+            ]
+        }
+        ControllerKind::ForcePosition => {
+            let g = &c.force_position.config;
+            vec![
+                ("force kp".into(), format!("{:.4}", g.force_kp)),
+                ("force ki".into(), format!("{:.4}", g.force_ki)),
+                ("force kd".into(), format!("{:.4}", g.force_kd)),
+                ("lateral kp".into(), format!("{:.4}", g.lateral_kp)),
+                (
+                    "position gain".into(),
+                    format!("{:.1} /s", g.position_gain_per_s),
+                ),
+            ]
+        }
+    }
+}

@@ -1,0 +1,185 @@
+//! `sonodojo`: the interactive app. See README ("The app").
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use bevy::prelude::*;
+use bevy_egui::{EguiGlobalSettings, EguiPlugin, PrimaryEguiContext};
+use clap::Parser;
+use sono_sim::subject::Split;
+use sono_teleop::plugin::TeleopPlugin;
+use sonodojo_app::link::SimLink;
+use sonodojo_app::panels::{Link, PanelsPlugin, ReplayState, UiState};
+use sonodojo_app::replay::{Playback, Replay};
+use sonodojo_app::scene::{RenderScale, SOFTWARE_SCENE_RATE_HZ, ScenePlugin, SceneRate};
+use sonodojo_app::smoke::{Smoke, SmokePlugin};
+use sonodojo_app::ui_state::{EpisodeChoice, Pickers, SessionSettings, SubjectPick, options_for};
+use sonodojo_headless::live::Decider;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "sonodojo",
+    about = "Robotic ultrasound simulator and teleoperation trainer"
+)]
+struct Cli {
+    /// carotid or liver.
+    #[arg(long, default_value = "carotid")]
+    task: sonodojo_headless::collect::Task,
+    /// routine (autonomous), scripted (scripted sonographer) or operator (devices).
+    #[arg(long, default_value = "routine")]
+    decider: Decider,
+    /// Subject preset in assets/subjects (unless --split and --subject-seed are given).
+    #[arg(long, default_value = "default")]
+    subject: String,
+    #[arg(long)]
+    split: Option<Split>,
+    #[arg(long)]
+    subject_seed: Option<u64>,
+    /// Episode seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Folder for recorded episodes.
+    #[arg(long, default_value = "demos")]
+    out: PathBuf,
+    #[arg(long, default_value = "operator")]
+    operator: String,
+    /// Open this recorded episode (MCAP) in replay mode.
+    #[arg(long)]
+    replay: Option<PathBuf>,
+    /// Start paused.
+    #[arg(long)]
+    paused: bool,
+    /// Render this many frames, then exit (with --screenshot: save it first).
+    #[arg(long)]
+    frames: Option<u64>,
+    /// Save a screenshot of the window (PNG) after --frames, with a JSON report beside it.
+    #[arg(long)]
+    screenshot: Option<PathBuf>,
+    #[arg(long, default_value_t = 1600)]
+    width: u32,
+    #[arg(long, default_value_t = 900)]
+    height: u32,
+    /// Pixels of the 3-D view per window pixel (default: 1 on a GPU, 0.5 on a software rasteriser).
+    #[arg(long, value_parser = parse_scale)]
+    render_scale: Option<f32>,
+    /// Most 3-D view frames per second, 0 for every frame (default: every frame on a GPU, 8 on a
+    /// software rasteriser, so that the panels keep their rate).
+    #[arg(long)]
+    scene_rate_hz: Option<f64>,
+    /// Do not open gamepads, SpaceMice or the haptic bridge.
+    #[arg(long)]
+    no_devices: bool,
+}
+
+fn parse_scale(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if (0.1..=2.0).contains(&v) => Ok(v),
+        _ => Err(format!("`{s}` is not a render scale between 0.1 and 2")),
+    }
+}
+
+fn main() -> Result<()> {
+    let cli = Cli::parse();
+    let choice = EpisodeChoice {
+        task: cli.task,
+        subject: match (cli.split, cli.subject_seed) {
+            (Some(split), Some(seed)) => SubjectPick::Generated {
+                split,
+                seed,
+                bmi: None,
+            },
+            _ => SubjectPick::Preset(cli.subject.clone()),
+        },
+        decider: cli.decider,
+        seed: cli.seed,
+    };
+    let settings = SessionSettings {
+        out: cli.out.clone(),
+        operator: cli.operator.clone(),
+        devices: if cli.no_devices {
+            TeleopPlugin {
+                gamepad: false,
+                keyboard: true,
+                spacemouse: false,
+                haptic_address: None,
+            }
+        } else {
+            TeleopPlugin::default()
+        },
+    };
+    // Bad choices fail here, with the file and the reason, before a window opens.
+    let options = options_for(&choice, &settings)?;
+    let mut replay = ReplayState::default();
+    if let Some(path) = &cli.replay {
+        let r = Replay::open(path)?;
+        replay.playback = Some(Playback::new(r.start_s));
+        replay.path_text = path.display().to_string();
+        replay.replay = Some(r);
+    }
+    let link = SimLink::start(options, !cli.paused);
+    let mut app = App::new();
+    app.add_plugins(DefaultPlugins.set(WindowPlugin {
+        primary_window: Some(Window {
+            title: "sonodojo".into(),
+            resolution: (cli.width, cli.height).into(),
+            ..default()
+        }),
+        ..default()
+    }))
+    .add_plugins(EguiPlugin::default())
+    .insert_resource(Link(link))
+    .insert_resource(replay)
+    .insert_resource(UiState::new(Pickers::new(choice), settings, cli.paused))
+    .add_plugins((ScenePlugin, PanelsPlugin))
+    .insert_resource(SceneCli {
+        render_scale: cli.render_scale,
+        scene_rate_hz: cli.scene_rate_hz,
+    })
+    .add_systems(Startup, (egui_camera, choose_render_scale));
+    if let Some(frames) = cli.frames {
+        app.add_plugins(SmokePlugin(Smoke {
+            frames,
+            screenshot: cli.screenshot.clone(),
+            started: None,
+            requested: false,
+        }));
+    }
+    let exit = app.run();
+    if let Some(mut link) = app.world_mut().remove_resource::<Link>() {
+        link.0.quit();
+    }
+    match exit {
+        AppExit::Success => Ok(()),
+        AppExit::Error(code) => std::process::exit(code.get().into()),
+    }
+}
+
+/// egui draws the whole window on its own camera; the 3-D view is an image in its central panel.
+fn egui_camera(mut commands: Commands, mut settings: ResMut<EguiGlobalSettings>) {
+    settings.auto_create_primary_context = false;
+    // No multisampling: egui antialiases its own shapes, and software rasterisers pay per sample.
+    commands.spawn((PrimaryEguiContext, Camera2d, Msaa::Off));
+}
+
+/// The 3-D view's resolution and rate: the command line's, else full on a GPU, and half resolution at
+/// 8 Hz on a software rasteriser.
+fn choose_render_scale(
+    mut scale: ResMut<RenderScale>,
+    mut rate: ResMut<SceneRate>,
+    cli: Res<SceneCli>,
+    adapter: Option<Res<bevy::render::renderer::RenderAdapterInfo>>,
+) {
+    let software = adapter.is_some_and(|a| format!("{:?}", a.device_type) == "Cpu");
+    scale.0 = Some(cli.render_scale.unwrap_or(if software { 0.5 } else { 1.0 }));
+    *rate = SceneRate::new(match cli.scene_rate_hz {
+        Some(hz) if hz > 0.0 => Some(hz),
+        Some(_) => None,
+        None => software.then_some(SOFTWARE_SCENE_RATE_HZ),
+    });
+}
+
+#[derive(Resource)]
+struct SceneCli {
+    render_scale: Option<f32>,
+    scene_rate_hz: Option<f64>,
+}

@@ -1,0 +1,519 @@
+//! The 3-D scene: bed, patient surfaces (breathing), the arm and probe as primitives from the URDF's
+//! kinematic chain, the probe marker, the contact force as an arrow, and an orbit camera with presets.
+//! World frame z-up (the simulation's) is drawn in Bevy's y-up by one fixed rotation.
+
+use std::sync::Arc;
+
+use bevy::asset::RenderAssetUsages;
+use bevy::mesh::{Indices, PrimitiveTopology};
+use bevy::prelude::*;
+use nalgebra::{Isometry3, Point3, Vector3};
+use sono_imaging::raster::Solid;
+use sono_sim::patient::body::PatientBody;
+use sono_sim::world::{BED_CENTRE_X_M, BED_HALF_EXTENTS_M};
+
+use crate::view::View;
+
+/// Newtons per metre of the force arrow.
+pub const ARROW_M_PER_N: f64 = 0.02;
+
+/// Sim world (z up) to Bevy (y up): (x, y, z) -> (x, z, -y).
+pub fn to_bevy(p: &Vector3<f64>) -> Vec3 {
+    Vec3::new(p.x as f32, p.z as f32, -p.y as f32)
+}
+
+fn frame_rotation() -> Quat {
+    Quat::from_rotation_x(-std::f32::consts::FRAC_PI_2)
+}
+
+pub fn iso_to_transform(iso: &Isometry3<f64>) -> Transform {
+    let q = iso.rotation.quaternion();
+    let r = Quat::from_xyzw(q.i as f32, q.j as f32, q.k as f32, q.w as f32);
+    Transform {
+        translation: to_bevy(&iso.translation.vector),
+        rotation: frame_rotation() * r,
+        scale: Vec3::ONE,
+    }
+}
+
+/// Orbit camera presets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CameraPreset {
+    Overview,
+    OverTheShoulder,
+    ProbeCloseUp,
+}
+
+impl CameraPreset {
+    pub const ALL: [CameraPreset; 3] = [
+        CameraPreset::Overview,
+        CameraPreset::OverTheShoulder,
+        CameraPreset::ProbeCloseUp,
+    ];
+    pub fn label(self) -> &'static str {
+        match self {
+            CameraPreset::Overview => "overview",
+            CameraPreset::OverTheShoulder => "over the shoulder",
+            CameraPreset::ProbeCloseUp => "probe close-up",
+        }
+    }
+}
+
+/// The orbit camera: it looks at `focus` from `distance` at `yaw`/`pitch` (Bevy frame).
+#[derive(Component, Debug, Clone, Copy)]
+pub struct OrbitCamera {
+    pub preset: CameraPreset,
+    pub yaw: f32,
+    pub pitch: f32,
+    pub distance: f32,
+}
+
+impl OrbitCamera {
+    pub fn preset(preset: CameraPreset) -> Self {
+        let (yaw, pitch, distance) = match preset {
+            CameraPreset::Overview => (-0.9, 0.55, 2.2),
+            CameraPreset::OverTheShoulder => (0.35, 0.75, 0.9),
+            CameraPreset::ProbeCloseUp => (-0.6, 0.35, 0.35),
+        };
+        Self {
+            preset,
+            yaw,
+            pitch,
+            distance,
+        }
+    }
+
+    pub fn transform(&self, focus: Vec3) -> Transform {
+        let dir = Vec3::new(
+            self.pitch.cos() * self.yaw.sin(),
+            self.pitch.sin(),
+            self.pitch.cos() * self.yaw.cos(),
+        );
+        Transform::from_translation(focus + dir * self.distance).looking_at(focus, Vec3::Y)
+    }
+}
+
+/// The world camera (the egui camera is separate).
+#[derive(Debug, Component)]
+pub struct WorldCamera;
+
+/// The image the world camera renders into, shown by the central panel at `size_px` (the panel's size
+/// times the render scale). Rendering the 3-D view into an image lets its resolution follow
+/// [`RenderScale`] without touching the panels.
+#[derive(Resource, Debug)]
+pub struct SceneTarget {
+    pub image: Handle<Image>,
+    pub size_px: UVec2,
+    pub egui_id: Option<bevy_egui::egui::TextureId>,
+}
+
+impl SceneTarget {
+    pub fn image(size: UVec2) -> Image {
+        use bevy::render::render_resource::{
+            Extent3d, TextureDescriptor, TextureDimension, TextureFormat, TextureUsages,
+        };
+        let size = Extent3d {
+            width: size.x.max(1),
+            height: size.y.max(1),
+            depth_or_array_layers: 1,
+        };
+        let mut image = Image {
+            texture_descriptor: TextureDescriptor {
+                label: Some("scene"),
+                size,
+                dimension: TextureDimension::D2,
+                format: TextureFormat::Bgra8UnormSrgb,
+                mip_level_count: 1,
+                sample_count: 1,
+                usage: TextureUsages::TEXTURE_BINDING
+                    | TextureUsages::COPY_DST
+                    | TextureUsages::RENDER_ATTACHMENT,
+                view_formats: &[],
+            },
+            ..default()
+        };
+        image.resize(size);
+        image
+    }
+}
+
+/// How often the 3-D view renders (Hz): `None` every frame. On a software rasteriser it renders at
+/// [`SOFTWARE_SCENE_RATE_HZ`], so that the panels (the ultrasound above all) keep their frame rate.
+#[derive(Resource, Debug, Clone, Copy, Default)]
+pub struct SceneRate {
+    pub max_hz: Option<f64>,
+    last_s: f64,
+}
+
+pub const SOFTWARE_SCENE_RATE_HZ: f64 = 8.0;
+
+impl SceneRate {
+    pub fn new(max_hz: Option<f64>) -> Self {
+        Self {
+            max_hz,
+            last_s: f64::NEG_INFINITY,
+        }
+    }
+
+    /// Whether the view renders this frame (at wall time `now_s`).
+    pub fn due(&mut self, now_s: f64) -> bool {
+        match self.max_hz {
+            Some(hz) if now_s - self.last_s < 1.0 / hz => false,
+            _ => {
+                self.last_s = now_s;
+                true
+            }
+        }
+    }
+}
+
+/// `Update`: the world camera renders only when due.
+fn throttle_scene(
+    time: Res<Time<Real>>,
+    mut rate: ResMut<SceneRate>,
+    mut cams: Query<&mut Camera, With<WorldCamera>>,
+) {
+    let due = rate.due(time.elapsed_secs_f64());
+    for mut c in &mut cams {
+        c.is_active = due;
+    }
+}
+
+/// Pixels of the 3-D view per pixel of its panel. `None` until chosen: 1 on a GPU, 0.5 on a software
+/// rasteriser (Mesa's lavapipe), whose cost grows with every pixel shaded.
+#[derive(Resource, Debug, Clone, Copy, Default)]
+pub struct RenderScale(pub Option<f32>);
+
+#[derive(Component)]
+struct RobotPart(usize);
+
+#[derive(Component)]
+struct PatientRegion(usize);
+
+#[derive(Component)]
+struct ProbeMarker;
+
+/// What the scene built from the view, to rebuild only on change.
+#[derive(Resource, Default)]
+struct SceneState {
+    body: Option<Arc<PatientBody>>,
+    solid_dims: Vec<(u8, [f32; 3])>,
+}
+
+#[derive(Resource)]
+struct Palette {
+    link: Handle<StandardMaterial>,
+    probe: Handle<StandardMaterial>,
+    skin: Handle<StandardMaterial>,
+}
+
+/// The newest view, for the scene and the panels.
+#[derive(Debug, Resource, Default)]
+pub struct CurrentView(pub View);
+
+#[derive(Debug)]
+pub struct ScenePlugin;
+
+impl Plugin for ScenePlugin {
+    fn build(&self, app: &mut App) {
+        app.init_resource::<SceneState>()
+            .init_resource::<CurrentView>()
+            .add_systems(Startup, setup)
+            .init_resource::<SceneRate>()
+            .init_resource::<RenderScale>()
+            .add_systems(
+                Update,
+                (sync_patient, sync_robot, draw_force, orbit, throttle_scene).chain(),
+            );
+    }
+}
+
+fn setup(
+    mut commands: Commands,
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut materials: ResMut<Assets<StandardMaterial>>,
+    mut images: ResMut<Assets<Image>>,
+) {
+    commands.insert_resource(ClearColor(Color::srgb(0.11, 0.12, 0.14)));
+    commands.insert_resource(bevy::light::GlobalAmbientLight {
+        color: Color::WHITE,
+        brightness: 400.0,
+        ..default()
+    });
+    commands.spawn((
+        DirectionalLight {
+            illuminance: 6000.0,
+            shadow_maps_enabled: false,
+            ..default()
+        },
+        Transform::from_xyz(1.0, 3.0, 2.0).looking_at(Vec3::ZERO, Vec3::Y),
+    ));
+    // The world camera renders into an image that the central panel shows (see `SceneTarget`).
+    let target = images.add(SceneTarget::image(UVec2::new(640, 480)));
+    let orbit = OrbitCamera::preset(CameraPreset::Overview);
+    commands.spawn((
+        Camera3d::default(),
+        Camera {
+            order: -1,
+            ..default()
+        },
+        bevy::camera::RenderTarget::Image(target.clone().into()),
+        // Software rasterisers pay for every sample: no multisampling.
+        Msaa::Off,
+        orbit.transform(Vec3::new(0.2, 0.1, 0.0)),
+        orbit,
+        WorldCamera,
+    ));
+    commands.insert_resource(SceneTarget {
+        image: target,
+        size_px: UVec2::new(640, 480),
+        egui_id: None,
+    });
+    let (hx, hy, hz) = BED_HALF_EXTENTS_M;
+    commands.spawn((
+        Mesh3d(meshes.add(Cuboid::new(
+            2.0 * hx as f32,
+            2.0 * hz as f32,
+            2.0 * hy as f32,
+        ))),
+        MeshMaterial3d(materials.add(Color::srgb(0.55, 0.6, 0.68))),
+        Transform::from_xyz(BED_CENTRE_X_M as f32, -hz as f32, 0.0),
+    ));
+    commands.spawn((
+        Mesh3d(meshes.add(Plane3d::default().mesh().size(6.0, 6.0))),
+        MeshMaterial3d(materials.add(Color::srgb(0.2, 0.21, 0.23))),
+        Transform::from_xyz(0.4, -2.0 * hz as f32, 0.0),
+    ));
+    commands.insert_resource(Palette {
+        link: materials.add(Color::srgb(0.92, 0.92, 0.94)),
+        probe: materials.add(Color::srgb(0.25, 0.45, 0.8)),
+        skin: materials.add(StandardMaterial {
+            base_color: Color::srgb(0.86, 0.68, 0.58),
+            perceptual_roughness: 0.8,
+            ..default()
+        }),
+    });
+    commands.spawn((
+        Mesh3d(meshes.add(Sphere::new(0.006))),
+        MeshMaterial3d(materials.add(Color::srgb(1.0, 0.55, 0.1))),
+        Transform::default(),
+        ProbeMarker,
+    ));
+}
+
+/// A triangle mesh of a height map (every `stride`-th sample), in its region frame.
+fn height_map_mesh(map: &sono_sim::patient::surface::HeightMap, stride: usize) -> Mesh {
+    let xs: Vec<usize> = (0..map.nx).step_by(stride).collect();
+    let ys: Vec<usize> = (0..map.ny).step_by(stride).collect();
+    let (nx, ny) = (xs.len(), ys.len());
+    let mut pos = Vec::with_capacity(nx * ny);
+    let mut normals = Vec::with_capacity(nx * ny);
+    for &ix in &xs {
+        for &iy in &ys {
+            let x = map.origin_m[0] + ix as f64 * map.spacing_m;
+            let y = map.origin_m[1] + iy as f64 * map.spacing_m;
+            let s = map.sample(x, y);
+            let h = s.map_or(0.0, |s| s.height_m);
+            let n = s.map_or(Vector3::z(), |s| s.normal);
+            pos.push(to_bevy(&Vector3::new(x, y, h)).to_array());
+            normals.push(to_bevy(&n).to_array());
+        }
+    }
+    let mut idx = Vec::new();
+    for i in 0..nx.saturating_sub(1) {
+        for j in 0..ny.saturating_sub(1) {
+            let a = (i * ny + j) as u32;
+            let (b, c, d) = (a + ny as u32, a + 1, a + ny as u32 + 1);
+            // Skip cells off the body (height 0 is the bed).
+            let on = [a, b, c, d].iter().any(|&k| pos[k as usize][1] > 1e-4);
+            if on {
+                idx.extend_from_slice(&[a, c, b, b, c, d]);
+            }
+        }
+    }
+    Mesh::new(
+        PrimitiveTopology::TriangleList,
+        RenderAssetUsages::default(),
+    )
+    .with_inserted_attribute(Mesh::ATTRIBUTE_POSITION, pos)
+    .with_inserted_attribute(Mesh::ATTRIBUTE_NORMAL, normals)
+    .with_inserted_indices(Indices::U32(idx))
+}
+
+/// Patient surfaces: built when the subject changes; each region moves with its breathing offset.
+fn sync_patient(
+    mut commands: Commands,
+    view: Res<CurrentView>,
+    mut state: ResMut<SceneState>,
+    palette: Res<Palette>,
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut regions: Query<(Entity, &PatientRegion, &mut Transform)>,
+) {
+    let Some(body) = &view.0.body else { return };
+    let same = state
+        .body
+        .as_ref()
+        .is_some_and(|b| Arc::ptr_eq(b, body) || **b == **body);
+    if !same {
+        for (e, _, _) in &regions {
+            commands.entity(e).despawn();
+        }
+        for (i, r) in body.regions.iter().enumerate() {
+            commands.spawn((
+                Mesh3d(meshes.add(height_map_mesh(&r.map, 2))),
+                MeshMaterial3d(palette.skin.clone()),
+                Transform::default(),
+                PatientRegion(i),
+            ));
+        }
+        state.body = Some(body.clone());
+        return;
+    }
+    let offsets = body.offsets_at(view.0.time_s);
+    for (_, r, mut t) in &mut regions {
+        let (d, _) = offsets.0[r.0.min(offsets.0.len() - 1)];
+        t.translation = to_bevy(&d);
+    }
+}
+
+fn solid_dims(s: &Solid) -> (u8, [f32; 3]) {
+    match s {
+        Solid::Capsule { a, b, radius_m } => (0, [*radius_m as f32, (b - a).norm() as f32, 0.0]),
+        Solid::Cuboid { half_m, .. } => (1, [half_m.x as f32, half_m.y as f32, half_m.z as f32]),
+    }
+}
+
+fn solid_transform(s: &Solid) -> Transform {
+    match s {
+        Solid::Capsule { a, b, .. } => {
+            let mid = Point3::from((a.coords + b.coords) / 2.0);
+            let d = to_bevy(&(b - a));
+            let rot = if d.length() > 1e-9 {
+                Quat::from_rotation_arc(Vec3::Y, d.normalize())
+            } else {
+                Quat::IDENTITY
+            };
+            Transform::from_translation(to_bevy(&mid.coords)).with_rotation(rot)
+        }
+        Solid::Cuboid { world_from_box, .. } => iso_to_transform(world_from_box),
+    }
+}
+
+/// The arm and probe: meshes when the set of solids changes, transforms every frame.
+fn sync_robot(
+    mut commands: Commands,
+    view: Res<CurrentView>,
+    mut state: ResMut<SceneState>,
+    palette: Res<Palette>,
+    mut meshes: ResMut<Assets<Mesh>>,
+    mut parts: Query<(Entity, &RobotPart, &mut Transform), Without<ProbeMarker>>,
+    mut marker: Query<&mut Transform, With<ProbeMarker>>,
+) {
+    let solids = &view.0.solids;
+    let dims: Vec<_> = solids.iter().map(solid_dims).collect();
+    let changed = dims.len() != state.solid_dims.len()
+        || dims
+            .iter()
+            .zip(&state.solid_dims)
+            .any(|(a, b)| a.0 != b.0 || a.1.iter().zip(&b.1).any(|(x, y)| (x - y).abs() > 1e-4));
+    if changed {
+        for (e, _, _) in &parts {
+            commands.entity(e).despawn();
+        }
+        for (i, s) in solids.iter().enumerate() {
+            let (mesh, material) = match s {
+                Solid::Capsule { a, b, radius_m } => (
+                    meshes.add(Capsule3d::new(*radius_m as f32, (b - a).norm() as f32)),
+                    palette.link.clone(),
+                ),
+                Solid::Cuboid { half_m, .. } => (
+                    meshes.add(Cuboid::new(
+                        2.0 * half_m.x as f32,
+                        2.0 * half_m.y as f32,
+                        2.0 * half_m.z as f32,
+                    )),
+                    palette.probe.clone(),
+                ),
+            };
+            commands.spawn((
+                Mesh3d(mesh),
+                MeshMaterial3d(material),
+                solid_transform(s),
+                RobotPart(i),
+            ));
+        }
+        state.solid_dims = dims;
+    } else {
+        for (_, p, mut t) in &mut parts {
+            if let Some(s) = solids.get(p.0) {
+                *t = solid_transform(s);
+            }
+        }
+    }
+    // The marker on the probe's -x side: the image's left edge (u = 0) is that side.
+    if let Some(Solid::Cuboid {
+        world_from_box,
+        half_m,
+    }) = solids.iter().find(|s| matches!(s, Solid::Cuboid { .. }))
+        && let Ok(mut t) = marker.single_mut()
+    {
+        let p = world_from_box * Point3::new(-half_m.x - 0.004, 0.0, -half_m.z * 0.5);
+        t.translation = to_bevy(&p.coords);
+    }
+}
+
+/// The force the probe presses with, drawn from the face centre into the patient (2 cm per N), and the
+/// cable leaving the top of the probe on the marker side.
+fn draw_force(view: Res<CurrentView>, mut gizmos: Gizmos) {
+    let v = &view.0;
+    let face = v.world_from_probe.translation.vector;
+    if let Some(w) = v.wrench {
+        // Patient on probe, probe frame: the probe pushes with the opposite force.
+        let f_world = v.world_from_probe.rotation * (-w.force_n);
+        if f_world.norm() > 0.05 {
+            let end = face + f_world * ARROW_M_PER_N;
+            gizmos.arrow(to_bevy(&face), to_bevy(&end), Color::srgb(1.0, 0.2, 0.2));
+        }
+    }
+    if let Some(Solid::Cuboid {
+        world_from_box,
+        half_m,
+    }) = v.solids.iter().find(|s| matches!(s, Solid::Cuboid { .. }))
+    {
+        let top = world_from_box * Point3::new(-half_m.x * 0.6, 0.0, -half_m.z);
+        let out = world_from_box * Point3::new(-half_m.x * 1.6, 0.0, -half_m.z - 0.06);
+        gizmos.line(
+            to_bevy(&top.coords),
+            to_bevy(&out.coords),
+            Color::srgb(0.1, 0.1, 0.1),
+        );
+    }
+}
+
+/// Mouse: drag with the right button to orbit, wheel to zoom (when the pointer is not over a panel).
+/// The close-up preset follows the probe.
+fn orbit(
+    view: Res<CurrentView>,
+    mut cams: Query<(&mut OrbitCamera, &mut Transform), With<WorldCamera>>,
+    buttons: Res<ButtonInput<MouseButton>>,
+    motion: Res<bevy::input::mouse::AccumulatedMouseMotion>,
+    scroll: Res<bevy::input::mouse::AccumulatedMouseScroll>,
+    pointer: Res<crate::panels::PointerOverUi>,
+) {
+    let Ok((mut orbit, mut t)) = cams.single_mut() else {
+        return;
+    };
+    if !pointer.0 {
+        if buttons.pressed(MouseButton::Right) {
+            orbit.yaw -= motion.delta.x * 0.005;
+            orbit.pitch = (orbit.pitch + motion.delta.y * 0.005).clamp(0.05, 1.5);
+        }
+        orbit.distance = (orbit.distance * (1.0 - scroll.delta.y * 0.1)).clamp(0.1, 6.0);
+    }
+    let probe = to_bevy(&view.0.world_from_probe.translation.vector);
+    let focus = match orbit.preset {
+        CameraPreset::Overview => Vec3::new(0.3, 0.1, 0.0),
+        _ => probe,
+    };
+    *t = orbit.transform(focus);
+}

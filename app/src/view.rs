@@ -1,0 +1,111 @@
+//! What the panels and the scene show at one instant: filled by the live simulation thread
+//! ([`crate::link`]) or by a recorded episode ([`crate::replay`]), so both go through the same panels.
+
+use std::sync::Arc;
+
+use nalgebra::Isometry3;
+use sono_control::target::DriveMode;
+use sono_imaging::bmode::FrameTruth;
+use sono_imaging::raster::Solid;
+use sono_sim::ft_sensor::Wrench;
+use sono_sim::patient::body::PatientBody;
+
+/// A grey ultrasound image and its ground truth.
+#[derive(Clone, Debug)]
+pub struct UltrasoundImage {
+    pub width: usize,
+    pub height: usize,
+    pub pixels: Vec<u8>,
+    pub truth: Option<FrameTruth>,
+    /// Simulated time of the frame (s).
+    pub time_s: f64,
+}
+
+/// An RGB image (the wrist camera).
+#[derive(Clone, Debug)]
+pub struct RgbImage {
+    pub width: usize,
+    pub height: usize,
+    pub rgb: Vec<u8>,
+}
+
+/// One sample of the contact wrench history (compensated, probe frame, patient on probe).
+#[derive(Clone, Copy, Debug)]
+pub struct WrenchSample {
+    pub time_s: f64,
+    pub wrench: Wrench,
+}
+
+/// The recording session as the operator sees it.
+#[derive(Clone, Debug, Default)]
+pub struct SessionView {
+    /// The file being written.
+    pub recording: Option<String>,
+    pub saved: usize,
+    pub discarded: usize,
+    /// Session messages, oldest first.
+    pub log: Vec<String>,
+}
+
+/// Where the view comes from.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub enum Source {
+    #[default]
+    Starting,
+    Live,
+    Replay {
+        path: String,
+    },
+}
+
+/// Everything the UI shows at one instant.
+#[derive(Clone, Debug, Default)]
+pub struct View {
+    pub source: Source,
+    pub time_s: f64,
+    pub step: u64,
+    pub phase: String,
+    pub task: String,
+    pub subject: String,
+    pub split: String,
+    pub bmi: Option<f64>,
+    pub decider: String,
+    pub probe: String,
+    pub controller: String,
+    pub drive_mode: DriveMode,
+    /// Controller gains as (name, value with unit), for the controller panel.
+    pub gains: Vec<(String, String)>,
+    pub force_target_n: f64,
+    pub world_from_probe: Isometry3<f64>,
+    /// The arm and probe as primitives, world frame.
+    pub solids: Vec<Solid>,
+    /// The patient's body surfaces (shared: they change only with the subject).
+    pub body: Option<Arc<PatientBody>>,
+    /// The compensated contact wrench the controller sees, once calibrated.
+    pub wrench: Option<Wrench>,
+    /// The last 10 s of that wrench.
+    pub history: Arc<Vec<WrenchSample>>,
+    pub in_contact: bool,
+    pub safety: String,
+    pub safety_events: usize,
+    pub ultrasound: Option<Arc<UltrasoundImage>>,
+    /// Counts ultrasound frames: a new value means a new image.
+    pub ultrasound_index: u64,
+    pub wrist: Option<Arc<RgbImage>>,
+    pub wrist_index: u64,
+    pub session: SessionView,
+    /// Device name and status.
+    pub devices: Vec<(String, String)>,
+    /// Simulated seconds per wall second over the last second (live), or the playback speed.
+    pub real_time_factor: f64,
+    pub running: bool,
+    /// A failure that stopped the simulation (shown in the status bar).
+    pub error: Option<String>,
+}
+
+impl View {
+    /// The pressing force (N), positive pushing into the patient.
+    pub fn pressing_force_n(&self) -> Option<f64> {
+        self.wrench.map(|w| -w.force_n.z)
+    }
+}

@@ -1,0 +1,137 @@
+//! The window's path to the simulation, without a window: the simulation thread runs an operator's
+//! session; keys move the probe in assist mode, the recording buttons save an episode, pause and single
+//! step hold and advance the clock, reset starts another decision maker; the saved episode opens in
+//! replay with the same view fields.
+
+use std::collections::BTreeSet;
+use std::time::{Duration, Instant};
+
+use sono_teleop::mapping::DeviceAction;
+use sono_teleop::plugin::TeleopPlugin;
+use sonodojo_app::link::{SimCommand, SimLink};
+use sonodojo_app::replay::Replay;
+use sonodojo_app::ui_state::{EpisodeChoice, SessionSettings, options_for};
+use sonodojo_app::view::View;
+use sonodojo_headless::live::Decider;
+
+fn wait_for(link: &SimLink, what: &str, limit_s: f64, ok: impl Fn(&View) -> bool) -> View {
+    let start = Instant::now();
+    loop {
+        let v = link.latest();
+        assert!(v.error.is_none(), "{what}: {:?}", v.error);
+        if ok(&v) {
+            return v;
+        }
+        assert!(
+            start.elapsed().as_secs_f64() < limit_s,
+            "{what}: not within {limit_s} s (t = {:.2} s, phase {}, log {:?})",
+            v.time_s,
+            v.phase,
+            v.session.log
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn keys_record_pause_step_reset_and_replay() {
+    let dir = tempfile::tempdir().unwrap();
+    let settings = SessionSettings {
+        out: dir.path().join("demos"),
+        operator: "test".into(),
+        devices: TeleopPlugin {
+            gamepad: false,
+            keyboard: true,
+            spacemouse: false,
+            haptic_address: None,
+        },
+    };
+    let choice = EpisodeChoice {
+        decider: Decider::Operator,
+        ..EpisodeChoice::default()
+    };
+    let mut link = SimLink::start(options_for(&choice, &settings).unwrap(), true);
+    link.send(SimCommand::SetSpeed(8.0));
+    let v = wait_for(&link, "contact", 600.0, |v| {
+        v.session.log.iter().any(|l| l.contains("in contact"))
+    });
+    assert_eq!(v.drive_mode, sono_control::target::DriveMode::Assist);
+    assert!(v.ultrasound.is_some() && v.wrist.is_some());
+
+    link.send(SimCommand::Button(DeviceAction::RecordToggle));
+    let v = wait_for(&link, "recording", 60.0, |v| v.session.recording.is_some());
+    let (p0, t0) = (v.world_from_probe.translation.vector, v.time_s);
+    link.send(SimCommand::Keys(BTreeSet::from(["KeyW".to_string()])));
+    let v = wait_for(&link, "1 s of pushing", 120.0, |v| v.time_s > t0 + 1.0);
+    link.send(SimCommand::Keys(BTreeSet::new()));
+    let moved_m = (v.world_from_probe.translation.vector - p0).norm();
+    assert!(moved_m > 0.002, "the probe moved {moved_m} m");
+    link.send(SimCommand::Button(DeviceAction::Mark));
+    link.send(SimCommand::Button(DeviceAction::RecordToggle));
+    let v = wait_for(&link, "saved", 60.0, |v| v.session.saved == 1);
+    assert!(v.history.len() > 50, "{} wrench samples", v.history.len());
+
+    // Pause holds the clock; a step advances it by one update (10 ms).
+    link.send(SimCommand::Pause);
+    std::thread::sleep(Duration::from_millis(200));
+    let t1 = link.latest().time_s;
+    std::thread::sleep(Duration::from_millis(300));
+    let t2 = link.latest().time_s;
+    assert!((t2 - t1).abs() < 1e-9, "paused clock moved {t1} -> {t2}");
+    link.send(SimCommand::Step);
+    let v = wait_for(&link, "single step", 30.0, |v| v.time_s > t2);
+    assert!(
+        (v.time_s - t2 - 0.01).abs() < 1e-6,
+        "{} -> {}",
+        t2,
+        v.time_s
+    );
+
+    // Reset to another decision maker: a fresh episode.
+    let scripted = EpisodeChoice {
+        decider: Decider::ScriptedSonographer,
+        ..EpisodeChoice::default()
+    };
+    link.send(SimCommand::Reset(Box::new(
+        options_for(&scripted, &settings).unwrap(),
+    )));
+    link.send(SimCommand::Run);
+    let v = wait_for(&link, "reset", 60.0, |v| {
+        v.decider == Decider::ScriptedSonographer.label() && v.time_s < t2
+    });
+    assert_eq!(v.session.saved, 0);
+    link.quit();
+
+    // The saved episode replays through the same view.
+    let files: Vec<_> = std::fs::read_dir(dir.path().join("demos"))
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let replay = Replay::open(&files[0]).unwrap();
+    assert!(replay.frames() > 10, "{} frames", replay.frames());
+    assert!(replay.duration_s() > 0.9, "{} s", replay.duration_s());
+    let mid = replay.view_at(replay.start_s + replay.duration_s() / 2.0);
+    assert!(mid.ultrasound.as_ref().is_some_and(|u| u.truth.is_some()));
+    assert!(mid.wrist.is_some() && !mid.solids.is_empty() && mid.wrench.is_some());
+    let end = replay.view_at(replay.end_s);
+    assert!(
+        end.session.log.iter().any(|l| l.contains("mark")),
+        "{:?}",
+        end.session.log
+    );
+    // Scrubbing: the probe at the start and the end are where the recording had them.
+    let start = replay.view_at(replay.start_s);
+    let travel = (end.world_from_probe.translation.vector
+        - start.world_from_probe.translation.vector)
+        .norm();
+    assert!(travel > 0.001, "{travel}");
+    assert!(replay.score_until(replay.end_s).centring.frames > 0);
+
+    // A file that is not an episode names itself.
+    let bad = dir.path().join("bad.mcap");
+    std::fs::write(&bad, b"not mcap").unwrap();
+    let e = format!("{:#}", Replay::open(&bad).unwrap_err());
+    assert!(e.contains("bad.mcap"), "{e}");
+}
