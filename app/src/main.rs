@@ -55,9 +55,9 @@ struct Cli {
     /// Save a screenshot of the window (PNG) after --frames, with a JSON report beside it.
     #[arg(long)]
     screenshot: Option<PathBuf>,
-    #[arg(long, default_value_t = 1600)]
+    #[arg(long, default_value_t = 1280)]
     width: u32,
-    #[arg(long, default_value_t = 900)]
+    #[arg(long, default_value_t = 720)]
     height: u32,
     /// Pixels of the 3-D view per window pixel (default: 1 on a GPU, 0.5 on a software rasteriser).
     #[arg(long, value_parser = parse_scale)]
@@ -142,6 +142,7 @@ fn main() -> Result<()> {
             screenshot: cli.screenshot.clone(),
             started: None,
             requested: false,
+            contact_at: None,
         }));
     }
     let exit = app.run();

@@ -594,9 +594,9 @@ fn episode_panel(ui: &mut egui::Ui, st: &mut UiState, v: &View, link: &SimLink, 
             ui.end_row();
         }
     });
-    if !replaying && v.drive_mode != sono_control::target::DriveMode::Autonomous {
+    if !replaying && st.pickers.active.decider == Decider::Operator {
         ui.horizontal(|ui| {
-            if ui.button("assist ⇄ teleop").clicked() {
+            if ui.button("assist / teleop").clicked() {
                 link.send(SimCommand::Button(
                     sono_teleop::mapping::DeviceAction::ModeToggle,
                 ));
@@ -606,7 +606,7 @@ fn episode_panel(ui: &mut egui::Ui, st: &mut UiState, v: &View, link: &SimLink, 
                     sono_teleop::mapping::DeviceAction::ForceUp,
                 ));
             }
-            if ui.button("force −").clicked() {
+            if ui.button("force -").clicked() {
                 link.send(SimCommand::Button(
                     sono_teleop::mapping::DeviceAction::ForceDown,
                 ));
@@ -629,8 +629,8 @@ fn episode_panel(ui: &mut egui::Ui, st: &mut UiState, v: &View, link: &SimLink, 
         let b = record_buttons(&v.session, st.pickers.active.decider, started);
         ui.horizontal(|ui| {
             for (button, enabled, label) in [
-                (RecordButton::Start, b.start, "● record"),
-                (RecordButton::Stop, b.stop, "■ stop"),
+                (RecordButton::Start, b.start, "record"),
+                (RecordButton::Stop, b.stop, "stop"),
                 (RecordButton::Discard, b.discard, "discard"),
                 (RecordButton::Mark, b.mark, "mark"),
             ] {

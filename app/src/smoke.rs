@@ -16,6 +16,8 @@ pub struct Smoke {
     pub screenshot: Option<PathBuf>,
     pub started: Option<std::time::Instant>,
     pub requested: bool,
+    /// (wall, frames, sim s) at the first frame with the probe in contact.
+    pub contact_at: Option<(std::time::Instant, u64, f64)>,
 }
 
 /// What the smoke run measured.
@@ -26,6 +28,10 @@ pub struct SmokeReport {
     pub frames_per_s: f64,
     /// Over the last 2 s (the status bar's figure).
     pub frames_per_s_recent: f64,
+    /// From the first frame in contact to the end: the steady state after the fast setup.
+    pub frames_per_s_in_contact: Option<f64>,
+    pub real_time_factor_in_contact: Option<f64>,
+    pub in_contact_wall_s: Option<f64>,
     pub sim_time_s: f64,
     pub sim_steps: u64,
     pub real_time_factor: f64,
@@ -59,17 +65,27 @@ fn count_frames(
     mut exit: MessageWriter<AppExit>,
 ) {
     let started = *smoke.started.get_or_insert_with(std::time::Instant::now);
+    let v = &view.0;
+    if smoke.contact_at.is_none() && matches!(v.phase.as_str(), "Hold" | "Sweep") {
+        smoke.contact_at = Some((std::time::Instant::now(), ui.frames, v.time_s));
+    }
     if ui.frames < smoke.frames || smoke.requested {
         return;
     }
     smoke.requested = true;
     let wall_s = started.elapsed().as_secs_f64();
-    let v = &view.0;
+    let steady = smoke.contact_at.map(|(w, f, t)| {
+        let dw = w.elapsed().as_secs_f64().max(1e-9);
+        (dw, (ui.frames - f) as f64 / dw, (v.time_s - t) / dw)
+    });
     let report = SmokeReport {
         frames: ui.frames,
         wall_s,
         frames_per_s: ui.frames as f64 / wall_s.max(1e-9),
         frames_per_s_recent: ui.frame_rate.rate().unwrap_or(0.0),
+        frames_per_s_in_contact: steady.map(|s| s.1),
+        real_time_factor_in_contact: steady.map(|s| s.2),
+        in_contact_wall_s: steady.map(|s| s.0),
         sim_time_s: v.time_s,
         sim_steps: v.step,
         real_time_factor: v.real_time_factor,

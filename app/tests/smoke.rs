@@ -53,7 +53,7 @@ fn renders_a_scan_under_xvfb_and_saves_a_screenshot() {
     let dir = tempfile::tempdir().unwrap();
     let shot = dir.path().join("shot.png");
     let out = Command::new("xvfb-run")
-        .args(["-a", "-s", "-screen 0 1600x900x24"])
+        .args(["-a", "-s", "-screen 0 1280x720x24"])
         .arg(env!("CARGO_BIN_EXE_sonodojo"))
         .args(["--frames", "40", "--no-devices", "--screenshot"])
         .arg(&shot)
