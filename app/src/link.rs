@@ -71,7 +71,20 @@ impl SimLink {
         let shared = view.clone();
         let thread = std::thread::Builder::new()
             .name("sonodojo-sim".into())
-            .spawn(move || SimThread::new(shared, running).run(options, rx))
+            .spawn(move || {
+                let view = shared.clone();
+                let run = std::panic::AssertUnwindSafe(move || {
+                    SimThread::new(shared, running).run(options, rx);
+                });
+                if let Err(panic) = std::panic::catch_unwind(run) {
+                    let what = panic
+                        .downcast_ref::<String>()
+                        .cloned()
+                        .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                        .unwrap_or_default();
+                    set_error(&view, format!("the simulation stopped: {what}"));
+                }
+            })
             .ok();
         if thread.is_none() {
             set_error(&view, "could not start the simulation thread".into());

@@ -97,12 +97,7 @@ fn main() -> Result<()> {
         out: cli.out.clone(),
         operator: cli.operator.clone(),
         devices: if cli.no_devices {
-            TeleopPlugin {
-                gamepad: false,
-                keyboard: true,
-                spacemouse: false,
-                haptic_address: None,
-            }
+            TeleopPlugin::keyboard_only()
         } else {
             TeleopPlugin::default()
         },
@@ -116,7 +111,9 @@ fn main() -> Result<()> {
         replay.path_text = path.display().to_string();
         replay.replay = Some(r);
     }
-    let link = SimLink::start(options, !cli.paused);
+    // With a replay open the live episode starts paused.
+    let paused = cli.paused || cli.replay.is_some();
+    let link = SimLink::start(options, !paused);
     let mut app = App::new();
     app.add_plugins(DefaultPlugins.set(WindowPlugin {
         primary_window: Some(Window {
@@ -129,7 +126,7 @@ fn main() -> Result<()> {
     .add_plugins(EguiPlugin::default())
     .insert_resource(Link(link))
     .insert_resource(replay)
-    .insert_resource(UiState::new(Pickers::new(choice), settings, cli.paused))
+    .insert_resource(UiState::new(Pickers::new(choice), settings, paused))
     .add_plugins((ScenePlugin, PanelsPlugin))
     .insert_resource(SceneCli {
         render_scale: cli.render_scale,

@@ -362,6 +362,12 @@ fn draw_panels(
                         replay.playback = Some(Playback::new(r.start_s));
                         replay.replay = Some(r);
                         replay.error = None;
+                        // The live episode waits meanwhile ("run" resumes it).
+                        if !st.run.paused
+                            && let Some(c) = st.run.act(RunAction::TogglePause)
+                        {
+                            link.0.send(c);
+                        }
                     }
                     Err(e) => replay.error = Some(format!("{e:#}")),
                 }
@@ -792,24 +798,36 @@ fn plots(ui: &mut egui::Ui, v: &View) {
             .map(|s| [s.time_s, f(&s.wrench)])
             .collect()
     };
-    Plot::new("force")
-        .height(130.0)
-        .legend(Legend::default())
-        .include_y(0.0)
-        .allow_drag(false)
-        .show(ui, |p| {
-            p.line(Line::new("Fx N", series(&|w| w.force_n.x)));
-            p.line(Line::new("Fy N", series(&|w| w.force_n.y)));
-            p.line(Line::new("Fz N", series(&|w| w.force_n.z)));
-        });
-    Plot::new("torque")
-        .height(110.0)
-        .legend(Legend::default())
-        .include_y(0.0)
-        .allow_drag(false)
-        .show(ui, |p| {
-            p.line(Line::new("Tx N m", series(&|w| w.torque_nm.x)));
-            p.line(Line::new("Ty N m", series(&|w| w.torque_nm.y)));
-            p.line(Line::new("Tz N m", series(&|w| w.torque_nm.z)));
-        });
+    let plot = |ui: &mut egui::Ui, id: &str, height: f32, lines: [(&str, Vec<[f64; 2]>); 3]| {
+        Plot::new(id)
+            .height(height)
+            .legend(Legend::default())
+            .include_y(0.0)
+            .allow_drag(false)
+            .show(ui, |p| {
+                for (name, points) in lines {
+                    p.line(Line::new(name, points));
+                }
+            });
+    };
+    plot(
+        ui,
+        "force",
+        130.0,
+        [
+            ("Fx N", series(&|w| w.force_n.x)),
+            ("Fy N", series(&|w| w.force_n.y)),
+            ("Fz N", series(&|w| w.force_n.z)),
+        ],
+    );
+    plot(
+        ui,
+        "torque",
+        110.0,
+        [
+            ("Tx N m", series(&|w| w.torque_nm.x)),
+            ("Ty N m", series(&|w| w.torque_nm.y)),
+            ("Tz N m", series(&|w| w.torque_nm.z)),
+        ],
+    );
 }

@@ -36,6 +36,8 @@ pub struct Replay {
     wrench: Vec<WrenchSample>,
     modes: Vec<(f64, sono_control::target::DriveMode, f64)>,
     log: Vec<(f64, String)>,
+    /// Times of the recorded safety events.
+    safety: Vec<f64>,
     /// The arm and the patient as recorded (geometry only).
     world: SimWorld,
     body: Arc<PatientBody>,
@@ -87,6 +89,7 @@ impl Replay {
             wrench: Vec::new(),
             modes: Vec::new(),
             log: Vec::new(),
+            safety: Vec::new(),
             body: Arc::new(world.body.clone()),
             world,
         };
@@ -234,7 +237,7 @@ impl Replay {
             history: Arc::new(history),
             in_contact: wrench.is_some_and(|w| -w.force_n.z > 0.3),
             safety: "recorded".into(),
-            safety_events: self.log.len(),
+            safety_events: self.safety.partition_point(|ts| *ts <= t),
             ultrasound: us_i.checked_sub(1).map(|i| self.ultrasound[i].1.clone()),
             ultrasound_index: us_i as u64,
             wrist: wrist_i.checked_sub(1).map(|i| self.wrist[i].1.clone()),

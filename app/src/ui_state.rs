@@ -278,12 +278,7 @@ mod tests {
         SessionSettings {
             out: std::env::temp_dir(),
             operator: "test".into(),
-            devices: TeleopPlugin {
-                gamepad: false,
-                keyboard: true,
-                spacemouse: false,
-                haptic_address: None,
-            },
+            devices: TeleopPlugin::keyboard_only(),
         }
     }
 

@@ -39,12 +39,7 @@ fn keys_record_pause_step_reset_and_replay() {
     let settings = SessionSettings {
         out: dir.path().join("demos"),
         operator: "test".into(),
-        devices: TeleopPlugin {
-            gamepad: false,
-            keyboard: true,
-            spacemouse: false,
-            haptic_address: None,
-        },
+        devices: TeleopPlugin::keyboard_only(),
     };
     let choice = EpisodeChoice {
         decider: Decider::Operator,

@@ -11,12 +11,7 @@ fn app_in_contact() -> ScanApp {
     let scenario = Scenario::find("carotid_demo").unwrap();
     let subject = scenario.subject.resolve().unwrap();
     let mut scan = ScanApp::with_extras(&scenario, subject, None, |app| {
-        app.add_plugins(TeleopPlugin {
-            gamepad: false,
-            keyboard: true,
-            spacemouse: false,
-            haptic_address: None,
-        });
+        app.add_plugins(TeleopPlugin::keyboard_only());
     })
     .unwrap();
     while scan.routine().phase() != Phase::Hold {

@@ -30,12 +30,7 @@ fn buttons_record_discard_and_mark_episodes() {
         seed: 0,
         out: dir.path().to_path_buf(),
         operator: "tester".into(),
-        devices: TeleopPlugin {
-            gamepad: false,
-            keyboard: true,
-            spacemouse: false,
-            haptic_address: None,
-        },
+        devices: TeleopPlugin::keyboard_only(),
         real_time: false,
     };
     let mut scan = teleop_app(&options).unwrap();

@@ -47,6 +47,18 @@ impl Default for TeleopPlugin {
     }
 }
 
+impl TeleopPlugin {
+    /// The keyboard alone: no gamepad, SpaceMouse or haptic bridge is opened.
+    pub fn keyboard_only() -> Self {
+        Self {
+            gamepad: false,
+            keyboard: true,
+            spacemouse: false,
+            haptic_address: None,
+        }
+    }
+}
+
 enum SourceKind {
     #[cfg(feature = "hardware")]
     Gamepad(GamepadSource),
