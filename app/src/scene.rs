@@ -517,3 +517,64 @@ fn orbit(
     };
     *t = orbit.transform(focus);
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    #[test]
+    fn poses_map_into_bevy_frame_consistently() {
+        // A probe pose tilted and turned: a point in its frame lands where the Bevy transform puts it.
+        let iso = Isometry3::from_parts(
+            Translation3::new(0.3, -0.1, 0.2),
+            UnitQuaternion::from_euler_angles(0.4, -0.2, 1.1),
+        );
+        let t = iso_to_transform(&iso);
+        for local in [
+            Point3::new(0.0, 0.0, 0.05),
+            Point3::new(0.02, -0.01, 0.0),
+            Point3::new(-0.03, 0.04, -0.02),
+        ] {
+            let world = to_bevy(&(iso * local).coords);
+            // A mesh attached by `iso_to_transform` keeps the simulation's local coordinates (the
+            // probe head's box is built that way): its point lands where the simulation has it.
+            let mesh_point = Vec3::new(local.x as f32, local.y as f32, local.z as f32);
+            let drawn = t.transform_point(mesh_point);
+            assert!((world - drawn).length() < 1e-6, "{world} vs {drawn}");
+        }
+        // World up (z) is Bevy up (y).
+        assert!((to_bevy(&Vector3::z()) - Vec3::Y).length() < 1e-6);
+    }
+
+    #[test]
+    fn scene_rate_limits_renders() {
+        let mut every = SceneRate::new(None);
+        assert!(every.due(0.0) && every.due(0.001));
+        let mut r = SceneRate::new(Some(8.0));
+        let renders = (0..100).filter(|k| r.due(*k as f64 * 0.02)).count();
+        // 2 s at 50 frames/s: 8 Hz means one render in every 7 frames (0.14 s), 15 in all.
+        assert_eq!(renders, 15);
+    }
+
+    #[test]
+    fn patient_mesh_covers_the_body_and_skips_the_bed() {
+        let subject = sono_sim::subject::Subject::generate(sono_sim::subject::Split::Train, 3);
+        let body = PatientBody::from_subject(&subject);
+        for r in &body.regions {
+            let mesh = height_map_mesh(&r.map, 2);
+            let Some(Indices::U32(idx)) = mesh.indices() else {
+                panic!("no indices")
+            };
+            assert!(idx.len() > 300, "{:?}: {} indices", r.region, idx.len());
+            let pos = mesh
+                .attribute(Mesh::ATTRIBUTE_POSITION)
+                .and_then(|a| a.as_float3())
+                .unwrap();
+            // Every triangle touches the skin (above the bed, y > 0 in Bevy).
+            for tri in idx.chunks(3) {
+                assert!(tri.iter().any(|&k| pos[k as usize][1] > 1e-4));
+            }
+        }
+    }
+}
