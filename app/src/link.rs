@@ -412,6 +412,7 @@ impl SimThread {
             wrench: world.resource::<ContactEstimate>().0,
             history: Arc::new(self.history.iter().copied().collect()),
             in_contact: s.contact.contact_fraction() > 0.0,
+            started: world.resource::<Started>().0,
             safety: safety_label(safety.supervisor.state()).into(),
             safety_events: safety.log.len(),
             ultrasound: self.ultrasound.1.clone(),

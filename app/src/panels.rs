@@ -631,8 +631,7 @@ fn episode_panel(ui: &mut egui::Ui, st: &mut UiState, v: &View, link: &SimLink, 
     ui.separator();
     ui.heading("Recording");
     if !replaying {
-        let started = v.phase == "Hold" || v.phase == "Sweep" || v.phase == "Done";
-        let b = record_buttons(&v.session, st.pickers.active.decider, started);
+        let b = record_buttons(&v.session, st.pickers.active.decider, v.started);
         ui.horizontal(|ui| {
             for (button, enabled, label) in [
                 (RecordButton::Start, b.start, "record"),

@@ -236,6 +236,7 @@ impl Replay {
             wrench,
             history: Arc::new(history),
             in_contact: wrench.is_some_and(|w| -w.force_n.z > 0.3),
+            started: true,
             safety: "recorded".into(),
             safety_events: self.safety.partition_point(|ts| *ts <= t),
             ultrasound: us_i.checked_sub(1).map(|i| self.ultrasound[i].1.clone()),

@@ -66,7 +66,7 @@ fn count_frames(
 ) {
     let started = *smoke.started.get_or_insert_with(std::time::Instant::now);
     let v = &view.0;
-    if smoke.contact_at.is_none() && matches!(v.phase.as_str(), "Hold" | "Sweep") {
+    if smoke.contact_at.is_none() && v.started {
         smoke.contact_at = Some((std::time::Instant::now(), ui.frames, v.time_s));
     }
     if ui.frames < smoke.frames || smoke.requested {

@@ -86,6 +86,8 @@ pub struct View {
     /// The last 10 s of that wrench.
     pub history: Arc<Vec<WrenchSample>>,
     pub in_contact: bool,
+    /// The decision maker has the probe in contact (the live session's `Started`); recording opens then.
+    pub started: bool,
     pub safety: String,
     pub safety_events: usize,
     pub ultrasound: Option<Arc<UltrasoundImage>>,
