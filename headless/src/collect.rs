@@ -32,8 +32,9 @@ use sono_scan::sonographer::{
 use sono_sim::plugin::{Sim, SimSystems};
 use sono_sim::subject::{Split, Subject};
 
-use crate::scan::ScanApp;
+use crate::scan::{RunLimits, ScanApp};
 use crate::scenario::{Landmark, Scenario, resolve_subject};
+use sono_scan::status::Ending;
 
 /// The scenario every carotid demonstration starts from.
 pub const CAROTID_DEMO_SCENARIO: &str = "carotid_demo";
@@ -342,19 +343,36 @@ pub fn collect_episode(
                     .after(run_routine),
             );
     })?;
-    let limit_s = scan.expected_duration_s() + max_demo_s + 10.0;
-    let ended = loop {
-        scan.update()?;
-        let world = scan.app.world();
-        if let Some(e) = world.resource::<Demo>().ended.clone() {
-            break e;
-        }
-        let t = scan.sim().state().time_s;
-        if t > limit_s {
-            bail!("the demonstration did not end in {limit_s:.0} s of simulated time");
-        }
+    let limits = RunLimits {
+        max_sim_s: Some(scan.expected_duration_s() + max_demo_s + 10.0),
+        ..RunLimits::default()
     };
-    let (success, reason, end_s) = ended;
+    let mut demo_end = None;
+    scan.run_until(
+        &limits,
+        |scan| {
+            let e = scan.app.world().resource::<Demo>().ended.clone()?;
+            let ending = if e.0 {
+                Ending::Completed
+            } else {
+                Ending::GaveUp {
+                    reason: e.1.clone(),
+                }
+            };
+            demo_end = Some(e);
+            Some(ending)
+        },
+        |_| {},
+    )?;
+    // One verdict for every run: the demonstration's own, unless safety, no contact or a ceiling
+    // overrules it.
+    let status = scan.run_status();
+    let end_now_s = scan.sim().state().time_s;
+    let (success, reason, end_s) = match (demo_end, &status.failure) {
+        (Some((ok, reason, end_s)), None) => (ok, reason, end_s),
+        (Some((_, _, end_s)), Some(why)) => (false, why.clone(), end_s),
+        (None, why) => (false, why.clone().unwrap_or_default(), end_now_s),
+    };
     let safety_events = scan.safety().log.len();
     let dt_s = scan.sim().config.dt_s;
     let world = scan.app.world_mut();

@@ -5,7 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 use sono_sim::subject::Split;
-use sonodojo_headless::scan::{ScanOptions, run_scan};
+use sonodojo_headless::scan::{RunLimits, ScanOptions, run_scan};
 use sonodojo_headless::scenario::{Scenario, SubjectChoice};
 
 #[derive(Parser, Debug)]
@@ -38,9 +38,18 @@ enum Command {
         /// Seed of the generated subject (with --split).
         #[arg(long, requires = "split")]
         subject_seed: Option<u64>,
-        /// Hold duration (s); overrides the scenario's.
-        #[arg(long)]
+        /// Hold duration (s, at most 3600); overrides the scenario's.
+        #[arg(long, value_parser = bounded(0.0, 3600.0, "s"))]
         hold_s: Option<f64>,
+        /// Simulated-time ceiling (s); default twice the routine's nominal duration plus 10 s.
+        #[arg(long, value_parser = bounded(1.0, 86400.0, "s"))]
+        max_sim_s: Option<f64>,
+        /// Wall-clock ceiling (s).
+        #[arg(long, default_value_t = 3600.0, value_parser = bounded(1.0, 86400.0, "s"))]
+        max_wall_s: f64,
+        /// Size ceiling of trace.csv (MB): past it the trace stops and the summary says when.
+        #[arg(long, default_value_t = 1024.0, value_parser = bounded(0.001, 1e6, "MB"))]
+        max_trace_mb: f64,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -61,7 +70,8 @@ enum Command {
             long,
             default_value_t = 0.0,
             requires = "at",
-            allow_hyphen_values = true
+            allow_hyphen_values = true,
+            value_parser = bounded(-360.0, 360.0, "degrees")
         )]
         heading_deg: f64,
         /// With --at: rocking tilt about the elevation axis (degrees; lifts one end of the array).
@@ -69,7 +79,8 @@ enum Command {
             long,
             default_value_t = 0.0,
             requires = "at",
-            allow_hyphen_values = true
+            allow_hyphen_values = true,
+            value_parser = bounded(-60.0, 60.0, "degrees")
         )]
         tilt_deg: f64,
         /// With --at: fanning tilt about the array axis (degrees; aims the beam toward +-elevation).
@@ -77,11 +88,12 @@ enum Command {
             long,
             default_value_t = 0.0,
             requires = "at",
-            allow_hyphen_values = true
+            allow_hyphen_values = true,
+            value_parser = bounded(-60.0, 60.0, "degrees")
         )]
         fan_deg: f64,
         /// With --at: pressing force (N).
-        #[arg(long, default_value_t = 5.0, requires = "at")]
+        #[arg(long, default_value_t = 5.0, requires = "at", value_parser = bounded(0.0, 35.0, "N"))]
         force_n: f64,
         /// With --at: probe (linear or curvilinear).
         #[arg(long, default_value = "linear", value_parser = ["linear", "curvilinear"], requires = "at")]
@@ -101,8 +113,8 @@ enum Command {
         task: String,
         #[arg(long, value_parser = ["train", "val", "unseen"], default_value = "train")]
         split: String,
-        #[arg(long, default_value_t = 1)]
-        episodes: usize,
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=100_000))]
+        episodes: u64,
         /// Seed of the first generated subject (the next episodes take the following seeds).
         #[arg(long, default_value_t = 0)]
         subject_seed: u64,
@@ -130,7 +142,7 @@ enum Command {
         #[arg(long, default_value = "operator")]
         operator: String,
         /// Simulated seconds to run after contact (the session then ends, saving an episode in progress).
-        #[arg(long, default_value_t = 600.0)]
+        #[arg(long, default_value_t = 600.0, value_parser = bounded(1.0, 86400.0, "s"))]
         duration_s: f64,
         /// Address of the haptic bridge (loopback by default).
         #[arg(long, default_value = sono_teleop::haptic::DEFAULT_ADDRESS)]
@@ -182,6 +194,15 @@ impl SubjectArgs {
     }
 }
 
+/// A command-line number: finite and in `[lo, hi]`, or a message naming the range and its unit.
+fn bounded(lo: f64, hi: f64, unit: &'static str) -> impl Fn(&str) -> Result<f64, String> + Clone {
+    move |text: &str| match text.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && (lo..=hi).contains(&v) => Ok(v),
+        Ok(v) => Err(format!("{v} is outside [{lo}, {hi}] {unit}")),
+        Err(_) => Err(format!("`{text}` is not a number ({unit})")),
+    }
+}
+
 /// `X,Y` in metres, both finite.
 fn parse_xy(text: &str) -> Result<(f64, f64), String> {
     let parts: Vec<&str> = text.split(',').map(str::trim).collect();
@@ -217,6 +238,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             split,
             subject_seed,
             hold_s,
+            max_sim_s,
+            max_wall_s,
+            max_trace_mb,
             quiet,
         } => {
             let mut scenario = Scenario::find(&scenario)?;
@@ -231,12 +255,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 };
             }
             if let Some(h) = hold_s {
-                anyhow::ensure!(h >= 0.0, "--hold-s must be >= 0");
                 scenario.routine.hold_s = h;
             }
             let options = ScanOptions {
                 out_dir: Some(out.clone()),
                 progress: !quiet && std::io::IsTerminal::is_terminal(&std::io::stderr()),
+                limits: RunLimits {
+                    max_sim_s,
+                    max_wall_s,
+                    max_trace_bytes: (max_trace_mb * 1e6) as u64,
+                },
             };
             let s = run_scan(&scenario, &options)?;
             outln!(
@@ -259,6 +287,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 out.display(),
                 out.display()
             );
+            if let Some(why) = &s.status.failure {
+                anyhow::bail!("scan {} failed: {why}", s.scenario);
+            }
             Ok(())
         }
         Command::Image {
@@ -322,7 +353,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let outcomes = sonodojo_headless::collect::collect(
                 task.parse()?,
                 split.parse()?,
-                episodes,
+                episodes as usize,
                 subject_seed,
                 seed,
                 &out,
@@ -362,6 +393,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 outcomes.len(),
                 out.join("collect.json").display()
             );
+            if let Some(failed) = outcomes.iter().find(|o| !o.success) {
+                anyhow::bail!(
+                    "{} of {} demonstrations failed; the first, {}: {}",
+                    outcomes.len() - ok,
+                    outcomes.len(),
+                    failed.path.display(),
+                    failed.reason
+                );
+            }
             Ok(())
         }
         Command::Replay { episode } => {

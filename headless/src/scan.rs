@@ -22,7 +22,9 @@ use sono_control::plugin::{
     ActiveRoutine, ContactEstimate, ControlPlugin, ControlStatus, Controllers, Safety,
 };
 use sono_control::routine::{ContactRoutine, Phase};
-use sono_control::safety::{SafetyEvent, SafetySupervisor};
+use sono_control::safety::{SafetyEvent, SafetyState, SafetySupervisor};
+use sono_scan::status::{Ending, RunMonitor, RunStatus};
+use sono_sim::ft_sensor::PayloadEstimate;
 use sono_sim::plugin::{Sim, SimPlugin, SimSystems};
 use sono_sim::probe::ProbeSpec;
 use sono_sim::robot::config::RobotConfig;
@@ -32,18 +34,47 @@ use sono_sim::world::SimWorld;
 use crate::metrics::{DetectionScore, SmoothnessMeter, Stats};
 use crate::scenario::Scenario;
 
-/// Wall-clock-free options of a run.
+/// Options of a run.
 #[derive(Clone, Debug, Default)]
 pub struct ScanOptions {
     /// Folder for `summary.json` and `trace.csv`; nothing is written when `None`.
     pub out_dir: Option<PathBuf>,
     /// Show a progress bar on stderr.
     pub progress: bool,
+    pub limits: RunLimits,
 }
+
+/// The ceilings every run has, so that no input makes one run for ever or fill the disk.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunLimits {
+    /// Simulated-time ceiling (s); `None`: twice the routine's nominal duration plus 10 s.
+    pub max_sim_s: Option<f64>,
+    /// Wall-clock ceiling (s).
+    pub max_wall_s: f64,
+    /// Largest `trace.csv` (bytes): past it the trace stops (the summary says when) and the run goes on.
+    pub max_trace_bytes: u64,
+}
+
+impl Default for RunLimits {
+    fn default() -> Self {
+        Self {
+            max_sim_s: None,
+            max_wall_s: 3600.0,
+            max_trace_bytes: 1 << 30,
+        }
+    }
+}
+
+/// How long a run goes on after the supervisor stopped the arm, so the retraction shows in the trace (s).
+pub const AFTER_SAFETY_STOP_S: f64 = 1.0;
 
 /// `summary.json`.
 #[derive(Clone, Debug, Serialize)]
 pub struct Summary {
+    /// Whether the run did what it was for, why not, the force peak over the whole run and the time
+    /// of the first contact.
+    #[serde(flatten)]
+    pub status: RunStatus,
     pub scenario: String,
     pub subject: String,
     pub split: String,
@@ -85,6 +116,8 @@ pub struct Summary {
     /// end-exhale), when enabled.
     pub breathing_detection: Option<BreathingSummary>,
     pub safety_events: Vec<SafetyEvent>,
+    /// Simulated time at which `trace.csv` reached its size ceiling and stopped, if it did.
+    pub trace_truncated_at_s: Option<f64>,
 }
 
 #[derive(Clone, Copy, Debug, Serialize)]
@@ -118,6 +151,10 @@ struct Recorder {
     dt_s: f64,
     target_force_n: f64,
     hasher: std::hash::DefaultHasher,
+    monitor: RunMonitor,
+    trace_bytes: u64,
+    max_trace_bytes: u64,
+    trace_truncated_at_s: Option<f64>,
 }
 
 pub const TRACE_HEADER: &str = "time_s,phase,q1_rad,q2_rad,q3_rad,q4_rad,q5_rad,q6_rad,q7_rad,\
@@ -177,11 +214,15 @@ fn record(
         rec.sweep_progress_m = rec.sweep_progress_m.max(d.dot(&line.direction));
     }
     rec.max_penetration_m = rec.max_penetration_m.max(s.contact.max_penetration_m());
+    rec.monitor
+        .observe(s.time_s, true_force, s.contact.contact_fraction() > 0.0);
     sim.0.state_bits_hash(&mut rec.hasher);
-    if rec.write_error.is_some() {
+    if rec.write_error.is_some() || rec.trace_truncated_at_s.is_some() {
         return;
     }
-    let Some(w) = rec.trace.as_mut() else { return };
+    if rec.trace.is_none() {
+        return;
+    }
     let p = s.world_from_probe.translation.vector;
     let r = s.world_from_probe.rotation.quaternion();
     let mut line = format!("{:.3},{:?}", s.time_s, phase);
@@ -205,23 +246,16 @@ fn record(
         line.push(',');
         line.push_str(&format!("{v:.9e}"));
     }
-    line.push_str(&format!(
-        ",{:?}\n",
-        safety_state_name(safety.supervisor.state())
-    ));
+    line.push_str(&format!(",{:?}\n", safety.supervisor.state().name()));
+    if rec.trace_bytes + line.len() as u64 > rec.max_trace_bytes {
+        rec.trace_truncated_at_s = Some(s.time_s);
+        return;
+    }
+    rec.trace_bytes += line.len() as u64;
+    let Some(w) = rec.trace.as_mut() else { return };
     if let Err(e) = w.write_all(line.as_bytes()) {
         let path = rec.trace_path.clone().unwrap_or_default();
         rec.write_error = Some(format!("{}: {e}", path.display()));
-    }
-}
-
-fn safety_state_name(s: &sono_control::safety::SafetyState) -> &'static str {
-    use sono_control::safety::SafetyState as S;
-    match s {
-        S::Normal => "normal",
-        S::Holding(_) => "holding",
-        S::Retracting { .. } => "retracting",
-        S::Stopped(_) => "stopped",
     }
 }
 
@@ -259,6 +293,8 @@ impl ScanApp {
         out_dir: Option<&Path>,
         extras: impl FnOnce(&mut App),
     ) -> Result<Self> {
+        // Nothing reaches the simulation unchecked, however the scenario was made.
+        scenario.validate()?;
         let robot = RobotConfig::load(&sono_sim::assets::robot())?;
         let probe = ProbeSpec::load(&sono_sim::assets::probe(&scenario.probe))?;
         let world = SimWorld::new(&robot, probe, subject, scenario.sim.clone(), scenario.seed)?;
@@ -289,6 +325,7 @@ impl ScanApp {
         let force_position = scenario.force_position_config()?;
         let dt_s = world.config.dt_s;
         let true_payload_kg = world.probe.mass_kg;
+        let probe_inertia = world.probe.inertia();
         let (subject_id, split, probe_name) = (
             world.subject.id.clone(),
             world.subject.split.as_str().to_string(),
@@ -335,6 +372,7 @@ impl ScanApp {
             .insert_resource(Safety {
                 supervisor: SafetySupervisor::new(scenario.safety.clone()),
                 hold: ForceImpedanceController::new(gains, q0),
+                nominal_payload: PayloadEstimate::nominal(&probe_inertia),
                 log: Vec::new(),
             })
             .insert_resource(ActiveRoutine::new(ContactRoutine::new(
@@ -363,6 +401,10 @@ impl ScanApp {
                 dt_s,
                 target_force_n: scenario.routine.target_force_n,
                 hasher: std::hash::DefaultHasher::new(),
+                monitor: RunMonitor::default(),
+                trace_bytes: 0,
+                max_trace_bytes: RunLimits::default().max_trace_bytes,
+                trace_truncated_at_s: None,
             })
             .insert_resource(Sim(world))
             .add_systems(FixedUpdate, record.in_set(SimSystems::Record));
@@ -466,9 +508,77 @@ impl ScanApp {
         Ok(())
     }
 
-    /// Runs until the routine is done (or fails, or takes twice as long as it should).
-    pub fn run_to_end(&mut self, progress: bool) -> Result<()> {
-        let limit_s = self.expected_s * 2.0 + 10.0;
+    /// The simulated-time ceiling of this run under `limits` (s).
+    pub fn sim_time_ceiling_s(&self, limits: &RunLimits) -> f64 {
+        limits.max_sim_s.unwrap_or(self.expected_s * 2.0 + 10.0)
+    }
+
+    /// Caps `trace.csv` at `bytes`.
+    pub fn set_trace_ceiling(&mut self, bytes: u64) {
+        self.app
+            .world_mut()
+            .resource_mut::<Recorder>()
+            .max_trace_bytes = bytes;
+    }
+
+    /// Ends the run as `ending` (the first ending given stays).
+    pub fn end(&mut self, ending: Ending) {
+        self.app
+            .world_mut()
+            .resource_mut::<Recorder>()
+            .monitor
+            .end(ending);
+    }
+
+    /// Whether the supervisor has held the arm stopped for `after_s` since the last step it was not.
+    fn stopped_for(&self, after_s: f64, since: &mut Option<f64>) -> bool {
+        let t = self.sim().state().time_s;
+        if matches!(self.safety().supervisor.state(), SafetyState::Stopped(_)) {
+            let start = *since.get_or_insert(t);
+            t - start >= after_s
+        } else {
+            *since = None;
+            false
+        }
+    }
+
+    /// Steps until `done` says so, the supervisor has stopped the arm (plus
+    /// [`AFTER_SAFETY_STOP_S`]), or a ceiling of `limits` is reached; records how it ended.
+    pub fn run_until(
+        &mut self,
+        limits: &RunLimits,
+        mut done: impl FnMut(&mut Self) -> Option<Ending>,
+        mut on_step: impl FnMut(&Self),
+    ) -> Result<Ending> {
+        let sim_limit_s = self.sim_time_ceiling_s(limits);
+        let wall = Instant::now();
+        let mut stopped_since = None;
+        let ending = loop {
+            self.update()?;
+            on_step(self);
+            if let Some(e) = done(self) {
+                break e;
+            }
+            if self.stopped_for(AFTER_SAFETY_STOP_S, &mut stopped_since) {
+                break Ending::SafetyStop;
+            }
+            if !(self.sim().state().time_s <= sim_limit_s) {
+                break Ending::SimTimeCeiling {
+                    limit_s: sim_limit_s,
+                };
+            }
+            if !(wall.elapsed().as_secs_f64() <= limits.max_wall_s) {
+                break Ending::WallClockCeiling {
+                    limit_s: limits.max_wall_s,
+                };
+            }
+        };
+        self.end(ending.clone());
+        Ok(ending)
+    }
+
+    /// Runs the routine to its end, a safety stop or a ceiling (the summary's status says which).
+    pub fn run_to_end(&mut self, progress: bool, limits: &RunLimits) -> Result<Ending> {
         let bar = progress.then(|| {
             let bar = indicatif::ProgressBar::new((self.expected_s * 1000.0) as u64);
             bar.set_style(
@@ -480,31 +590,36 @@ impl ScanApp {
             bar.set_prefix(format!("scan {}", self.scenario.name));
             bar
         });
-        loop {
-            self.update()?;
-            let (phase, t) = (self.routine().phase(), self.sim().state().time_s);
-            if let Some(bar) = &bar {
-                bar.set_position((t * 1000.0) as u64);
-                bar.set_message(format!("{phase:?} t={t:.1}s"));
-            }
-            if phase == Phase::Done {
-                break;
-            }
-            if t > limit_s {
-                bail!(
-                    "scan `{}` did not finish in {limit_s:.0} s of simulated time (stuck in {phase:?})",
-                    self.scenario.name
-                );
-            }
-        }
+        self.set_trace_ceiling(limits.max_trace_bytes);
+        let ending = self.run_until(
+            limits,
+            |scan| (scan.routine().phase() == Phase::Done).then_some(Ending::Completed),
+            |scan| {
+                if let Some(bar) = &bar {
+                    let (phase, t) = (scan.routine().phase(), scan.sim().state().time_s);
+                    bar.set_position((t * 1000.0) as u64);
+                    bar.set_message(format!("{phase:?} t={t:.1}s"));
+                }
+            },
+        )?;
         if let Some(bar) = bar {
             bar.finish_and_clear();
         }
-        Ok(())
+        Ok(ending)
+    }
+
+    /// The run's status so far (final once the run has ended).
+    pub fn run_status(&self) -> RunStatus {
+        let mut monitor = self.app.world().resource::<Recorder>().monitor.clone();
+        for e in &self.safety().log {
+            monitor.safety(e);
+        }
+        monitor.status()
     }
 
     /// Flushes the trace and summarises the run.
     pub fn finish(mut self, wall_time_s: f64) -> Result<Summary> {
+        let status = self.run_status();
         let routine = self.routine();
         let (contact_time_s, calibrated_payload_kg, final_phase) = (
             routine.contact_time_s,
@@ -527,7 +642,9 @@ impl ScanApp {
                 .with_context(|| format!("cannot write {}", path.display()))?;
         }
         let n = rec.force.count().max(1) as f64;
+        let trace_truncated_at_s = rec.trace_truncated_at_s;
         Ok(Summary {
+            status,
             scenario: self.scenario.name.clone(),
             subject: self.subject_id,
             split: self.split,
@@ -562,6 +679,7 @@ impl ScanApp {
                 score: rec.breathing,
             }),
             safety_events,
+            trace_truncated_at_s,
         })
     }
 }
@@ -579,7 +697,7 @@ impl std::fmt::Debug for ScanApp {
 pub fn run_scan(scenario: &Scenario, options: &ScanOptions) -> Result<Summary> {
     let mut scan = ScanApp::new(scenario, options.out_dir.as_deref())?;
     let started = Instant::now();
-    scan.run_to_end(options.progress)?;
+    scan.run_to_end(options.progress, &options.limits)?;
     let summary = scan.finish(started.elapsed().as_secs_f64())?;
     if let Some(dir) = &options.out_dir {
         write_summary(&dir.join("summary.json"), &summary)?;

@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use serde::Deserialize;
 use sono_control::breathing::BreathingConfig;
 use sono_control::force_impedance::ForceImpedanceGains;
@@ -10,9 +10,11 @@ use sono_control::force_position::ForcePositionConfig;
 use sono_control::plugin::ControllerKind;
 use sono_control::routine::ContactRoutineConfig;
 use sono_control::safety::SafetyConfig;
+use sono_sim::error::SimError;
 use sono_sim::patient::body::PatientBody;
 use sono_sim::patient::landmarks::{SkinPoint, carotid_scan_start, skin_point};
 use sono_sim::subject::{Split, Subject};
+use sono_sim::validate::{Checker, Validate};
 use sono_sim::world::SimConfig;
 
 /// Which patient: a preset by name, or a generated subject.
@@ -100,23 +102,57 @@ pub struct Scenario {
     pub sim: SimConfig,
 }
 
+impl Validate for Landmark {
+    fn check(&self, c: &mut Checker) {
+        if let Landmark::SkinAbove { x_m, y_m } = *self {
+            c.range("skin_above.x_m", x_m, -0.5, 1.5, "along the bed");
+            c.range("skin_above.y_m", y_m, -0.5, 0.5, "across the bed");
+        }
+    }
+}
+
+impl Validate for Scenario {
+    fn check(&self, c: &mut Checker) {
+        c.section("landmark", &self.landmark);
+        c.section("routine", &self.routine);
+        c.optional("gains", self.gains.as_ref());
+        c.optional("force_position", self.force_position.as_ref());
+        c.section("breathing", &self.breathing);
+        c.section("safety", &self.safety);
+        c.section("sim", &self.sim);
+        // The routine must be able to reach its force without tripping the supervisor.
+        let boost = if self.breathing.enabled {
+            self.breathing.force_boost_n
+        } else {
+            0.0
+        };
+        let peak = self.routine.target_force_n + boost;
+        c.require(
+            !(peak >= self.safety.force_warn_n),
+            "routine.target_force_n",
+            format_args!(
+                "{peak} N (with the breathing boost) must stay below safety.force_warn_n = {} N",
+                self.safety.force_warn_n
+            ),
+        );
+    }
+}
+
 impl Scenario {
+    /// Reads and checks a scenario file; every problem is named with its file and key.
     pub fn load(path: &Path) -> Result<Self> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read scenario {}", path.display()))?;
         let scenario: Scenario = toml::from_str(&text)
             .with_context(|| format!("{}: invalid scenario", path.display()))?;
-        if !(scenario.routine.target_force_n > 0.0 && scenario.routine.target_force_n <= 30.0) {
-            bail!(
-                "{}: routine.target_force_n must be in (0, 30] N, got {}",
-                path.display(),
-                scenario.routine.target_force_n
-            );
-        }
-        if !(scenario.routine.hold_s >= 0.0) {
-            bail!("{}: routine.hold_s must be >= 0", path.display());
-        }
+        scenario.validate().map_err(|e| e.in_file(path))?;
         Ok(scenario)
+    }
+
+    /// Range checks on every section (the ranges are beside each section's fields).
+    pub fn validate(&self) -> Result<(), SimError> {
+        sono_sim::validate::validate(self)
+            .map_err(|e| SimError::invalid(format!("scenario `{}`: {e}", self.name)))
     }
 
     pub fn force_impedance_gains(&self) -> Result<ForceImpedanceGains> {

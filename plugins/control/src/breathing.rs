@@ -16,6 +16,7 @@ use std::collections::BTreeMap;
 
 use nalgebra::{Isometry3, Point3};
 use serde::{Deserialize, Serialize};
+use sono_sim::validate::{Checker, Validate};
 
 /// Mean height per (x, y) cell of a voxel-filtered point cloud.
 #[derive(Clone, Debug, PartialEq)]
@@ -81,6 +82,49 @@ pub struct BreathingConfig {
     pub baseline_window_s: f64,
     /// Pressing force that counts as contact for the detector (N).
     pub contact_force_n: f64,
+}
+
+impl Validate for BreathingConfig {
+    fn check(&self, c: &mut Checker) {
+        c.above(
+            "epsilon_m",
+            self.epsilon_m,
+            0.0,
+            0.02,
+            "rise that means inspiration",
+        );
+        c.range(
+            "force_boost_n",
+            self.force_boost_n,
+            0.0,
+            10.0,
+            "extra force in inspiration",
+        );
+        // The surface map's resolution bounds its memory: cells of 1 mm over a 20 cm patch at least.
+        c.range("voxel_m", self.voxel_m, 5e-4, 0.05, "point cloud voxel");
+        c.range("cell_m", self.cell_m, 1e-3, 0.1, "surface map cell");
+        let e = self.nominal_modulus_pa;
+        c.range(
+            "nominal_modulus_pa",
+            e,
+            1e3,
+            5e5,
+            "tissue modulus of the model",
+        );
+        let l = self.nominal_length_scale_m;
+        c.above("nominal_length_scale_m", l, 0.0, 0.1, "tissue length scale");
+        let a = self.nominal_face_area_m2;
+        c.above("nominal_face_area_m2", a, 0.0, 0.01, "probe face area");
+        let w = self.baseline_window_s;
+        c.range("baseline_window_s", w, 0.5, 60.0, "end-exhale baseline");
+        c.range(
+            "contact_force_n",
+            self.contact_force_n,
+            0.0,
+            20.0,
+            "force that counts as contact",
+        );
+    }
 }
 
 impl Default for BreathingConfig {

@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 use sono_sim::error::{SimError, read_toml};
 use sono_sim::ft_sensor::Wrench;
 use sono_sim::robot::model::{JointVector, NDOF};
+use sono_sim::validate::{Checker, Validate};
 
 use crate::filters::{LowPass, PoseFilter};
 use crate::kinematics::ArmKinematics;
@@ -75,10 +76,121 @@ impl Default for ForceImpedanceGains {
     }
 }
 
+impl Validate for ForceImpedanceGains {
+    fn check(&self, c: &mut Checker) {
+        // libfranka's own Cartesian impedance uses 3000 N/m and 300 N m/rad; past 5000 N/m and 500 N m/rad
+        // a 1 kHz loop on the Panda goes unstable. Zero stiffness is assist mode.
+        let (k, d) = (
+            &self.translational_stiffness_n_per_m,
+            &self.translational_damping_ns_per_m,
+        );
+        c.each(
+            "translational_stiffness_n_per_m",
+            k,
+            0.0,
+            5000.0,
+            "Cartesian stiffness",
+        );
+        c.each(
+            "translational_damping_ns_per_m",
+            d,
+            0.0,
+            500.0,
+            "Cartesian damping",
+        );
+        let (k, d) = (
+            &self.rotational_stiffness_nm_per_rad,
+            &self.rotational_damping_nms_per_rad,
+        );
+        c.each(
+            "rotational_stiffness_nm_per_rad",
+            k,
+            0.0,
+            500.0,
+            "rotational stiffness",
+        );
+        c.each(
+            "rotational_damping_nms_per_rad",
+            d,
+            0.0,
+            50.0,
+            "rotational damping",
+        );
+        c.range(
+            "force_kp",
+            self.force_kp,
+            0.0,
+            5.0,
+            "force loop gain, N per N of error",
+        );
+        c.range(
+            "force_ki_per_s",
+            self.force_ki_per_s,
+            0.0,
+            50.0,
+            "force loop integral",
+        );
+        let d = self.force_damping_ns_per_m;
+        c.range(
+            "force_damping_ns_per_m",
+            d,
+            0.0,
+            1000.0,
+            "damping along the force axis",
+        );
+        let f = self.force_command_max_n;
+        c.above(
+            "force_command_max_n",
+            f,
+            0.0,
+            60.0,
+            "largest commanded force",
+        );
+        let f = self.force_integral_max_n;
+        c.range("force_integral_max_n", f, 0.0, 60.0, "integral bound");
+        let (k, d) = (
+            self.nullspace_stiffness_nm_per_rad,
+            self.nullspace_damping_nms_per_rad,
+        );
+        c.range(
+            "nullspace_stiffness_nm_per_rad",
+            k,
+            0.0,
+            200.0,
+            "null-space posture",
+        );
+        c.range(
+            "nullspace_damping_nms_per_rad",
+            d,
+            0.0,
+            50.0,
+            "null-space damping",
+        );
+        // A filter faster than half the 1 kHz loop does nothing; one under 0.1 Hz never arrives.
+        c.range(
+            "target_cutoff_hz",
+            self.target_cutoff_hz,
+            0.1,
+            500.0,
+            "target low-pass",
+        );
+        let w = self.target_max_angular_rate_rad_per_s;
+        c.above(
+            "target_max_angular_rate_rad_per_s",
+            w,
+            0.0,
+            2.5,
+            "Franka's 2.5 rad/s",
+        );
+    }
+}
+
 impl ForceImpedanceGains {
-    /// Reads gains from TOML (missing keys keep their defaults).
+    /// Reads and checks the file; errors name it and the key.
     pub fn load(path: &Path) -> Result<Self, SimError> {
-        read_toml(path)
+        let value: Self = read_toml(path)?;
+        sono_sim::validate::validate(&value).map_err(|e| e.in_file(path))?;
+        Ok(value)
     }
 
     /// Zero-stiffness assist mode: the probe is free in every direction but probe z, where it holds the

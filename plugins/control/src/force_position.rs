@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 use sono_sim::error::{SimError, read_toml};
 use sono_sim::ft_sensor::Wrench;
 use sono_sim::robot::model::JointVector;
+use sono_sim::validate::{Checker, Validate};
 
 use crate::filters::{LowPass, PoseFilter, rate_limit, rate_limit_vec};
 use crate::ik::{IkConfig, solve_ik};
@@ -101,9 +102,134 @@ impl Default for ForcePositionConfig {
     }
 }
 
+impl Validate for ForcePositionConfig {
+    fn check(&self, c: &mut Checker) {
+        let f = self.low_force_threshold_n;
+        c.range(
+            "low_force_threshold_n",
+            f,
+            0.0,
+            20.0,
+            "force that counts as touching",
+        );
+        c.range(
+            "force_clamp_n",
+            self.force_clamp_n,
+            0.0,
+            40.0,
+            "first-contact clamp",
+        );
+        let r = self.force_rate_n_per_s;
+        c.above("force_rate_n_per_s", r, 0.0, 50.0, "target force rate");
+        for (key, range) in [
+            ("scan_x_range_m", self.scan_x_range_m),
+            ("scan_y_range_m", self.scan_y_range_m),
+        ] {
+            c.each(key, &range, -1.5, 1.5, "scan box, m");
+            c.require(
+                !(range[0] >= range[1]),
+                key,
+                "lower bound must be below the upper",
+            );
+        }
+        let v = self.max_position_rate_m_per_s;
+        c.above("max_position_rate_m_per_s", v, 0.0, 0.25, "target speed");
+        c.each(
+            "scan_origin_world_m",
+            &self.scan_origin_world_m,
+            -2.0,
+            2.0,
+            "scan frame origin",
+        );
+        let tau = 2.0 * std::f64::consts::PI;
+        c.range(
+            "scan_yaw_rad",
+            self.scan_yaw_rad,
+            -tau,
+            tau,
+            "scan frame heading",
+        );
+        let hz = self.orientation_cutoff_hz;
+        c.range(
+            "orientation_cutoff_hz",
+            hz,
+            0.1,
+            500.0,
+            "orientation low-pass",
+        );
+        let w = self.orientation_max_rate_rad_per_s;
+        c.above(
+            "orientation_max_rate_rad_per_s",
+            w,
+            0.0,
+            2.5,
+            "Franka's 2.5 rad/s",
+        );
+        // Velocity-output PID: m/s per N of force error.
+        c.range("force_kp", self.force_kp, 0.0, 0.2, "m/s per N");
+        c.range("force_ki", self.force_ki, 0.0, 1.0, "m/s per N s");
+        c.range("force_kd", self.force_kd, 0.0, 0.01, "m s per N");
+        let hz = self.force_derivative_cutoff_hz;
+        c.range(
+            "force_derivative_cutoff_hz",
+            hz,
+            0.1,
+            500.0,
+            "derivative low-pass",
+        );
+        let v = self.force_velocity_max_m_per_s;
+        c.above(
+            "force_velocity_max_m_per_s",
+            v,
+            0.0,
+            0.1,
+            "probe speed along the force",
+        );
+        let f = self.lateral_force_threshold_n;
+        c.range(
+            "lateral_force_threshold_n",
+            f,
+            0.0,
+            40.0,
+            "lateral loops engage",
+        );
+        c.range("lateral_kp", self.lateral_kp, 0.0, 0.1, "m/s per N");
+        c.range("lateral_ki", self.lateral_ki, 0.0, 1.0, "m/s per N s");
+        let k = self.position_gain_per_s;
+        c.range(
+            "position_gain_per_s",
+            k,
+            0.0,
+            50.0,
+            "P gain of the position loop",
+        );
+        let hz = self.position_filter_cutoff_hz;
+        c.range(
+            "position_filter_cutoff_hz",
+            hz,
+            0.1,
+            500.0,
+            "position low-pass",
+        );
+        if let Some(d) = &self.force_direction_world {
+            c.each("force_direction_world", d, -1.0, 1.0, "unit vector");
+            let n = nalgebra::Vector3::from(*d).norm();
+            c.require(
+                (n - 1.0).abs() < 1e-3,
+                "force_direction_world",
+                "must be a unit vector",
+            );
+        }
+        c.section("joint_gains", &self.joint_gains);
+    }
+}
+
 impl ForcePositionConfig {
+    /// Reads and checks the file; errors name it and the key.
     pub fn load(path: &Path) -> Result<Self, SimError> {
-        read_toml(path)
+        let value: Self = read_toml(path)?;
+        sono_sim::validate::validate(&value).map_err(|e| e.in_file(path))?;
+        Ok(value)
     }
 
     pub fn world_from_scan(&self) -> Isometry3<f64> {

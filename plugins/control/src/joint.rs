@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 use sono_sim::robot::model::{JointVector, NDOF};
+use sono_sim::validate::{Checker, Validate};
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
 #[serde(default, deny_unknown_fields)]
@@ -17,6 +18,15 @@ impl Default for JointImpedanceGains {
             stiffness_nm_per_rad: [600.0, 600.0, 600.0, 600.0, 250.0, 150.0, 50.0],
             damping_nms_per_rad: [50.0, 50.0, 50.0, 20.0, 10.0, 6.0, 1.5],
         }
+    }
+}
+
+impl Validate for JointImpedanceGains {
+    fn check(&self, c: &mut Checker) {
+        // franka_ros examples use 600 N m/rad on the proximal joints; 3000 is past any stable setting.
+        let (k, d) = (&self.stiffness_nm_per_rad, &self.damping_nms_per_rad);
+        c.each("stiffness_nm_per_rad", k, 0.0, 3000.0, "joint stiffness");
+        c.each("damping_nms_per_rad", d, 0.0, 200.0, "joint damping");
     }
 }
 

@@ -16,7 +16,9 @@ use crate::joint::{JointImpedanceGains, joint_impedance};
 use crate::kinematics::ArmKinematics;
 use crate::normal::{ContactPointEstimate, Facet, estimate_contact_point};
 use crate::routine::{ContactRoutine, ControlCommand};
-use crate::safety::{SafetyEvent, SafetyInputs, SafetyState, SafetySupervisor};
+use crate::safety::{
+    SafetyEvent, SafetyInputs, SafetyState, SafetySupervisor, TargetSeen, bounded_force_target_n,
+};
 use crate::target::{DriveMode, OperatorInput, ProbeTarget, pose_is_finite};
 use crate::wrench::{contact_wrench_probe, pressing_force_n};
 
@@ -123,6 +125,8 @@ pub struct SafetyMessage(pub SafetyEvent);
 pub struct Safety {
     pub supervisor: SafetySupervisor,
     pub hold: ForceImpedanceController,
+    /// The payload as the probe file gives it: the F/T compensation before calibration.
+    pub nominal_payload: PayloadEstimate,
     pub log: Vec<SafetyEvent>,
 }
 
@@ -286,6 +290,7 @@ pub fn run_controllers(
                 if status.inspiration_detected == Some(true) {
                     *f += c.breathing.as_ref().map_or(0.0, |b| b.config.force_boost_n);
                 }
+                *f = bounded_force_target_n(*f);
                 status.force_target_n = *f;
             } else {
                 status.force_target_n = 0.0;
@@ -323,6 +328,7 @@ pub fn supervise(
     controllers: Option<Res<Controllers>>,
     safety: Option<ResMut<Safety>>,
     routine: Option<Res<ActiveRoutine>>,
+    operator: Res<OperatorCommand>,
     sensors: Res<Sensors>,
     estimate: Res<ContactEstimate>,
     mut torque: ResMut<JointTorqueCommand>,
@@ -336,11 +342,23 @@ pub fn supervise(
     let world_from_probe = c.kin.world_from_probe(q);
     let speed = (c.kin.probe_jacobian(q) * qd).fixed_rows::<3>(0).norm();
     let target = routine.as_ref().and_then(|r| match r.command {
-        Some(ControlCommand::Cartesian(t)) => {
-            Some((r.command_stamp_s, pose_is_finite(&t.world_from_probe)))
-        }
+        Some(ControlCommand::Cartesian(t)) => Some(TargetSeen {
+            stamp_s: r.command_stamp_s,
+            world_from_probe: t.world_from_probe,
+            finite: pose_is_finite(&t.world_from_probe)
+                && match t.z_mode {
+                    AxisMode::Force { pressing_force_n } => pressing_force_n.is_finite(),
+                    AxisMode::Position => true,
+                },
+        }),
         _ => None,
     });
+    // Before calibration the probe file's payload stands in, as the mass set in Franka's Desk does.
+    let contact_ft = estimate.0.unwrap_or_else(|| {
+        contact_wrench_probe(&c.kin, &safety.nominal_payload, q, &sensors.ft_raw_sensor)
+    });
+    // With a hand on the probe, the joint torques feel the push as well as the contact.
+    let hand_on_probe = operator.mode == DriveMode::Assist;
     let inputs = SafetyInputs {
         time_s: sensors.time_s,
         dt_s: c.dt_s,
@@ -350,8 +368,10 @@ pub fn supervise(
         q_max_rad: &q_max,
         world_from_probe: &world_from_probe,
         probe_speed_m_per_s: speed,
-        pressing_force_n: estimate.0.as_ref().map(pressing_force_n),
-        ft_finite: sensors.ft_raw_sensor.is_finite(),
+        ft_raw_sensor: &sensors.ft_raw_sensor,
+        pressing_force_n: pressing_force_n(&contact_ft),
+        external_pressing_force_n: (!hand_on_probe)
+            .then(|| pressing_force_n(&sensors.external_wrench_probe)),
         target,
     };
     let safety = &mut *safety;
@@ -382,7 +402,7 @@ pub fn supervise(
                 .norm()
                 .max(1e-9);
             let s =
-                (elapsed_s * safety.supervisor.config.retract_speed_m_per_s / distance).min(1.0);
+                (elapsed_s * safety.supervisor.limits().retract_speed_m_per_s / distance).min(1.0);
             hold_at(from.lerp_slerp(&to, s))
         }
         SafetyState::Stopped(q_stop) => joint_impedance(&c.joint_gains, q, qd, &q_stop),

@@ -8,6 +8,7 @@ use sono_sim::error::SimError;
 use sono_sim::ft_sensor::{PayloadEstimate, Wrench};
 use sono_sim::patient::landmarks::SkinPoint;
 use sono_sim::robot::model::JointVector;
+use sono_sim::validate::{Checker, Validate};
 
 use crate::calibration::PayloadCalibration;
 use crate::force_impedance::{AxisMode, ImpedanceTarget};
@@ -71,6 +72,99 @@ pub struct SweepConfig {
     pub direction_world: [f64; 3],
     pub length_m: f64,
     pub speed_m_per_s: f64,
+}
+
+impl Validate for SweepConfig {
+    fn check(&self, c: &mut Checker) {
+        c.each(
+            "direction_world",
+            &self.direction_world,
+            -1.0,
+            1.0,
+            "a direction",
+        );
+        let n = nalgebra::Vector3::from(self.direction_world).norm();
+        c.require(n > 0.1, "direction_world", "must not be zero");
+        c.above("length_m", self.length_m, 0.0, 0.5, "sweep length");
+        // Sonographers sweep at 2-20 mm/s; the supervisor's speed limit is far above.
+        c.range(
+            "speed_m_per_s",
+            self.speed_m_per_s,
+            1e-3,
+            0.1,
+            "sweep speed",
+        );
+    }
+}
+
+impl Validate for ContactRoutineConfig {
+    fn check(&self, c: &mut Checker) {
+        let t = self.approach_duration_s;
+        c.range(
+            "approach_duration_s",
+            t,
+            0.5,
+            60.0,
+            "move from home to the standoff",
+        );
+        c.range(
+            "standoff_m",
+            self.standoff_m,
+            0.0,
+            0.2,
+            "height above the skin",
+        );
+        let v = self.descend_speed_m_per_s;
+        c.range(
+            "descend_speed_m_per_s",
+            v,
+            1e-3,
+            0.1,
+            "descent onto the skin",
+        );
+        let f = self.contact_threshold_n;
+        c.above(
+            "contact_threshold_n",
+            f,
+            0.0,
+            10.0,
+            "force that counts as touching",
+        );
+        c.above(
+            "target_force_n",
+            self.target_force_n,
+            0.0,
+            35.0,
+            "abdominal exams up to 35 N",
+        );
+        c.require(
+            !(self.contact_threshold_n >= self.target_force_n),
+            "contact_threshold_n",
+            "must be below target_force_n",
+        );
+        let r = self.ramp_rate_n_per_s;
+        c.range("ramp_rate_n_per_s", r, 0.1, 50.0, "force ramp");
+        // A run's simulated-time ceiling follows from the routine: an hour of holding is the most.
+        c.range("hold_s", self.hold_s, 0.0, 3600.0, "hold at the force");
+        c.optional("sweep", self.sweep.as_ref());
+        let tilt = self.tilt_about_elevation_deg;
+        c.range(
+            "tilt_about_elevation_deg",
+            tilt,
+            -45.0,
+            45.0,
+            "tilt off the skin normal",
+        );
+        c.each(
+            "array_axis_world",
+            &self.array_axis_world,
+            -1.0,
+            1.0,
+            "a direction",
+        );
+        let n = nalgebra::Vector3::from(self.array_axis_world).norm();
+        c.require(n > 0.1, "array_axis_world", "must not be zero");
+    }
 }
 
 /// The line a sweep follows: start, unit direction and the unit lateral axis (normal x direction).

@@ -11,3 +11,4 @@ pub mod hand;
 pub mod liver;
 pub mod metrics;
 pub mod sonographer;
+pub mod status;

@@ -34,6 +34,28 @@ impl Default for ContactConfig {
     }
 }
 
+impl crate::validate::Validate for ContactConfig {
+    fn check(&self, c: &mut crate::validate::Checker) {
+        let l = self.indentation_scale_m;
+        c.above("indentation_scale_m", l, 0.0, 0.1, "tissue length scale L");
+        c.range(
+            "exponent",
+            self.exponent,
+            1.0,
+            3.0,
+            "1 linear, 1.5 Hertzian",
+        );
+        let v = self.friction_regularisation_m_per_s;
+        c.above(
+            "friction_regularisation_m_per_s",
+            v,
+            0.0,
+            0.1,
+            "stick-slip speed",
+        );
+    }
+}
+
 impl ContactConfig {
     /// Static pressure at penetration `d_m` for modulus `e_pa` (no damping).
     pub fn static_pressure_pa(&self, e_pa: f64, d_m: f64) -> f64 {

@@ -99,6 +99,37 @@ impl Default for FtSensorConfig {
     }
 }
 
+impl crate::validate::Validate for FtSensorConfig {
+    fn check(&self, c: &mut crate::validate::Checker) {
+        // A Mini40 reads 0.01 N; its range is 40-80 N: noise or bias past these is a broken sensor.
+        // Every real sensor has some noise, and the supervisor tells a hung driver by a reading that
+        // stops changing: zero noise would look frozen.
+        let why = "noise std; a real ADC is never silent";
+        c.range("force_noise_std_n", self.force_noise_std_n, 1e-4, 1.0, why);
+        c.range(
+            "torque_noise_std_nm",
+            self.torque_noise_std_nm,
+            1e-6,
+            0.05,
+            why,
+        );
+        c.range(
+            "force_bias_max_n",
+            self.force_bias_max_n,
+            0.0,
+            5.0,
+            "bias bound",
+        );
+        c.range(
+            "torque_bias_max_nm",
+            self.torque_bias_max_nm,
+            0.0,
+            0.5,
+            "bias bound",
+        );
+    }
+}
+
 /// The sensor's own state: its bias and its noise stream.
 #[derive(Clone, Debug)]
 pub struct FtSensor {
@@ -164,6 +195,107 @@ impl FtSensor {
     }
 }
 
+/// A fault of the F/T sensor, injected by a fault scenario (`[sim.ft_fault]`) or a test. Times are
+/// simulated seconds.
+#[derive(Clone, Copy, Debug, PartialEq, Deserialize, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum FtFault {
+    /// From `from_s` on the samples are lost: the driver reports NaN.
+    Dropout { from_s: f64 },
+    /// From `from_s` on the reading repeats the last sample before it (a hung driver).
+    Frozen { from_s: f64 },
+    /// The one sample at `at_s` carries an extra force along sensor z (N): an electrical spike.
+    Spike { at_s: f64, force_n: f64 },
+    /// From `from_s` on the force bias along sensor z drifts at this rate (N/s): a warming gauge.
+    BiasDrift { from_s: f64, rate_n_per_s: f64 },
+}
+
+impl FtFault {
+    /// The reading at `time_s` given the fault-free one and the previous reading.
+    pub fn apply(&self, time_s: f64, dt_s: f64, clean: Wrench, previous: Wrench) -> Wrench {
+        match *self {
+            FtFault::Dropout { from_s } if time_s >= from_s => Wrench {
+                force_n: Vector3::repeat(f64::NAN),
+                torque_nm: Vector3::repeat(f64::NAN),
+            },
+            FtFault::Frozen { from_s } if time_s >= from_s => previous,
+            FtFault::Spike { at_s, force_n } if (time_s - at_s).abs() < 0.5 * dt_s => Wrench {
+                force_n: clean.force_n + Vector3::z() * force_n,
+                ..clean
+            },
+            FtFault::BiasDrift {
+                from_s,
+                rate_n_per_s,
+            } if time_s >= from_s => Wrench {
+                force_n: clean.force_n + Vector3::z() * rate_n_per_s * (time_s - from_s),
+                ..clean
+            },
+            _ => clean,
+        }
+    }
+}
+
+impl crate::validate::Validate for FtFault {
+    fn check(&self, c: &mut crate::validate::Checker) {
+        let when = "simulated time";
+        match *self {
+            FtFault::Dropout { from_s } | FtFault::Frozen { from_s } => {
+                c.range("from_s", from_s, 0.0, 3600.0, when);
+            }
+            FtFault::Spike { at_s, force_n } => {
+                c.range("at_s", at_s, 0.0, 3600.0, when);
+                c.range("force_n", force_n, -1e4, 1e4, "spike size");
+            }
+            FtFault::BiasDrift {
+                from_s,
+                rate_n_per_s,
+            } => {
+                c.range("from_s", from_s, 0.0, 3600.0, when);
+                c.range("rate_n_per_s", rate_n_per_s, -100.0, 100.0, "drift rate");
+            }
+        }
+    }
+}
+
+/// The robot's own estimate of the external wrench from its joint-torque sensors, as Franka's
+/// `O_F_ext_hat_K`: independent of the F/T sensor, coarser (a bias of up to
+/// [`EXTERNAL_WRENCH_BIAS_MAX_N`] per axis and [`EXTERNAL_WRENCH_NOISE_STD_N`] of noise), and it feels
+/// every external wrench on the arm, an operator's hand included. The safety supervisor cross-checks
+/// the F/T sensor against it.
+#[derive(Clone, Debug)]
+pub struct ExternalWrenchObserver {
+    bias_n: Vector3<f64>,
+    rng: ChaCha8Rng,
+    noise: Normal<f64>,
+}
+
+/// Bias bound and noise of [`ExternalWrenchObserver`] (N): joint-torque based estimates are good to a
+/// few newtons.
+pub const EXTERNAL_WRENCH_BIAS_MAX_N: f64 = 1.0;
+pub const EXTERNAL_WRENCH_NOISE_STD_N: f64 = 0.3;
+
+impl ExternalWrenchObserver {
+    /// A stream of its own, so the F/T sensor's noise is the same with or without it.
+    pub fn new(seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x6a6f_696e_745f_7471);
+        let b = EXTERNAL_WRENCH_BIAS_MAX_N;
+        let bias_n = Vector3::from_fn(|_, _| rand::Rng::random_range(&mut rng, -b..b));
+        let noise = Normal::new(0.0, EXTERNAL_WRENCH_NOISE_STD_N)
+            .unwrap_or_else(|_| unreachable!("a positive constant standard deviation"));
+        Self { bias_n, rng, noise }
+    }
+
+    /// The estimate of `true_external` (probe frame, about the face centre): force only.
+    pub fn measure(&mut self, true_external: &Wrench) -> Wrench {
+        let rng = &mut self.rng;
+        let n = Vector3::from_fn(|_, _| self.noise.sample(rng));
+        Wrench {
+            force_n: true_external.force_n + self.bias_n + n,
+            torque_nm: Vector3::zeros(),
+        }
+    }
+}
+
 /// Motion of the payload, all in the sensor frame.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct PayloadMotion {
@@ -203,6 +335,15 @@ pub struct PayloadEstimate {
 }
 
 impl PayloadEstimate {
+    /// The payload as configured (no bias): what the robot assumes before it has calibrated.
+    pub fn nominal(payload: &LinkInertia) -> Self {
+        Self {
+            bias: Wrench::ZERO,
+            mass_kg: payload.mass_kg,
+            com_m: payload.com_m,
+        }
+    }
+
     /// The contact wrench on the probe (sensor frame, about the sensor origin) from a raw reading, removing
     /// bias and the payload's weight. Inertial terms are left in, as on the real robot.
     pub fn compensate(&self, reading: &Wrench, gravity_sensor: &Vector3<f64>) -> Wrench {

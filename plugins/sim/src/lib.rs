@@ -17,6 +17,7 @@ pub mod plugin;
 pub mod probe;
 pub mod robot;
 pub mod subject;
+pub mod validate;
 pub mod world;
 
 /// Paths of the shipped assets, relative to the workspace root.

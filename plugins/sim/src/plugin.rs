@@ -42,6 +42,8 @@ pub struct Sensors {
     pub qd_rad_per_s: JointVector,
     /// Raw F/T reading (sensor frame, about the sensor origin, with payload, bias, noise).
     pub ft_raw_sensor: Wrench,
+    /// The arm's joint-torque estimate of the external wrench (probe frame, about the face centre).
+    pub external_wrench_probe: Wrench,
 }
 
 /// The gravity-free joint torque for this step (N m), written in `Control`, possibly changed in `Safety`,
@@ -96,6 +98,7 @@ pub fn publish_sensors(sim: Option<Res<Sim>>, mut sensors: ResMut<Sensors>) {
         q_rad: s.q_rad,
         qd_rad_per_s: s.qd_rad_per_s,
         ft_raw_sensor: s.ft_raw_sensor,
+        external_wrench_probe: s.external_wrench_probe,
     };
 }
 

@@ -9,6 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{SimError, read_toml};
 use crate::robot::model::LinkInertia;
+use crate::validate::{Checker, Validate};
 
 /// Face geometry of the transducer.
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
@@ -46,6 +47,124 @@ pub struct ProbeSpec {
     pub contact_grid: [usize; 2],
 }
 
+impl Validate for ProbeFace {
+    fn check(&self, c: &mut Checker) {
+        match *self {
+            ProbeFace::Linear {
+                aperture_m,
+                elevation_m,
+            } => {
+                c.above(
+                    "aperture_m",
+                    aperture_m,
+                    0.0,
+                    0.1,
+                    "array length; clinical 20-60 mm",
+                );
+                c.above(
+                    "elevation_m",
+                    elevation_m,
+                    0.0,
+                    0.03,
+                    "face width across the array",
+                );
+            }
+            ProbeFace::Curvilinear {
+                radius_m,
+                sector_deg,
+                elevation_m,
+            } => {
+                c.above("radius_m", radius_m, 0.0, 0.2, "radius of the convex face");
+                c.require(
+                    sector_deg > 0.0 && sector_deg < 180.0,
+                    "sector_deg",
+                    format_args!("= {sector_deg}: must be in (0, 180)"),
+                );
+                c.above(
+                    "elevation_m",
+                    elevation_m,
+                    0.0,
+                    0.03,
+                    "face width across the array",
+                );
+            }
+        }
+    }
+}
+
+impl Validate for ProbeSpec {
+    fn check(&self, c: &mut Checker) {
+        c.section("face", &self.face);
+        c.count(
+            "elements",
+            self.elements.into(),
+            1,
+            4096,
+            "transducer elements",
+        );
+        let f = self.centre_frequency_hz;
+        c.range(
+            "centre_frequency_hz",
+            f,
+            1e6,
+            30e6,
+            "diagnostic ultrasound is 1-30 MHz",
+        );
+        c.above(
+            "mount_to_face_m",
+            self.mount_to_face_m,
+            0.0,
+            0.3,
+            "sensor to face",
+        );
+        c.range(
+            "mount_yaw_deg",
+            self.mount_yaw_deg,
+            -360.0,
+            360.0,
+            "turn in the holder",
+        );
+        // The Panda carries 3 kg; sensor and holder take their share.
+        c.above(
+            "mass_kg",
+            self.mass_kg,
+            0.0,
+            2.0,
+            "probe and holder on the sensor",
+        );
+        c.each(
+            "com_in_mount_m",
+            &self.com_in_mount_m,
+            -0.2,
+            0.2,
+            "inside the holder",
+        );
+        c.each(
+            "inertia_com_kg_m2",
+            &self.inertia_com_kg_m2,
+            0.0,
+            0.05,
+            "principal inertia",
+        );
+        // The contact model samples every element each 1 ms step: bounded cost and memory.
+        let [along, across] = self.contact_grid;
+        c.count(
+            "contact_grid[0]",
+            along as u64,
+            2,
+            64,
+            "elements along the array",
+        );
+        c.count(
+            "contact_grid[1]",
+            across as u64,
+            1,
+            16,
+            "elements along elevation",
+        );
+    }
+}
+
 /// A point of the face that the contact model samples, in the probe frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FaceElement {
@@ -65,46 +184,7 @@ impl ProbeSpec {
     }
 
     pub fn validate(&self) -> Result<(), SimError> {
-        let positive = |v: f64, what: &str| {
-            if v > 0.0 && v.is_finite() {
-                Ok(())
-            } else {
-                Err(SimError::invalid(format!(
-                    "{what} must be positive, got {v}"
-                )))
-            }
-        };
-        match self.face {
-            ProbeFace::Linear {
-                aperture_m,
-                elevation_m,
-            } => {
-                positive(aperture_m, "face.aperture_m")?;
-                positive(elevation_m, "face.elevation_m")?;
-            }
-            ProbeFace::Curvilinear {
-                radius_m,
-                sector_deg,
-                elevation_m,
-            } => {
-                positive(radius_m, "face.radius_m")?;
-                positive(elevation_m, "face.elevation_m")?;
-                if !(sector_deg > 0.0 && sector_deg < 180.0) {
-                    return Err(SimError::invalid(format!(
-                        "face.sector_deg must be in (0, 180), got {sector_deg}"
-                    )));
-                }
-            }
-        }
-        positive(self.mass_kg, "mass_kg")?;
-        positive(self.mount_to_face_m, "mount_to_face_m")?;
-        positive(self.centre_frequency_hz, "centre_frequency_hz")?;
-        if self.contact_grid[0] < 2 || self.contact_grid[1] < 1 {
-            return Err(SimError::invalid(
-                "contact_grid needs at least 2 elements along the array and 1 along elevation",
-            ));
-        }
-        Ok(())
+        crate::validate::validate(self)
     }
 
     /// `mount_from_probe`: the face centre on the sensor's z axis, turned by `mount_yaw_deg` about it.

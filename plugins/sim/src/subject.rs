@@ -15,6 +15,7 @@ use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{SimError, read_toml};
+use crate::validate::{Checker, Validate};
 
 /// Which population stream a subject is drawn from.
 #[derive(Clone, Copy, Debug, Deserialize, Serialize, PartialEq, Eq, Hash)]
@@ -281,53 +282,282 @@ impl Subject {
         }
     }
 
-    /// Range checks on everything the simulation divides by or places in space.
+    /// Range checks on everything the simulation divides by or places in space (see the
+    /// [`Validate`] impls beside each section for the ranges and why).
     pub fn validate(&self) -> Result<(), SimError> {
-        let check = |ok: bool, what: &str| {
-            if ok {
-                Ok(())
-            } else {
-                Err(SimError::invalid(format!("subject `{}`: {what}", self.id)))
-            }
-        };
-        check((10.0..=70.0).contains(&self.bmi), "bmi must be in [10, 70]")?;
-        check(
-            self.breathing.rate_per_min > 0.0,
-            "breathing.rate_per_min must be positive",
-        )?;
-        check(
-            self.neck.circumference_m > 0.15,
-            "neck.circumference_m must exceed 0.15",
-        )?;
-        check(self.neck.length_m > 0.03, "neck.length_m must exceed 0.03")?;
-        check(
-            self.neck.axis_height_m > self.neck.circumference_m / (2.0 * std::f64::consts::PI),
-            "neck.axis_height_m must exceed the neck radius (the neck would sink into the bed)",
-        )?;
-        for (name, t) in [
-            ("neck", self.neck.tissue),
-            ("chest", self.torso.chest_tissue),
-            ("abdomen", self.torso.abdomen_tissue),
+        crate::validate::validate(self)
+            .map_err(|e| SimError::invalid(format!("subject `{}`: {e}", self.id)))
+    }
+}
+
+impl Validate for TissueMechanics {
+    fn check(&self, c: &mut Checker) {
+        // Soft tissue under a probe: fat ~1-5 kPa, muscle 10-100, scar/tendon to a few hundred.
+        let e = self.youngs_modulus_kpa;
+        c.range("youngs_modulus_kpa", e, 1.0, 500.0, "soft tissue stiffness");
+        c.range(
+            "damping_s_per_m",
+            self.damping_s_per_m,
+            0.0,
+            10.0,
+            "Hunt-Crossley alpha",
+        );
+        let mu = self.friction_coefficient;
+        c.range(
+            "friction_coefficient",
+            mu,
+            0.0,
+            2.0,
+            "gel on skin is about 0.1-0.3",
+        );
+    }
+}
+
+impl Validate for Breathing {
+    fn check(&self, c: &mut Checker) {
+        c.range(
+            "rate_per_min",
+            self.rate_per_min,
+            4.0,
+            40.0,
+            "adult breaths a minute",
+        );
+        c.range(
+            "abdomen_rise_mm",
+            self.abdomen_rise_mm,
+            0.0,
+            30.0,
+            "tidal abdominal rise",
+        );
+        c.range(
+            "chest_rise_mm",
+            self.chest_rise_mm,
+            0.0,
+            20.0,
+            "tidal chest rise",
+        );
+        c.range(
+            "neck_rise_mm",
+            self.neck_rise_mm,
+            0.0,
+            5.0,
+            "tidal neck motion",
+        );
+        c.range(
+            "liver_shift_mm",
+            self.liver_shift_mm,
+            0.0,
+            40.0,
+            "craniocaudal liver excursion",
+        );
+    }
+}
+
+impl Validate for Neck {
+    fn check(&self, c: &mut Checker) {
+        c.range(
+            "length_m",
+            self.length_m,
+            0.04,
+            0.25,
+            "clavicle to mandible angle",
+        );
+        c.range(
+            "circumference_m",
+            self.circumference_m,
+            0.2,
+            0.8,
+            "adult necks are 0.28-0.6 m",
+        );
+        c.range(
+            "axis_height_m",
+            self.axis_height_m,
+            0.03,
+            0.4,
+            "height of the neck axis",
+        );
+        let radius_m = self.circumference_m / (2.0 * std::f64::consts::PI);
+        c.require(
+            !(self.axis_height_m <= radius_m),
+            "axis_height_m",
+            "must exceed the neck radius (the neck would sink into the bed)",
+        );
+        c.section("tissue", &self.tissue);
+    }
+}
+
+impl Validate for Carotid {
+    fn check(&self, c: &mut Checker) {
+        c.range(
+            "lateral_offset_m",
+            self.lateral_offset_m,
+            0.0,
+            0.1,
+            "artery off the midline",
+        );
+        c.range(
+            "depth_m",
+            self.depth_m,
+            0.003,
+            0.05,
+            "artery below the skin",
+        );
+        c.range(
+            "course_angle_deg",
+            self.course_angle_deg,
+            -30.0,
+            30.0,
+            "course off the body axis",
+        );
+        c.range(
+            "cca_diameter_mm",
+            self.cca_diameter_mm,
+            3.0,
+            12.0,
+            "common carotid lumen",
+        );
+        c.range(
+            "ica_diameter_mm",
+            self.ica_diameter_mm,
+            2.0,
+            10.0,
+            "internal carotid lumen",
+        );
+        c.range(
+            "bulb_diameter_mm",
+            self.bulb_diameter_mm,
+            3.0,
+            15.0,
+            "carotid bulb",
+        );
+        let h = self.bifurcation_height_m;
+        c.range("bifurcation_height_m", h, 0.01, 0.25, "above the clavicle");
+        c.range(
+            "ijv_width_mm",
+            self.ijv_width_mm,
+            0.0,
+            30.0,
+            "internal jugular vein",
+        );
+    }
+}
+
+impl Validate for Torso {
+    fn check(&self, c: &mut Checker) {
+        let half = "half the body width";
+        c.range(
+            "chest_half_width_m",
+            self.chest_half_width_m,
+            0.08,
+            0.4,
+            half,
+        );
+        c.range(
+            "chest_height_m",
+            self.chest_height_m,
+            0.06,
+            0.5,
+            "above the bed",
+        );
+        c.range(
+            "abdomen_half_width_m",
+            self.abdomen_half_width_m,
+            0.08,
+            0.4,
+            half,
+        );
+        c.range(
+            "abdomen_height_m",
+            self.abdomen_height_m,
+            0.06,
+            0.5,
+            "above the bed",
+        );
+        let on_bed = "a position along the bed";
+        c.range("navel_x_m", self.navel_x_m, -0.5, 1.2, on_bed);
+        c.range("xiphoid_x_m", self.xiphoid_x_m, -0.5, 1.2, on_bed);
+        c.range("clavicle_x_m", self.clavicle_x_m, -0.5, 1.2, on_bed);
+        c.require(
+            self.navel_x_m + 0.05 <= self.xiphoid_x_m
+                && self.xiphoid_x_m + 0.05 <= self.clavicle_x_m,
+            "xiphoid_x_m",
+            "landmarks must be ordered navel < xiphoid < clavicle along x, at least 5 cm apart",
+        );
+        c.section("chest_tissue", &self.chest_tissue);
+        c.section("abdomen_tissue", &self.abdomen_tissue);
+    }
+}
+
+impl Validate for Organs {
+    fn check(&self, c: &mut Checker) {
+        c.range(
+            "liver_cc_length_m",
+            self.liver_cc_length_m,
+            0.05,
+            0.3,
+            "liver span",
+        );
+        let dome = self.liver_dome_offset_m;
+        c.range(
+            "liver_dome_offset_m",
+            dome,
+            -0.08,
+            0.08,
+            "dome below the xiphoid",
+        );
+        for (key, p) in [
+            ("right_kidney_m", self.right_kidney_m),
+            ("gallbladder_m", self.gallbladder_m),
         ] {
-            check(
-                t.youngs_modulus_kpa > 0.0,
-                &format!("{name} tissue youngs_modulus_kpa must be positive"),
-            )?;
-            check(
-                t.damping_s_per_m >= 0.0,
-                &format!("{name} tissue damping_s_per_m must be >= 0"),
-            )?;
-            check(
-                (0.0..=2.0).contains(&t.friction_coefficient),
-                &format!("{name} tissue friction_coefficient must be in [0, 2]"),
-            )?;
+            c.range(
+                &format!("{key}[0]"),
+                p[0],
+                -0.5,
+                1.2,
+                "a position along the bed",
+            );
+            c.range(&format!("{key}[1]"), p[1], -0.3, 0.3, "lateral offset");
+            c.range(
+                &format!("{key}[2]"),
+                p[2],
+                0.01,
+                0.3,
+                "depth below the skin",
+            );
         }
-        check(
-            self.torso.navel_x_m < self.torso.xiphoid_x_m
-                && self.torso.xiphoid_x_m < self.torso.clavicle_x_m,
-            "torso landmarks must be ordered navel < xiphoid < clavicle along x",
-        )?;
-        Ok(())
+        c.range(
+            "rib_spacing_m",
+            self.rib_spacing_m,
+            0.01,
+            0.05,
+            "intercostal spacing",
+        );
+    }
+}
+
+impl Validate for Subject {
+    fn check(&self, c: &mut Checker) {
+        c.range("height_m", self.height_m, 1.2, 2.2, "adult height");
+        c.range("bmi", self.bmi, 10.0, 70.0, "body-mass index");
+        let fat = self.subcutaneous_fat_mm;
+        c.range("subcutaneous_fat_mm", fat, 1.0, 80.0, "fat over the muscle");
+        c.range(
+            "heart_rate_bpm",
+            self.heart_rate_bpm,
+            30.0,
+            200.0,
+            "pulse of the carotid",
+        );
+        c.section("breathing", &self.breathing);
+        c.section("neck", &self.neck);
+        c.section("carotid", &self.carotid);
+        c.require(
+            !(self.carotid.bifurcation_height_m >= self.neck.length_m),
+            "carotid.bifurcation_height_m",
+            "must be below the top of the neck (neck.length_m)",
+        );
+        c.section("torso", &self.torso);
+        c.section("organs", &self.organs);
     }
 }
 

@@ -13,7 +13,9 @@ use serde::{Deserialize, Serialize};
 use crate::contact::{ContactConfig, ContactField, ProbeTwist, compute_contact};
 use crate::convert::{pose_from_rapier, pose_to_rapier, vec_from_rapier, vec_to_rapier};
 use crate::error::SimError;
-use crate::ft_sensor::{FtSensor, FtSensorConfig, PayloadMotion, Wrench, ideal_reading};
+use crate::ft_sensor::{
+    ExternalWrenchObserver, FtFault, FtSensor, FtSensorConfig, PayloadMotion, Wrench, ideal_reading,
+};
 use crate::patient::body::{PatientBody, region_collider};
 use crate::probe::{FaceElement, ProbeSpec};
 use crate::robot::actuation::{ActuationFlags, GazFriction, TorqueInterface};
@@ -22,6 +24,7 @@ use crate::robot::model::{
     GRAVITY_M_PER_S2, JointVector, LinkInertia, NDOF, RobotModel, ToolFrame,
 };
 use crate::subject::Subject;
+use crate::validate::{Checker, Validate};
 
 /// Half extents of the bed (m) and its centre along the body axis; its top is z = 0.
 pub const BED_HALF_EXTENTS_M: (f64, f64, f64) = (1.0, 0.45, 0.3);
@@ -48,6 +51,8 @@ pub struct SimConfig {
     pub base_yaw_rad: f64,
     pub ft_sensor: FtSensorConfig,
     pub contact: ContactConfig,
+    /// A sensor fault to inject (fault scenarios and tests); none by default.
+    pub ft_fault: Option<FtFault>,
 }
 
 impl Default for SimConfig {
@@ -59,6 +64,7 @@ impl Default for SimConfig {
             base_yaw_rad: -std::f64::consts::FRAC_PI_2,
             ft_sensor: FtSensorConfig::default(),
             contact: ContactConfig::default(),
+            ft_fault: None,
         }
     }
 }
@@ -69,6 +75,26 @@ impl SimConfig {
             Vector3::from(self.base_position_m),
             Vector3::z() * self.base_yaw_rad,
         )
+    }
+}
+
+impl Validate for SimConfig {
+    fn check(&self, c: &mut Checker) {
+        // The Franka control loop runs at 1 kHz; the contact model is stable to 2 ms, and a step under
+        // 0.2 ms only multiplies the run time (a run's step count is bounded by it).
+        c.range("dt_s", self.dt_s, 2e-4, 2e-3, "physics step");
+        c.each(
+            "base_position_m",
+            &self.base_position_m,
+            -2.0,
+            2.0,
+            "robot base beside the bed",
+        );
+        let tau = 2.0 * std::f64::consts::PI;
+        c.range("base_yaw_rad", self.base_yaw_rad, -tau, tau, "base heading");
+        c.section("ft_sensor", &self.ft_sensor);
+        c.section("contact", &self.contact);
+        c.optional("ft_fault", self.ft_fault.as_ref());
     }
 }
 
@@ -86,6 +112,9 @@ pub struct SimState {
     pub probe_twist_world: ProbeTwist,
     /// Raw F/T reading: sensor frame, about the sensor origin, with payload, bias and noise.
     pub ft_raw_sensor: Wrench,
+    /// The arm's joint-torque estimate of every external wrench on it (contact and an operator's hand),
+    /// probe frame, about the face centre: what the safety supervisor cross-checks the F/T sensor with.
+    pub external_wrench_probe: Wrench,
     /// Ground truth: patient-on-probe wrench in the probe frame, about the face centre.
     pub true_contact_probe: Wrench,
     /// Ground truth: per-element contact.
@@ -119,6 +148,7 @@ pub struct SimWorld {
     bed: ColliderHandle,
     torque: TorqueInterface,
     sensor: FtSensor,
+    external_observer: ExternalWrenchObserver,
     friction: GazFriction,
     tau_request_nm: JointVector,
     hand_wrench_world: Wrench,
@@ -138,12 +168,7 @@ impl SimWorld {
     ) -> Result<Self, SimError> {
         probe.validate()?;
         subject.validate()?;
-        if !(config.dt_s > 0.0 && config.dt_s <= 0.01) {
-            return Err(SimError::invalid(format!(
-                "dt_s must be in (0, 0.01], got {}",
-                config.dt_s
-            )));
-        }
+        crate::validate::validate_section("sim", &config)?;
         let mut model = robot.model.clone();
         let mount_name = robot.config.mount_frame.clone();
         let payload = probe.inertia();
@@ -263,6 +288,7 @@ impl SimWorld {
             region_bodies,
             bed,
             sensor,
+            external_observer: ExternalWrenchObserver::new(seed),
             friction: robot.config.friction.clone(),
             tau_request_nm: JointVector::zeros(),
             hand_wrench_world: Wrench::ZERO,
@@ -505,7 +531,20 @@ impl SimWorld {
             angaccel_sensor: sensor_from_world * ang_acc,
         };
         let ideal = ideal_reading(&self.payload, &motion, &contact_sensor);
-        self.state.ft_raw_sensor = self.sensor.measure(&ideal);
+        let clean = self.sensor.measure(&ideal);
+        self.state.ft_raw_sensor = match &self.config.ft_fault {
+            Some(fault) => fault.apply(
+                self.state.time_s,
+                self.config.dt_s,
+                clean,
+                self.state.ft_raw_sensor,
+            ),
+            None => clean,
+        };
+        let external_world = contact_world_about_probe + self.hand_wrench_world;
+        self.state.external_wrench_probe = self
+            .external_observer
+            .measure(&external_world.rotated(&world_from_probe.rotation.inverse()));
     }
 
     /// Kinetic energy of the arm's links as Rapier integrates them (J).

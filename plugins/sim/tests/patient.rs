@@ -72,10 +72,71 @@ fn bad_subject_file_names_the_file_and_the_key() {
     std::fs::write(&path, text.replace("bmi = 24.5", "bmi = 95.0")).unwrap();
     let err = Subject::load(&path).unwrap_err().to_string();
     assert!(
-        err.contains("bad.toml") && err.contains("bmi must be in"),
+        err.contains("bad.toml") && err.contains("`bmi`: = 95: must be in [10, 70]"),
         "{err}"
     );
     std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Corrupted copies of the default subject that the simulation once took (some panicked inside the
+/// physics library, some gave NaN radii in the frame truth): each is refused, naming the file and key.
+#[test]
+fn corrupted_subjects_are_refused_with_file_and_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("corrupt.toml");
+    let text = std::fs::read_to_string(sono_sim::assets::subject("default")).unwrap();
+    let cases = [
+        (
+            "subcutaneous_fat_mm = 12.0",
+            "subcutaneous_fat_mm = -4.0",
+            "subcutaneous_fat_mm",
+        ),
+        (
+            "cca_diameter_mm = 6.5",
+            "cca_diameter_mm = -6.5",
+            "carotid.cca_diameter_mm",
+        ),
+        ("height_m = 1.75", "height_m = 0.0", "height_m"),
+        (
+            "rib_spacing_m = 0.022",
+            "rib_spacing_m = 0.0",
+            "organs.rib_spacing_m",
+        ),
+        (
+            "heart_rate_bpm = 68.0",
+            "heart_rate_bpm = nan",
+            "heart_rate_bpm",
+        ),
+        (
+            "abdomen_rise_mm = 7.0",
+            "abdomen_rise_mm = 2000.0",
+            "breathing.abdomen_rise_mm",
+        ),
+        (
+            "rate_per_min = 15.0",
+            "rate_per_min = 1e6",
+            "breathing.rate_per_min",
+        ),
+        (
+            "chest_half_width_m = 0.162",
+            "chest_half_width_m = 0.0",
+            "torso.chest_half_width_m",
+        ),
+        (
+            "chest_height_m = 0.218",
+            "chest_height_m = inf",
+            "torso.chest_height_m",
+        ),
+    ];
+    for (from, to, key) in cases {
+        assert!(text.contains(from), "the default subject has `{from}`");
+        std::fs::write(&path, text.replace(from, to)).unwrap();
+        let err = Subject::load(&path).unwrap_err().to_string();
+        assert!(
+            err.contains("corrupt.toml") && err.contains(&format!("`{key}`")),
+            "{to}: {err}"
+        );
+    }
 }
 
 #[test]
