@@ -4,11 +4,17 @@
 //! The demo scenario's calibration, approach and contact ramp run first (as fast as the CPU allows);
 //! from the first hold step the devices drive the probe in assist mode (the mode button switches to
 //! teleop and back). Imaging runs from the start (see [`crate::live`]).
+//!
+//! While it runs it prints the session's messages, the devices' log (a device lost mid-push, the haptic
+//! session pinned or restarted) and every safety event as it happens; at the end, a summary: the
+//! haptic bridge's datagrams accepted and dropped by reason, the devices lost, and the safety events.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
+use sono_control::plugin::Safety;
+use sono_control::safety::SafetyEvent;
 use sono_record::plugin::{Recording, Sink};
 use sono_record::prelude::*;
 use sono_sim::subject::Subject;
@@ -58,15 +64,30 @@ pub fn run_teleop(
         on_line(&format!("{name:>10}: {status}"));
     }
     let mut printed = 0;
+    let mut printed_devices = 0;
+    let mut printed_safety = 0;
     let mut contact_at: Option<(f64, Instant)> = None;
     loop {
         scan.update()?;
         let t = scan.sim().state().time_s;
-        let log = &scan.app.world().resource::<SessionLog>().0;
-        for line in &log[printed..] {
+        let world = scan.app.world();
+        let log = &world.resource::<SessionLog>().0;
+        for line in log.get(printed..).unwrap_or(&[]) {
             on_line(line);
         }
         printed = log.len();
+        if let Some(teleop) = world.get_resource::<Teleop>() {
+            for line in teleop.log_since(printed_devices) {
+                on_line(line);
+            }
+            printed_devices = teleop.log_total();
+        }
+        if let Some(safety) = world.get_resource::<Safety>() {
+            for e in safety.log.get(printed_safety..).unwrap_or(&[]) {
+                on_line(&safety_line(e));
+            }
+            printed_safety = safety.log.len();
+        }
         if contact_at.is_none() && scan.app.world().resource::<Started>().0 {
             contact_at = Some((t, Instant::now()));
         }
@@ -81,6 +102,9 @@ pub fn run_teleop(
             }
         }
     }
+    for line in summary(&scan) {
+        on_line(&line);
+    }
     let t_ns = ns_from_s(scan.sim().state().time_s);
     let mut rec = scan.app.world_mut().resource_mut::<Recording>();
     let Sink::Session(session) = &mut rec.sink else {
@@ -90,4 +114,58 @@ pub fn run_teleop(
         on_line(&format!("saved {} (session ended)", p.display()));
     }
     Ok(session.saved.clone())
+}
+
+/// One safety event, for the console.
+pub fn safety_line(e: &SafetyEvent) -> String {
+    format!("{:.2} s: safety: {:?}: {}", e.time_s, e.kind, e.message)
+}
+
+/// The end-of-session report: the haptic bridge's counters by reason, the devices lost, the safety
+/// events.
+pub fn summary(scan: &ScanApp) -> Vec<String> {
+    let world = scan.app.world();
+    let mut out = vec!["session summary:".to_string()];
+    if let Some(teleop) = world.get_resource::<Teleop>() {
+        match &teleop.haptic {
+            Some(h) => {
+                let s = &h.stats;
+                out.push(format!(
+                    "  haptic bridge on {} ({}): {} datagrams accepted, {} dropped; {} sessions, {} restarts, {} lost, {} e-stops",
+                    h.address,
+                    if h.keyed { "keyed" } else { "no key" },
+                    s.accepted,
+                    s.dropped(),
+                    s.sessions,
+                    s.restarts,
+                    s.lost,
+                    s.e_stops
+                ));
+                let reasons: Vec<String> = s
+                    .by_reason()
+                    .iter()
+                    .map(|(reason, n)| format!("{reason} {n}"))
+                    .collect();
+                out.push(format!("    dropped by reason: {}", reasons.join(", ")));
+                if let Some(e) = h.last_error {
+                    out.push(format!("    last dropped: {e}"));
+                }
+            }
+            None => out.push("  haptic bridge: not open".into()),
+        }
+        out.push(format!("  devices lost: {}", teleop.lost.len()));
+        for l in &teleop.lost {
+            out.push(format!("    {l}"));
+        }
+    }
+    match world.get_resource::<Safety>() {
+        Some(safety) => {
+            out.push(format!("  safety events: {}", safety.log.len()));
+            for e in &safety.log {
+                out.push(format!("    {}", safety_line(e)));
+            }
+        }
+        None => out.push("  safety events: no supervisor".into()),
+    }
+    out
 }

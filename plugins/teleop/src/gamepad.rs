@@ -1,5 +1,6 @@
 //! A gamepad through gilrs, with hot-plug: the first connected pad is used; when it goes, the next one
-//! that connects takes over.
+//! that connects takes over. A pad in use that disconnects reads as nothing from that poll on (its last
+//! stick position does not linger), and [`GamepadSource::take_lost`] says so once.
 
 use gilrs::{Axis, Button, EventType, GamepadId, Gilrs};
 
@@ -52,6 +53,10 @@ pub const NO_GAMEPAD: &str =
 pub struct GamepadSource {
     gilrs: Gilrs,
     active: Option<GamepadId>,
+    /// The active pad's name, as of the last poll.
+    active_name: Option<String>,
+    /// The pad in use disconnected (its name), not yet taken.
+    lost: Option<String>,
 }
 
 impl std::fmt::Debug for GamepadSource {
@@ -81,7 +86,12 @@ impl GamepadSource {
             }
         };
         let active = gilrs.gamepads().map(|(id, _)| id).next();
-        Ok(Self { gilrs, active })
+        Ok(Self {
+            gilrs,
+            active,
+            active_name: None,
+            lost: None,
+        })
     }
 
     /// Drains gilrs' events (hot-plug included) and says which pad is in use.
@@ -90,6 +100,11 @@ impl GamepadSource {
             match ev.event {
                 EventType::Connected if self.active.is_none() => self.active = Some(ev.id),
                 EventType::Disconnected if self.active == Some(ev.id) => {
+                    self.lost = Some(
+                        self.active_name
+                            .take()
+                            .unwrap_or_else(|| "the gamepad".into()),
+                    );
                     self.active = self
                         .gilrs
                         .gamepads()
@@ -100,11 +115,19 @@ impl GamepadSource {
             }
         }
         match self.active.and_then(|id| self.gilrs.connected_gamepad(id)) {
-            Some(pad) => GamepadStatus::Connected {
-                name: pad.name().to_string(),
-            },
+            Some(pad) => {
+                let name = pad.name().to_string();
+                self.active_name = Some(name.clone());
+                GamepadStatus::Connected { name }
+            }
             None => GamepadStatus::NotConnected(NO_GAMEPAD.into()),
         }
+    }
+
+    /// The name of the pad in use if it disconnected since the last call (another pad may have taken
+    /// over already).
+    pub fn take_lost(&mut self) -> Option<String> {
+        self.lost.take()
     }
 
     /// The active pad's axes and buttons, by the mapping file's names.

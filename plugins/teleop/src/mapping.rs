@@ -4,12 +4,13 @@
 //! a probe twist (teleop mode).
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use nalgebra::{Isometry3, Vector3, Vector6};
 use serde::Deserialize;
 use sono_control::target::{DriveMode, OperatorInput};
 use sono_sim::ft_sensor::Wrench;
+use sono_sim::validate::{Checker, Validate, validate};
 
 use crate::error::TeleopError;
 
@@ -68,26 +69,74 @@ pub enum ButtonBinding {
     Channel(Channel),
 }
 
-/// Full-scale outputs.
+/// Full-scale outputs. Each must be positive (a channel that should do nothing is left unmapped) and
+/// is bounded by what a hand on a probe does and what the safety supervisor allows.
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Scales {
-    /// Assist mode: hand force (N) and torque (N m) at full deflection.
+    /// Assist mode: hand force at full deflection (N), in (0, 20]: the supervisor warns at 20 N.
     pub force_n: f64,
+    /// Assist mode: hand torque at full deflection (N m), in (0, 3]: a wrist turning a probe.
     pub torque_nm: f64,
-    /// Teleop mode: probe speed (m/s) and angular speed (rad/s) at full deflection.
+    /// Teleop mode: probe speed at full deflection (m/s), in (0, 0.3]: the supervisor's speed limit.
     pub speed_m_per_s: f64,
+    /// Teleop mode: angular speed at full deflection (rad/s), in (0, 3]: about half a turn a second.
     pub angular_speed_rad_per_s: f64,
 }
 
-/// Force target steps.
+impl Validate for Scales {
+    fn check(&self, c: &mut Checker) {
+        c.above(
+            "force_n",
+            self.force_n,
+            0.0,
+            20.0,
+            "hand push; the supervisor warns at 20 N",
+        );
+        c.above(
+            "torque_nm",
+            self.torque_nm,
+            0.0,
+            3.0,
+            "hand torque on a probe",
+        );
+        let v = self.speed_m_per_s;
+        c.above("speed_m_per_s", v, 0.0, 0.3, "the supervisor's speed limit");
+        let w = self.angular_speed_rad_per_s;
+        c.above("angular_speed_rad_per_s", w, 0.0, 3.0, "probe turn rate");
+    }
+}
+
+/// Force target steps (N). The target lives in [`ForceSteps::min_n`, `ForceSteps::max_n`].
 #[derive(Clone, Copy, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ForceSteps {
+    /// The target at start (N), in [`min_n`, `max_n`].
     pub default_n: f64,
+    /// One force up or down (N), in (0, 5]: a press is a step, not a jump.
     pub step_n: f64,
+    /// The lowest target (N), in (0, 20]: above zero so the probe keeps contact.
     pub min_n: f64,
+    /// The highest target (N), in [`min_n`, 20]: the supervisor warns at 20 N and stops at 30 N.
     pub max_n: f64,
+}
+
+impl Validate for ForceSteps {
+    fn check(&self, c: &mut Checker) {
+        let (d, step, min, max) = (self.default_n, self.step_n, self.min_n, self.max_n);
+        c.above("step_n", step, 0.0, 5.0, "one force step");
+        let why = "lowest force target; above 0 keeps contact";
+        c.above("min_n", min, 0.0, 20.0, why);
+        let why = "highest force target; the supervisor warns at 20 N";
+        c.above("max_n", max, 0.0, 20.0, why);
+        c.above("default_n", d, 0.0, 20.0, "force target at start");
+        if [d, step, min, max].iter().all(|v| v.is_finite()) {
+            let why = format_args!("= {max}: must be at least min_n = {min}");
+            c.require(min <= max, "max_n", why);
+            let why = format_args!("= {d}: must be in [min_n, max_n] = [{min}, {max}]");
+            c.require(min <= d && d <= max, "default_n", why);
+        }
+    }
 }
 
 impl ForceSteps {
@@ -101,22 +150,88 @@ impl ForceSteps {
     }
 }
 
+/// The haptic bridge's session settings (`[bridge]`, haptic mapping only; see [`crate::haptic`]).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BridgeSettings {
+    /// Silence after which the device is lost and its input dropped (s), in [0.02, 5]: shorter than two
+    /// frames of a slow sim would call a live device lost; longer lets a stale push run on.
+    #[serde(default = "default_lost_after_s")]
+    pub lost_after_s: f64,
+    /// Silence after which the pin is released and another address may connect (s), in
+    /// [`lost_after_s`, 60].
+    #[serde(default = "default_release_after_s")]
+    pub release_after_s: f64,
+    /// A file holding the shared key (its text, at least 16 bytes), relative to the mapping file's
+    /// folder unless absolute. The `SONODOJO_HAPTIC_KEY` environment variable overrides it. Never put
+    /// the key itself in a mapping file: they are committed.
+    #[serde(default)]
+    pub key_file: Option<PathBuf>,
+}
+
+fn default_lost_after_s() -> f64 {
+    crate::haptic::DEFAULT_LOST_AFTER.as_secs_f64()
+}
+
+fn default_release_after_s() -> f64 {
+    crate::haptic::DEFAULT_RELEASE_AFTER.as_secs_f64()
+}
+
+impl Default for BridgeSettings {
+    fn default() -> Self {
+        Self {
+            lost_after_s: default_lost_after_s(),
+            release_after_s: default_release_after_s(),
+            key_file: None,
+        }
+    }
+}
+
+impl Validate for BridgeSettings {
+    fn check(&self, c: &mut Checker) {
+        let lost = self.lost_after_s;
+        c.range(
+            "lost_after_s",
+            lost,
+            0.02,
+            5.0,
+            "silence before the device is lost",
+        );
+        if lost.is_finite() {
+            let lo = lost.max(0.02);
+            let why = "silence before the pin is released; at least lost_after_s";
+            c.range("release_after_s", self.release_after_s, lo, 60.0, why);
+        } else {
+            c.finite("release_after_s", self.release_after_s);
+        }
+    }
+}
+
 /// A mapping file (`assets/devices/NAME.toml`), as written.
 #[derive(Clone, Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct MappingFile {
+    /// The device's name, not empty.
     device: String,
-    /// |axis| below this reads 0; above it the range is rescaled to start at 0.
+    /// |axis| below this reads 0; above it the range is rescaled to start at 0. In [0, 0.9]: at 1
+    /// nothing would pass (and the rescale divides by zero); above 0.9 a tenth of the travel is left.
     deadzone: f64,
-    /// Response curve: output = sign(x) |x|^expo (1 = linear).
+    /// Response curve: output = sign(x) |x|^expo (1 = linear), in [0.2, 5]: beyond, the stick is all
+    /// or nothing.
     expo: f64,
-    /// Divides raw axis values before the deadzone (SpaceMouse counts; 1 for normalised axes).
+    /// Divides raw axis values before the deadzone (SpaceMouse counts, about 350; 1 for normalised
+    /// axes), in (0, 100000]: i16 counts top out at 32767.
     #[serde(default = "one")]
     axis_full_scale: f64,
     scales: Scales,
     force: ForceSteps,
+    /// Haptic bridge settings (haptic mapping only).
+    #[serde(default)]
+    bridge: Option<BridgeSettings>,
+    /// Device axis name to channel (`x`, `y`, `z`, `rx`, `ry`, `rz`, with an optional `-` or `+`).
     #[serde(default)]
     axes: BTreeMap<String, String>,
+    /// Device button name to a channel (pushed fully while held) or an action.
     #[serde(default)]
     buttons: BTreeMap<String, String>,
 }
@@ -125,17 +240,122 @@ fn one() -> f64 {
     1.0
 }
 
+/// The numbers every mapping shares (the file's and the checked mapping's), with their ranges.
+fn check_numbers(
+    c: &mut Checker,
+    deadzone: f64,
+    expo: f64,
+    axis_full_scale: f64,
+    scales: &Scales,
+    force: &ForceSteps,
+) {
+    c.range(
+        "deadzone",
+        deadzone,
+        0.0,
+        0.9,
+        "fraction of the travel that reads 0",
+    );
+    c.range(
+        "expo",
+        expo,
+        0.2,
+        5.0,
+        "response curve exponent; 1 is linear",
+    );
+    let why = "raw value at full deflection";
+    c.above("axis_full_scale", axis_full_scale, 0.0, 1e5, why);
+    c.section("scales", scales);
+    c.section("force", force);
+}
+
+fn parse_action(text: &str) -> Option<DeviceAction> {
+    toml::Value::String(text.to_string())
+        .try_into::<DeviceAction>()
+        .ok()
+}
+
+impl Validate for MappingFile {
+    fn check(&self, c: &mut Checker) {
+        c.require(
+            !self.device.trim().is_empty(),
+            "device",
+            "must name the device",
+        );
+        check_numbers(
+            c,
+            self.deadzone,
+            self.expo,
+            self.axis_full_scale,
+            &self.scales,
+            &self.force,
+        );
+        if let Some(b) = &self.bridge {
+            c.require(
+                self.device == "haptic",
+                "bridge",
+                "only the haptic device's mapping has bridge settings",
+            );
+            c.section("bridge", b);
+        }
+        for (name, ch) in &self.axes {
+            if Channel::parse(ch).is_none() {
+                c.problem(
+                    &format!("axes.{name}"),
+                    format_args!(
+                        "`{ch}` is not a channel (x, y, z, rx, ry, rz with an optional - or +)"
+                    ),
+                );
+            }
+        }
+        for (name, b) in &self.buttons {
+            if Channel::parse(b).is_none() && parse_action(b).is_none() {
+                c.problem(
+                    &format!("buttons.{name}"),
+                    format_args!(
+                        "`{b}` is neither a channel nor an action (record_toggle, discard, mark, clutch, e_stop, mode_toggle, force_up, force_down)"
+                    ),
+                );
+            }
+        }
+    }
+}
+
 /// A checked mapping.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DeviceMapping {
     pub device: String,
+    /// In [0, 0.9] (see the mapping file's `deadzone`).
     pub deadzone: f64,
+    /// In [0.2, 5].
     pub expo: f64,
+    /// In (0, 100000].
     pub axis_full_scale: f64,
     pub scales: Scales,
     pub force: ForceSteps,
+    /// The haptic bridge's settings, `key_file` resolved against the mapping file's folder.
+    pub bridge: Option<BridgeSettings>,
     pub axes: BTreeMap<String, Channel>,
     pub buttons: BTreeMap<String, ButtonBinding>,
+}
+
+impl Validate for DeviceMapping {
+    fn check(&self, c: &mut Checker) {
+        c.require(
+            !self.device.trim().is_empty(),
+            "device",
+            "must name the device",
+        );
+        check_numbers(
+            c,
+            self.deadzone,
+            self.expo,
+            self.axis_full_scale,
+            &self.scales,
+            &self.force,
+        );
+        c.optional("bridge", self.bridge.as_ref());
+    }
 }
 
 impl DeviceMapping {
@@ -146,75 +366,33 @@ impl DeviceMapping {
         Self::parse(path, &text)
     }
 
+    /// Parses and checks a mapping file's text through [`sono_sim::validate`]: every value out of its
+    /// range is reported (not only the first), each with its key, the error naming `path`.
     pub fn parse(path: &Path, text: &str) -> Result<Self, TeleopError> {
         let f: MappingFile =
             toml::from_str(text).map_err(|e| TeleopError::config(path, e.to_string()))?;
-        let err = |key: &str, msg: String| TeleopError::config(path, format!("`{key}`: {msg}"));
-        if !(0.0..0.9).contains(&f.deadzone) {
-            return Err(err(
-                "deadzone",
-                format!("{} is not in [0, 0.9)", f.deadzone),
-            ));
-        }
-        if !(f.expo >= 0.2 && f.expo <= 5.0) {
-            return Err(err("expo", format!("{} is not in [0.2, 5]", f.expo)));
-        }
-        if !(f.axis_full_scale > 0.0) {
-            return Err(err("axis_full_scale", "must be positive".into()));
-        }
-        let s = &f.scales;
-        for (k, v) in [
-            ("scales.force_n", s.force_n),
-            ("scales.torque_nm", s.torque_nm),
-            ("scales.speed_m_per_s", s.speed_m_per_s),
-            ("scales.angular_speed_rad_per_s", s.angular_speed_rad_per_s),
-        ] {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(err(k, format!("{v} must be finite and >= 0")));
-            }
-        }
-        let fs = &f.force;
-        if !(fs.min_n > 0.0
-            && fs.min_n <= fs.default_n
-            && fs.default_n <= fs.max_n
-            && fs.max_n <= 30.0)
-        {
-            return Err(err(
-                "force",
-                "needs 0 < min_n <= default_n <= max_n <= 30 N".into(),
-            ));
-        }
+        validate(&f).map_err(|e| TeleopError::config(path, e.to_string()))?;
         let mut axes = BTreeMap::new();
         for (name, ch) in &f.axes {
-            let c = Channel::parse(ch).ok_or_else(|| {
-                err(
-                    &format!("axes.{name}"),
-                    format!(
-                        "`{ch}` is not a channel (x, y, z, rx, ry, rz with an optional - or +)"
-                    ),
-                )
-            })?;
-            axes.insert(name.clone(), c);
+            if let Some(c) = Channel::parse(ch) {
+                axes.insert(name.clone(), c);
+            }
         }
         let mut buttons = BTreeMap::new();
         for (name, b) in &f.buttons {
             let binding = match Channel::parse(b) {
-                Some(c) => ButtonBinding::Channel(c),
-                None => ButtonBinding::Action(
-                    toml::Value::String(b.clone())
-                        .try_into::<DeviceAction>()
-                        .map_err(|_| {
-                            err(
-                                &format!("buttons.{name}"),
-                                format!(
-                                    "`{b}` is neither a channel nor an action (record_toggle, discard, mark, clutch, e_stop, mode_toggle, force_up, force_down)"
-                                ),
-                            )
-                        })?,
-                ),
+                Some(c) => Some(ButtonBinding::Channel(c)),
+                None => parse_action(b).map(ButtonBinding::Action),
             };
-            buttons.insert(name.clone(), binding);
+            if let Some(binding) = binding {
+                buttons.insert(name.clone(), binding);
+            }
         }
+        let dir = path.parent().unwrap_or(Path::new("."));
+        let bridge = f.bridge.map(|b| BridgeSettings {
+            key_file: b.key_file.map(|k| dir.join(k)),
+            ..b
+        });
         Ok(Self {
             device: f.device,
             deadzone: f.deadzone,
@@ -222,6 +400,7 @@ impl DeviceMapping {
             axis_full_scale: f.axis_full_scale,
             scales: f.scales,
             force: f.force,
+            bridge,
             axes,
             buttons,
         })

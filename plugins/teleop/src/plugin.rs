@@ -2,8 +2,19 @@
 //! writes the operator's command (assist: hand wrench and force target; teleop: the probe target moved
 //! by the twist). Button actions go out as [`DeviceActionMessage`]s for the recorder and the UI; the
 //! e-stop goes straight to the safety supervisor.
+//!
+//! # A device lost mid-push
+//!
+//! A gamepad that disconnects, a SpaceMouse that is unplugged or stops reporting while deflected, a
+//! haptic device that says bye or sends nothing for the bridge's timeout: from the poll that notices,
+//! the device contributes nothing (its hand wrench and twist are zero in the very next `Decide`), and
+//! the plugin reports it once:
+//! - a [`DeviceLost`] Bevy message (device, simulation time, whether it was pushing, whether the devices
+//!   were driving, why), for the pipeline: the safety supervisor can raise its own event from it;
+//! - the same in [`Teleop::lost`] (the session's losses, newest last) and a line in [`Teleop::log`].
 
 use std::collections::BTreeSet;
+use std::sync::{Arc, Mutex};
 
 use bevy::app::{App, FixedUpdate, Plugin, PreUpdate};
 use bevy::ecs::message::{Message, MessageWriter};
@@ -18,7 +29,7 @@ use sono_sim::plugin::{Sim, SimSystems};
 
 #[cfg(feature = "hardware")]
 use crate::gamepad::{GamepadSource, GamepadStatus};
-use crate::haptic::HapticBridge;
+use crate::haptic::{BridgeConfig, BridgeEvent, BridgeStatus, HapticBridge};
 use crate::mapping::{
     DeviceAction, DeviceMapping, DeviceState, ForceSteps, Mapped, Mapper, Scales, keyboard_state,
     operator_input,
@@ -61,11 +72,34 @@ impl TeleopPlugin {
 
 enum SourceKind {
     #[cfg(feature = "hardware")]
-    Gamepad(GamepadSource),
+    Gamepad(Box<GamepadSource>),
     Keyboard,
     #[cfg(feature = "hardware")]
     SpaceMouse(SpaceMouse),
     Haptic(Box<HapticBridge>),
+    Virtual(VirtualDevice),
+}
+
+/// A device fed by code (a test, a remote UI, a script): [`VirtualDevice::set`] its reading, or
+/// [`VirtualDevice::disconnect`] it, from anywhere; the plugin reads it each frame like any device. Add
+/// one with [`TeleopDevices::add_virtual`].
+#[derive(Clone, Debug, Default)]
+pub struct VirtualDevice(Arc<Mutex<Option<DeviceState>>>);
+
+impl VirtualDevice {
+    /// Connected, reading `state` until the next call.
+    pub fn set(&self, state: DeviceState) {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = Some(state);
+    }
+
+    /// Gone: the next poll reads nothing from it and reports it lost.
+    pub fn disconnect(&self) {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = None;
+    }
+
+    fn read(&self) -> Option<DeviceState> {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
 }
 
 /// What the status says of a device this build cannot use.
@@ -86,6 +120,10 @@ struct Source {
     name: &'static str,
     kind: SourceKind,
     mapper: Mapper,
+    /// It gave a reading at the last poll.
+    connected: bool,
+    /// Its channels were off zero (clutch released) at the last poll.
+    pushing: bool,
 }
 
 /// The open devices. Device handles are not thread-safe, so this is a main-thread (non-send) resource;
@@ -122,6 +160,57 @@ pub struct DeviceActionMessage {
     pub action: DeviceAction,
 }
 
+/// A device that was connected is gone (unplugged, silent, or closed its session). Written by the
+/// teleop plugin once per loss, in `PreUpdate`; from that frame on the device's input is zero. The same
+/// record goes to [`Teleop::lost`].
+#[derive(Message, Debug, Clone, PartialEq)]
+pub struct DeviceLost {
+    /// The device, by its mapping's name (`gamepad`, `spacemouse`, `haptic`, or a virtual device's).
+    pub device: String,
+    /// Simulation time when the plugin noticed (s; 0 when polled without a simulation).
+    pub time_s: f64,
+    /// Its channels were off zero when it went: a push was cut.
+    pub was_pushing: bool,
+    /// The devices were driving the probe ([`Teleop::enabled`]).
+    pub driving: bool,
+    /// What happened, for the log.
+    pub reason: String,
+}
+
+impl std::fmt::Display for DeviceLost {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let what = match (self.was_pushing, self.driving) {
+            (true, true) => " mid-push (its push is dropped)",
+            (true, false) => " while deflected (the devices were not driving)",
+            (false, _) => "",
+        };
+        write!(
+            f,
+            "{:.2} s: {} lost{what}: {}",
+            self.time_s, self.device, self.reason
+        )
+    }
+}
+
+/// What one poll of the devices gave.
+#[derive(Debug, Default, Clone)]
+pub struct Polled {
+    /// Buttons that went down, by device.
+    pub actions: Vec<(&'static str, DeviceAction)>,
+    /// Devices lost at this poll.
+    pub lost: Vec<DeviceLost>,
+}
+
+/// At most this many entries are kept in [`Teleop::lost`] and [`Teleop::log`] (the oldest go).
+pub const MAX_LOG: usize = 1024;
+
+fn push_capped<T>(v: &mut Vec<T>, item: T) {
+    if v.len() >= MAX_LOG {
+        v.remove(0);
+    }
+    v.push(item);
+}
+
 /// The devices, what they say, and whether they drive the probe.
 #[derive(Resource)]
 pub struct Teleop {
@@ -132,6 +221,15 @@ pub struct Teleop {
     pub enabled: bool,
     /// One line per device, for the status bar: connected, or why not.
     pub status: Vec<(String, String)>,
+    /// The haptic bridge's session, counters by drop reason and last error, when it is open.
+    pub haptic: Option<BridgeStatus>,
+    /// Every device lost this session, newest last (see [`DeviceLost`]).
+    pub lost: Vec<DeviceLost>,
+    /// What happened to the devices, newest last: losses, the haptic session's pins and restarts,
+    /// warnings (at most [`MAX_LOG`]; [`Teleop::log_since`] reads what is new).
+    pub log: Vec<String>,
+    /// Log lines dropped from the front to keep [`MAX_LOG`].
+    log_dropped: usize,
     pub force_target_n: f64,
     target: Option<Isometry3<f64>>,
     /// The probe's velocity as a hand feels it, for the hand's damping.
@@ -153,6 +251,8 @@ impl std::fmt::Debug for Teleop {
             .field("mode", &self.mode)
             .field("enabled", &self.enabled)
             .field("status", &self.status)
+            .field("haptic", &self.haptic)
+            .field("lost", &self.lost)
             .finish_non_exhaustive()
     }
 }
@@ -171,6 +271,8 @@ impl TeleopDevices {
                         name,
                         kind,
                         mapper: Mapper::new(mapping),
+                        connected: false,
+                        pushing: false,
                     });
                 }
                 (Err(e), _) | (_, Err(e)) => status.push((name.to_string(), e)),
@@ -181,7 +283,7 @@ impl TeleopDevices {
             add(
                 "gamepad",
                 GamepadSource::new()
-                    .map(SourceKind::Gamepad)
+                    .map(|g| SourceKind::Gamepad(Box::new(g)))
                     .map_err(message),
             );
             #[cfg(not(feature = "hardware"))]
@@ -202,12 +304,24 @@ impl TeleopDevices {
             add("spacemouse", Err(NOT_BUILT_IN.into()));
         }
         if let Some(address) = &plugin.haptic_address {
-            add(
-                "haptic",
-                HapticBridge::bind(address)
-                    .map(|b| SourceKind::Haptic(Box::new(b)))
-                    .map_err(|e| e.to_string()),
-            );
+            // The bridge's timeouts and key come from the haptic mapping (and SONODOJO_HAPTIC_KEY).
+            let bridge = DeviceMapping::shipped("haptic")
+                .and_then(|m| BridgeConfig::from_settings(m.bridge.as_ref()))
+                .and_then(|config| HapticBridge::bind_with(address, config))
+                .map(|b| SourceKind::Haptic(Box::new(b)))
+                .map_err(|e| e.to_string());
+            add("haptic", bridge);
+        }
+        let mut log = Vec::new();
+        let mut haptic = None;
+        for s in &sources {
+            if let SourceKind::Haptic(h) = &s.kind {
+                let st = h.status();
+                if let Some(w) = &st.warning {
+                    log.push(format!("haptic: warning: {w}"));
+                }
+                haptic = Some(st);
+            }
         }
         (
             Self { sources },
@@ -216,6 +330,10 @@ impl TeleopDevices {
                 mode: DriveMode::Assist,
                 enabled: false,
                 status,
+                haptic,
+                lost: Vec::new(),
+                log,
+                log_dropped: 0,
                 force_target_n: 5.0,
                 target: None,
                 motion: ProbeMotion::new(0.02),
@@ -225,59 +343,139 @@ impl TeleopDevices {
         )
     }
 
-    /// Polls every device, maps it into `teleop`, and returns the actions pressed this frame.
+    /// Polls every device, maps it into `teleop`, and returns the actions pressed this frame (for
+    /// callers without a simulation: losses are stamped 0 s; see [`TeleopDevices::poll_at`]).
     pub fn poll(
         &mut self,
         teleop: &mut Teleop,
         keys: &BTreeSet<String>,
     ) -> Vec<(&'static str, DeviceAction)> {
-        let mut actions = Vec::new();
+        self.poll_at(teleop, keys, 0.0).actions
+    }
+
+    /// Polls every device at simulation time `time_s`, maps it into `teleop`, and returns the actions
+    /// pressed and the devices lost (also recorded in [`Teleop::lost`] and [`Teleop::log`]). A lost
+    /// device's input is zero from this poll on.
+    pub fn poll_at(&mut self, teleop: &mut Teleop, keys: &BTreeSet<String>, time_s: f64) -> Polled {
+        let mut out = Polled::default();
         teleop
             .status
             .retain(|(n, _)| !self.sources.iter().any(|s| s.name == n));
         teleop.frames.clear();
         for s in &mut self.sources {
-            let (state, line): (Option<DeviceState>, String) = match &mut s.kind {
+            // The reading (none: not connected), the status line, whether it is connected, and why it
+            // was lost if it was.
+            let mut lost_because: Option<String> = None;
+            let (state, line, connected): (Option<DeviceState>, String, bool) = match &mut s.kind {
                 #[cfg(feature = "hardware")]
-                SourceKind::Gamepad(g) => match g.poll() {
-                    GamepadStatus::Connected { name } => (g.state(), format!("connected: {name}")),
-                    GamepadStatus::NotConnected(why) => (None, why),
-                },
+                SourceKind::Gamepad(g) => {
+                    let status = g.poll();
+                    if let Some(pad) = g.take_lost() {
+                        lost_because = Some(format!("{pad} disconnected"));
+                    }
+                    match status {
+                        GamepadStatus::Connected { name } => {
+                            let st = g.state();
+                            let connected = st.is_some();
+                            (st, format!("connected: {name}"), connected)
+                        }
+                        GamepadStatus::NotConnected(why) => (None, why, false),
+                    }
+                }
                 SourceKind::Keyboard => (
                     Some(keyboard_state(keys.iter().map(String::as_str))),
                     "ready".into(),
+                    true,
                 ),
                 #[cfg(feature = "hardware")]
                 SourceKind::SpaceMouse(m) => match m.poll() {
-                    Ok(st) => (Some(st), format!("connected: {}", m.name)),
-                    Err(e) => (None, message(e)),
+                    Ok(st) => (Some(st), format!("connected: {}", m.name), true),
+                    Err(e) => (None, message(e), false),
                 },
                 SourceKind::Haptic(h) => {
                     h.poll();
-                    let line = format!(
-                        "listening on {} ({} packets, {} dropped{})",
-                        h.local_address(),
-                        h.stats.accepted,
-                        h.stats.dropped(),
-                        h.last_error
-                            .map_or(String::new(), |e| format!(", last: {e}"))
-                    );
-                    (Some(h.state()), line)
+                    for e in h.take_events() {
+                        if matches!(e, BridgeEvent::Lost { .. } | BridgeEvent::Closed { .. }) {
+                            // Logged below as the loss, when the device was connected.
+                            if let Some(earlier) = lost_because.replace(e.to_string()) {
+                                teleop.note(format!("{time_s:.2} s: haptic: {earlier}"));
+                            }
+                        } else {
+                            teleop.note(format!("{time_s:.2} s: haptic: {e}"));
+                        }
+                    }
+                    let status = h.status();
+                    let line = status.to_string();
+                    teleop.haptic = Some(status);
+                    // Without an active session the state is empty but for an e-stop the pinned
+                    // device sent: that still goes through.
+                    (Some(h.state()), line, h.is_active())
                 }
+                SourceKind::Virtual(v) => match v.read() {
+                    Some(st) => (Some(st), "connected".into(), true),
+                    None => (None, "disconnected".into(), false),
+                },
             };
+            if s.connected && (!connected || lost_because.is_some()) {
+                let lost = DeviceLost {
+                    device: s.name.to_string(),
+                    time_s,
+                    was_pushing: s.pushing,
+                    driving: teleop.enabled,
+                    reason: lost_because.unwrap_or_else(|| line.clone()),
+                };
+                teleop.note(lost.to_string());
+                push_capped(&mut teleop.lost, lost.clone());
+                out.lost.push(lost);
+            } else if let Some(why) = lost_because {
+                // Closed before it was ever read as connected: only the log.
+                teleop.note(format!("{time_s:.2} s: {}: {why}", s.name));
+            }
+            s.connected = connected;
             teleop.status.push((s.name.to_string(), line));
             let mapped = state.map_or_else(Mapped::default, |st| s.mapper.map(&st));
+            s.pushing = !mapped.clutch && mapped.channels.iter().any(|v| v.abs() > 0.0);
             for a in &mapped.pressed {
                 // The target is shared by all devices; each steps it by its own mapping.
                 teleop.press(*a, &s.mapper.mapping.force);
-                actions.push((s.name, *a));
+                out.actions.push((s.name, *a));
             }
             teleop.frames.push(DeviceFrame {
                 scales: s.mapper.mapping.scales,
                 mapped,
             });
         }
-        actions
+        out
+    }
+
+    /// Adds a device fed by code, read with `mapping` (e.g. `DeviceMapping::shipped("gamepad")`);
+    /// the returned handle sets its reading or disconnects it.
+    pub fn add_virtual(&mut self, name: &'static str, mapping: DeviceMapping) -> VirtualDevice {
+        let device = VirtualDevice::default();
+        self.sources.push(Source {
+            name,
+            kind: SourceKind::Virtual(device.clone()),
+            mapper: Mapper::new(mapping),
+            connected: false,
+            pushing: false,
+        });
+        device
+    }
+
+    /// The haptic bridge, when open.
+    pub fn haptic_bridge(&self) -> Option<&HapticBridge> {
+        self.sources.iter().find_map(|s| match &s.kind {
+            SourceKind::Haptic(h) => Some(&**h),
+            _ => None,
+        })
+    }
+
+    /// The haptic bridge, when open (to change its timeouts).
+    pub fn haptic_bridge_mut(&mut self) -> Option<&mut HapticBridge> {
+        self.sources.iter_mut().find_map(|s| match &mut s.kind {
+            SourceKind::Haptic(h) => Some(&mut **h),
+            _ => None,
+        })
     }
 
     /// Sends the contact wrench to a connected haptic device.
@@ -291,6 +489,26 @@ impl TeleopDevices {
 }
 
 impl Teleop {
+    /// How many log lines there have been this session (kept or not).
+    pub fn log_total(&self) -> usize {
+        self.log_dropped + self.log.len()
+    }
+
+    /// The log lines after the first `seen` of the session (those still kept): print them, then
+    /// remember [`Teleop::log_total`].
+    pub fn log_since(&self, seen: usize) -> &[String] {
+        let from = seen.saturating_sub(self.log_dropped);
+        self.log.get(from..).unwrap_or(&[])
+    }
+
+    fn note(&mut self, line: String) {
+        if self.log.len() >= MAX_LOG {
+            self.log.remove(0);
+            self.log_dropped += 1;
+        }
+        self.log.push(line);
+    }
+
     /// A button went down (on a device, or in the app's window): the mode switch and the force steps
     /// act here; the other actions go to whoever listens for [`DeviceActionMessage`]s.
     pub fn press(&mut self, action: DeviceAction, force: &ForceSteps) {
@@ -332,6 +550,7 @@ impl Plugin for TeleopPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<KeyboardKeys>()
             .add_message::<DeviceActionMessage>()
+            .add_message::<DeviceLost>()
             .add_systems(PreUpdate, poll_devices)
             .add_systems(
                 FixedUpdate,
@@ -345,7 +564,8 @@ impl Plugin for TeleopPlugin {
     }
 }
 
-/// Once a frame: read the devices, send their actions, press the e-stop, feed the haptic device back.
+/// Once a frame: read the devices, send their actions and losses, press the e-stop, feed the haptic
+/// device back.
 fn poll_devices(
     devices: Option<NonSendMut<TeleopDevices>>,
     teleop: Option<ResMut<Teleop>>,
@@ -353,13 +573,18 @@ fn poll_devices(
     safety: Option<ResMut<Safety>>,
     sim: Option<Res<Sim>>,
     mut messages: MessageWriter<DeviceActionMessage>,
+    mut lost: MessageWriter<DeviceLost>,
 ) {
     let (Some(mut devices), Some(mut teleop)) = (devices, teleop) else {
         return;
     };
-    let actions = devices.poll(&mut teleop, &keys.0);
+    let time_s = sim.as_ref().map_or(0.0, |s| s.0.state().time_s);
+    let polled = devices.poll_at(&mut teleop, &keys.0, time_s);
+    for l in polled.lost {
+        lost.write(l);
+    }
     let mut safety = safety;
-    for (device, action) in actions {
+    for (device, action) in polled.actions {
         if action == DeviceAction::EStop
             && let Some(s) = safety.as_mut()
         {

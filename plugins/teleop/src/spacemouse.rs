@@ -2,6 +2,15 @@
 //! i16; newer models send the rotation in the same report, twelve bytes), id 2 the rotation, id 3 the
 //! buttons as a bit mask. Axis values are counts (about +-350 at full deflection, the scale robosuite
 //! uses); the mapping file divides by `axis_full_scale` and applies its deadzone.
+//!
+//! A deflected puck streams reports (its sensors are never perfectly still); when none come for
+//! [`STALE_AFTER`] while the last reading is deflected (a wireless link dropped mid-push), the reading is
+//! zeroed and the poll reports the device lost, rather than pushing on with the last report. An unplugged
+//! device is an error from its first failed read.
+
+use std::time::Duration;
+#[cfg(feature = "hardware")]
+use std::time::Instant;
 
 #[cfg(feature = "hardware")]
 use hidapi::{HidApi, HidDevice};
@@ -23,6 +32,24 @@ pub struct SpaceMouseReading {
     pub translation: [i16; 3],
     pub rotation: [i16; 3],
     pub buttons: u32,
+}
+
+/// With no report for this long while deflected, the reading is dropped.
+pub const STALE_AFTER: Duration = Duration::from_millis(500);
+
+impl SpaceMouseReading {
+    /// Any axis off zero.
+    pub fn is_deflected(&self) -> bool {
+        self.translation
+            .iter()
+            .chain(&self.rotation)
+            .any(|v| *v != 0)
+    }
+
+    /// Deflected, with no report for [`STALE_AFTER`]: the push is not to be trusted any more.
+    pub fn is_stale(&self, since_last_report: Duration) -> bool {
+        self.is_deflected() && since_last_report >= STALE_AFTER
+    }
 }
 
 /// Why a report was not used.
@@ -107,6 +134,7 @@ pub struct SpaceMouse {
     pub name: String,
     pub reading: SpaceMouseReading,
     pub bad_reports: u64,
+    last_report: Instant,
 }
 
 #[cfg(feature = "hardware")]
@@ -156,23 +184,39 @@ impl SpaceMouse {
             name,
             reading: SpaceMouseReading::default(),
             bad_reports: 0,
+            last_report: Instant::now(),
         })
     }
 
-    /// Reads every report waiting; an unplugged device is an error.
+    /// Reads the reports waiting (at most 256 a poll); an unplugged device is an error, and so is a
+    /// deflected reading with no report for [`STALE_AFTER`] (the reading is zeroed first).
     pub fn poll(&mut self) -> Result<DeviceState, TeleopError> {
         let mut buf = [0u8; 64];
-        loop {
-            let n = self
-                .device
-                .read(&mut buf)
-                .map_err(|e| TeleopError::device(&self.name, format!("read failed: {e}")))?;
+        for _ in 0..256 {
+            let n = match self.device.read(&mut buf) {
+                Ok(n) => n,
+                Err(e) => {
+                    self.reading = SpaceMouseReading::default();
+                    return Err(TeleopError::device(&self.name, format!("read failed: {e}")));
+                }
+            };
             if n == 0 {
                 break;
             }
-            if parse_report(&buf[..n], &mut self.reading).is_err() {
+            self.last_report = Instant::now();
+            if parse_report(buf.get(..n).unwrap_or(&[]), &mut self.reading).is_err() {
                 self.bad_reports += 1;
             }
+        }
+        if self.reading.is_stale(self.last_report.elapsed()) {
+            self.reading = SpaceMouseReading::default();
+            return Err(TeleopError::device(
+                &self.name,
+                format!(
+                    "no report for {:.1} s while deflected: the push is dropped (link lost?)",
+                    STALE_AFTER.as_secs_f64()
+                ),
+            ));
         }
         Ok(device_state(&self.reading))
     }
@@ -207,5 +251,17 @@ mod tests {
             Err(ReportError::UnknownId(9))
         );
         assert_eq!(parse_report(&[], &mut r), Err(ReportError::Empty));
+    }
+
+    #[test]
+    fn a_deflected_reading_without_reports_goes_stale() {
+        let mut r = SpaceMouseReading::default();
+        assert!(
+            !r.is_stale(Duration::from_secs(10)),
+            "at rest it may be quiet"
+        );
+        r.rotation[2] = 40;
+        assert!(!r.is_stale(Duration::from_millis(100)));
+        assert!(r.is_stale(STALE_AFTER));
     }
 }
