@@ -1,5 +1,8 @@
 use std::path::PathBuf;
 
+use crate::status::Corruption;
+use crate::writer::StopReason;
+
 /// What went wrong with an episode file; every variant names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
@@ -14,6 +17,16 @@ pub enum RecordError {
     Invalid { path: PathBuf, message: String },
     #[error("{path}: the recorder thread stopped: {message}")]
     Recorder { path: PathBuf, message: String },
+    /// A check failed (see [`crate::stream`]): one line naming the file and the record (for a chunk,
+    /// its index, offset and claimed log times).
+    #[error("{path}: corrupt: {corruption} (`recover` keeps them)")]
+    Corrupt {
+        path: PathBuf,
+        corruption: Corruption,
+    },
+    /// The recorder stopped early and closed the file properly, with a result saying why.
+    #[error("{path}: recording stopped early: {reason}")]
+    Stopped { path: PathBuf, reason: StopReason },
 }
 
 impl RecordError {

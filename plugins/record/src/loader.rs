@@ -11,7 +11,7 @@ use sono_sim::ft_sensor::Wrench;
 
 use crate::error::RecordError;
 use crate::messages::{Image, Sample, TimeNs};
-use crate::reader::Episode;
+use crate::reader::{Episode, ReadStatus};
 
 /// What the policy sees at one decision.
 #[derive(Clone, Debug, PartialEq)]
@@ -78,6 +78,8 @@ pub enum Part {
 pub struct EpisodeSteps {
     pub path: PathBuf,
     pub success: Option<bool>,
+    /// Complete, or cut short (and where): the steps go as far as the file does.
+    pub status: ReadStatus,
     pub steps: Vec<Step>,
     pub part: Part,
 }
@@ -134,8 +136,8 @@ pub struct DataLoader {
 }
 
 impl DataLoader {
-    /// Reads every `*.mcap` in `dir` (sorted by name). Files that cannot be read are errors naming them;
-    /// an episode cut short is used as far as it goes.
+    /// Reads every `*.mcap` in `dir` (sorted by name). Files that cannot be read, and corrupt files,
+    /// are errors naming them (and the corrupt chunk); an episode cut short is used as far as it goes.
     pub fn open(dir: &Path, config: LoaderConfig) -> Result<Self, RecordError> {
         let entries = std::fs::read_dir(dir).map_err(|e| RecordError::io(dir, e))?;
         let mut paths: Vec<PathBuf> = entries
@@ -177,6 +179,7 @@ impl DataLoader {
             episodes.push(EpisodeSteps {
                 steps: episode_steps(&episode),
                 success: episode.result.as_ref().map(|r| r.success),
+                status: episode.status,
                 path,
                 part,
             });

@@ -19,7 +19,7 @@ use crate::messages::{
     ControllerMode, FrameTransform, Image, JointState, LogLevel, LogLine, Pixels, Sample,
 };
 use crate::session::RecordingSession;
-use crate::writer::EpisodeRecorder;
+use crate::writer::{EpisodeRecorder, RecorderStatus};
 
 /// Probe pose samples per second (joint states, wrench and operator input go at 1 kHz).
 pub const POSE_RATE_HZ: u64 = 100;
@@ -74,6 +74,13 @@ impl Sink {
             Sink::Session(s) => s.recorder(),
         }
     }
+
+    /// How the episode being recorded stands: a failed write (a full disk: the file is readable up
+    /// to its last closed chunk) or an early stop (the size ceiling) shows here while the pipeline
+    /// runs; `None` when nothing is being recorded.
+    pub fn status(&self) -> Option<RecorderStatus> {
+        self.recorder().map(EpisodeRecorder::status)
+    }
 }
 
 impl Recording {
@@ -90,6 +97,11 @@ impl Recording {
 
     pub fn recorder(&self) -> Option<&EpisodeRecorder> {
         self.sink.recorder()
+    }
+
+    /// See [`Sink::status`].
+    pub fn status(&self) -> Option<RecorderStatus> {
+        self.sink.status()
     }
 }
 

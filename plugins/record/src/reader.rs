@@ -1,120 +1,64 @@
-//! Reading an episode, whole or cut short: records are read in file order up to the first one that is
-//! incomplete, so a file whose recorder was killed yields everything up to its last closed chunk.
+//! Reading an episode: [`RawEpisode`] collects what [`McapStream`] reads and verifies (the one reader,
+//! shared with recovery), and [`Episode`] decodes it. A file cut short (recorder killed, disk full) is
+//! read up to its last intact chunk; a corrupt file is refused by [`Episode::open`] (and so by replay
+//! and the training loader) with one line naming the file and the first corrupt chunk, while
+//! [`RawEpisode::read`] keeps what came before it (for `recover`).
 
 use std::collections::BTreeMap;
+use std::io::{Read, Seek};
 use std::path::{Path, PathBuf};
-
-use mcap::read::{ChunkFlattener, Options};
-use mcap::records::Record;
 
 use crate::error::RecordError;
 use crate::messages::{Sample, TimeNs};
 use crate::schema::TOPICS;
+pub use crate::stream::{
+    CorruptPlace, Corruption, CutShort, Entry, McapStream, RawRecord, ReadStatus, StoredChannel,
+    StoredSchema,
+};
 use crate::writer::{EpisodeMeta, EpisodeResult, META_EPISODE, META_RESULT};
 
-/// A schema as stored in the file.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct StoredSchema {
-    pub name: String,
-    pub encoding: String,
-    pub data: Vec<u8>,
-}
-
-/// A channel as stored in the file.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct StoredChannel {
-    pub id: u16,
-    pub topic: String,
-    pub message_encoding: String,
-    pub schema: Option<StoredSchema>,
-}
-
-/// One message as stored: its channel, time and bytes.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub struct RawRecord {
-    pub channel_id: u16,
-    pub sequence: u32,
-    pub log_time_ns: TimeNs,
-    pub publish_time_ns: TimeNs,
-    pub data: Vec<u8>,
-}
-
-/// Everything readable in an MCAP file, in file order.
-#[derive(Clone, Debug, Default)]
+/// Everything read from an MCAP file, in file order, and how far the file could be read.
+#[derive(Clone, Debug)]
 pub struct RawEpisode {
     pub channels: BTreeMap<u16, StoredChannel>,
     pub messages: Vec<RawRecord>,
     pub metadata: Vec<(String, BTreeMap<String, String>)>,
-    /// The file ends with its summary and footer (it was closed properly).
-    pub complete: bool,
-    /// Why reading stopped early, for a file that was cut short.
-    pub truncated: Option<String>,
+    /// Complete, cut short or corrupt, and where. For a corrupt file, everything above came before
+    /// the first corrupt record.
+    pub status: ReadStatus,
 }
 
 impl RawEpisode {
-    /// Reads `path` as far as it is intact.
+    /// Reads `path` as far as it is intact, streaming it.
     pub fn read(path: &Path) -> Result<Self, RecordError> {
-        let bytes = std::fs::read(path).map_err(|e| RecordError::io(path, e))?;
-        Self::parse(path, &bytes)
+        Self::collect(McapStream::open(path)?)
     }
 
+    /// Reads an MCAP file held in memory; `path` names it in errors.
     pub fn parse(path: &Path, bytes: &[u8]) -> Result<Self, RecordError> {
-        let mut out = RawEpisode::default();
-        let mut schemas: BTreeMap<u16, StoredSchema> = BTreeMap::new();
-        let records = ChunkFlattener::new_with_options(bytes, Options::IgnoreEndMagic.into())
-            .map_err(|e| RecordError::mcap(path, e))?;
-        let mut saw_header = false;
-        for record in records {
-            let record = match record {
-                Ok(r) => r,
-                Err(e) => {
-                    out.truncated = Some(e.to_string());
-                    break;
+        Self::collect(McapStream::from_bytes(path, bytes)?)
+    }
+
+    fn collect<R: Read + Seek>(mut stream: McapStream<R>) -> Result<Self, RecordError> {
+        let mut channels = BTreeMap::new();
+        let mut messages = Vec::new();
+        let mut metadata = Vec::new();
+        while let Some(entry) = stream.next_entry()? {
+            match entry {
+                Entry::Channel(c) => {
+                    channels.insert(c.id, c);
                 }
-            };
-            match record {
-                Record::Header(_) => saw_header = true,
-                Record::Schema { header, data } => {
-                    schemas.insert(
-                        header.id,
-                        StoredSchema {
-                            name: header.name,
-                            encoding: header.encoding,
-                            data: data.into_owned(),
-                        },
-                    );
-                }
-                Record::Channel(c) => {
-                    let schema = schemas.get(&c.schema_id).cloned();
-                    out.channels.insert(
-                        c.id,
-                        StoredChannel {
-                            id: c.id,
-                            topic: c.topic,
-                            message_encoding: c.message_encoding,
-                            schema,
-                        },
-                    );
-                }
-                Record::Message { header, data } => out.messages.push(RawRecord {
-                    channel_id: header.channel_id,
-                    sequence: header.sequence,
-                    log_time_ns: header.log_time,
-                    publish_time_ns: header.publish_time,
-                    data: data.into_owned(),
-                }),
-                Record::Metadata(m) => out.metadata.push((m.name, m.metadata)),
-                Record::Footer(_) => out.complete = true,
-                _ => {}
+                Entry::Message(m) => messages.push(m),
+                Entry::Metadata { name, metadata: m } => metadata.push((name, m)),
             }
         }
-        if !saw_header {
-            return Err(RecordError::mcap(path, "no MCAP header"));
-        }
-        if out.truncated.is_none() && !out.complete {
-            out.truncated = Some("the file ends before its footer".into());
-        }
-        Ok(out)
+        let status = stream.into_status();
+        Ok(Self {
+            channels,
+            messages,
+            metadata,
+            status,
+        })
     }
 
     /// The last metadata record named `name`.
@@ -136,25 +80,37 @@ pub struct Episode {
     pub result: Option<EpisodeResult>,
     /// Samples in file order (time order for one recorder).
     pub samples: Vec<(TimeNs, Sample)>,
-    /// Closed with index and footer.
-    pub complete: bool,
-    pub truncated: Option<String>,
+    /// Complete or cut short ([`Episode::open`] refuses corrupt files).
+    pub status: ReadStatus,
     /// Messages on topics this reader does not know, or that did not decode.
     pub undecoded: usize,
 }
 
 impl Episode {
-    /// Opens and decodes `path`, cut short or not.
+    /// Opens and decodes `path`, cut short or not; a corrupt file is an error naming the file and
+    /// its first corrupt record.
     pub fn open(path: &Path) -> Result<Self, RecordError> {
-        let raw = RawEpisode::read(path)?;
+        Self::from_raw(path, RawEpisode::read(path)?)
+    }
+
+    /// Decodes what was read from `path`; refuses a corrupt file.
+    pub fn from_raw(path: &Path, raw: RawEpisode) -> Result<Self, RecordError> {
+        if let ReadStatus::Corrupt(corruption) = &raw.status {
+            return Err(RecordError::Corrupt {
+                path: path.to_path_buf(),
+                corruption: corruption.clone(),
+            });
+        }
         let meta = raw.metadata(META_EPISODE).ok_or_else(|| {
             RecordError::invalid(path, "no `episode` metadata record: not a sonodojo episode")
         })?;
         let meta = EpisodeMeta::from_map(path, meta)?;
         let result = raw.metadata(META_RESULT).map(EpisodeResult::from_map);
+        let status = raw.status;
         let mut samples = Vec::with_capacity(raw.messages.len());
         let mut undecoded = 0;
-        for m in &raw.messages {
+        // Each message's bytes are freed as it is decoded.
+        for m in raw.messages {
             let decoded = raw
                 .channels
                 .get(&m.channel_id)
@@ -170,8 +126,7 @@ impl Episode {
             meta,
             result,
             samples,
-            complete: raw.complete,
-            truncated: raw.truncated,
+            status,
             undecoded,
         })
     }

@@ -177,7 +177,7 @@ mod tests {
             SessionEvent::Saved(first.clone())
         );
         let ep = Episode::open(&first).unwrap();
-        assert!(ep.complete && ep.result.as_ref().unwrap().success);
+        assert!(ep.status.is_complete() && ep.result.as_ref().unwrap().success);
         assert_eq!(ep.topic("/marks").count(), 1);
         assert_eq!(ep.topic("/probe/wrench").count(), 10);
         // Record again and discard: the file goes, the next one takes the next number.

@@ -1,19 +1,30 @@
 //! Writing an episode: [`EpisodeWriter`] is the synchronous MCAP writer, [`EpisodeRecorder`] runs one
 //! on its own thread behind a channel so that the 1 kHz loop never waits on the disk.
+//!
+//! When writing fails (a full disk, any I/O error) the writer stops touching the file at once, so it
+//! stays readable up to its last closed chunk, and says so ([`RecorderStatus::Failed`], and the error
+//! `finish` returns). When the file would outgrow [`RecorderConfig::max_file_bytes`], or a sample is
+//! too large to read back, it closes the episode properly (indexed, with a result record saying why)
+//! and records nothing more ([`RecorderStatus::Stopped`], [`RecordingStats::stopped`]).
 
 use std::collections::BTreeMap;
+use std::fmt;
 use std::fs::File;
-use std::io::BufWriter;
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{Receiver, Sender, channel};
-use std::thread::JoinHandle;
+use std::sync::Arc;
 
 use mcap::records::{MessageHeader, Metadata};
 use serde::{Deserialize, Serialize};
 
+use crate::budget::{MESSAGE_FRAME_BYTES, SizeBudget};
 use crate::error::RecordError;
+use crate::limits::{DEFAULT_MAX_FILE_BYTES, MAX_CHUNK_BYTES, MAX_MESSAGE_BYTES};
 use crate::messages::{Sample, TimeNs};
-use crate::schema::TOPICS;
+use crate::schema::{TOPICS, TopicSpec};
+use crate::sink::{EpisodeSink, FuseSink, SinkMeter};
+
+pub use crate::recorder::EpisodeRecorder;
 
 /// Name of the metadata record written when the episode starts.
 pub const META_EPISODE: &str = "episode";
@@ -138,15 +149,22 @@ impl EpisodeResult {
     }
 }
 
-/// Chunking of the file.
+/// Chunking of the file, and its size ceiling.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RecorderConfig {
-    /// Uncompressed chunk size at which a chunk closes (bytes).
+    /// Uncompressed chunk size at which a chunk closes (bytes; at most [`MAX_CHUNK_BYTES`], larger
+    /// values are clamped to it).
     pub chunk_size_bytes: u64,
     /// A chunk also closes after this much simulated time, so a crash loses at most this much (s).
     pub flush_period_s: f64,
     /// zstd level.
     pub compression_level: u32,
+    /// The file never grows past this (bytes): before a sample would take it there, the recorder
+    /// closes the episode (indexed, with a result record saying why) and records nothing more. The
+    /// bound holds for result notes up to about 4 KiB (longer notes can pass it by their excess),
+    /// and for ceilings above an empty episode's few KB (header, metadata, summary), which any file
+    /// holds. Default [`DEFAULT_MAX_FILE_BYTES`] (2 GiB).
+    pub max_file_bytes: u64,
 }
 
 impl Default for RecorderConfig {
@@ -155,8 +173,57 @@ impl Default for RecorderConfig {
             chunk_size_bytes: 4 << 20,
             flush_period_s: 1.0,
             compression_level: 3,
+            max_file_bytes: DEFAULT_MAX_FILE_BYTES,
         }
     }
+}
+
+/// Why a recorder closed its episode early (the file is valid and indexed).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum StopReason {
+    /// The next sample would have taken the file past its ceiling.
+    SizeCeiling { max_file_bytes: u64 },
+    /// A sample encoded larger than [`MAX_MESSAGE_BYTES`], which the reader would refuse.
+    SampleTooLarge { topic: &'static str, bytes: u64 },
+}
+
+impl StopReason {
+    /// The value of the `stopped` key in the result record.
+    pub fn key(&self) -> &'static str {
+        match self {
+            StopReason::SizeCeiling { .. } => "size_ceiling",
+            StopReason::SampleTooLarge { .. } => "sample_too_large",
+        }
+    }
+}
+
+impl fmt::Display for StopReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            StopReason::SizeCeiling { max_file_bytes } => write!(
+                f,
+                "the file reached its size ceiling of {max_file_bytes} bytes \
+                 (RecorderConfig::max_file_bytes)"
+            ),
+            StopReason::SampleTooLarge { topic, bytes } => write!(
+                f,
+                "a {topic} sample of {bytes} bytes is over the {} MiB message limit",
+                MAX_MESSAGE_BYTES >> 20
+            ),
+        }
+    }
+}
+
+/// Where a recorder stands.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum RecorderStatus {
+    Recording,
+    /// Closed early, valid and indexed, with a result saying why; later samples are dropped (and
+    /// counted in [`RecordingStats::dropped`]).
+    Stopped(StopReason),
+    /// Writing failed: nothing more is written, and the file is readable up to its last closed chunk
+    /// (`recover` indexes it). The message names the error and what the file holds.
+    Failed(String),
 }
 
 /// What was written.
@@ -164,23 +231,61 @@ impl Default for RecorderConfig {
 pub struct RecordingStats {
     pub messages: u64,
     pub flushes: u64,
+    /// Samples that were not written because the recorder had stopped or failed.
+    pub dropped: u64,
+    /// Why the recorder closed the episode early, if it did (its result record says so too, and the
+    /// result passed to `finish` was not written).
+    pub stopped: Option<StopReason>,
+}
+
+type McapWriter = mcap::Writer<BufWriter<FuseSink>>;
+
+/// The size of a topic's schema and channel records (written before its first message).
+fn channel_records_bytes(spec: &TopicSpec) -> u64 {
+    let schema = 9
+        + 2
+        + (4 + spec.schema_name.len())
+        + (4 + spec.schema_encoding.len())
+        + (4 + spec.schema.len());
+    let channel = 9 + 2 + 2 + (4 + spec.topic.len()) + (4 + spec.message_encoding.len()) + 4;
+    (schema + channel) as u64
+}
+
+/// A write error: the I/O error itself when there is one.
+pub(crate) fn write_error(path: &Path, e: mcap::McapError) -> RecordError {
+    match e {
+        mcap::McapError::Io(e) => RecordError::io(path, e),
+        other => RecordError::Recorder {
+            path: path.to_path_buf(),
+            message: other.to_string(),
+        },
+    }
 }
 
 /// A synchronous episode writer: channels are added as their first message arrives.
 pub struct EpisodeWriter {
     path: PathBuf,
-    mcap: mcap::Writer<BufWriter<File>>,
+    /// Present while recording; taken when the file is closed or writing fails.
+    mcap: Option<McapWriter>,
+    meter: Arc<SinkMeter>,
+    status: RecorderStatus,
     channels: [Option<u16>; TOPICS.len()],
     sequence: u32,
     last_flush_ns: TimeNs,
+    last_time_ns: TimeNs,
     config: RecorderConfig,
+    budget: SizeBudget,
     stats: RecordingStats,
+    /// Chunks closed, and the messages in them: what a reader is sure to find after a failure.
+    closed_chunks: u64,
+    closed_messages: u64,
 }
 
 impl std::fmt::Debug for EpisodeWriter {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("EpisodeWriter")
             .field("path", &self.path)
+            .field("status", &self.status)
             .field("stats", &self.stats)
             .finish_non_exhaustive()
     }
@@ -197,28 +302,51 @@ impl EpisodeWriter {
             std::fs::create_dir_all(dir).map_err(|e| RecordError::io(dir, e))?;
         }
         let file = File::create(path).map_err(|e| RecordError::io(path, e))?;
+        Self::with_sink(path, Box::new(file), meta, config)
+    }
+
+    /// Writes the episode to `sink` (a file, or a test's stand-in for one); `path` names it.
+    pub fn with_sink(
+        path: &Path,
+        sink: Box<dyn EpisodeSink>,
+        meta: &EpisodeMeta,
+        config: RecorderConfig,
+    ) -> Result<Self, RecordError> {
+        let config = RecorderConfig {
+            chunk_size_bytes: config.chunk_size_bytes.clamp(1, MAX_CHUNK_BYTES),
+            ..config
+        };
+        let (sink, meter) = FuseSink::new(sink);
+        // Chunks are closed here (by size and by simulated time), not by the MCAP writer, so that the
+        // size budget knows what the open chunk holds.
         let mut mcap = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .compression_level(config.compression_level)
-            .chunk_size(Some(config.chunk_size_bytes))
+            .chunk_size(None)
             .profile(PROFILE)
             .library(concat!("sonodojo ", env!("CARGO_PKG_VERSION")))
-            .create(BufWriter::new(file))
-            .map_err(|e| RecordError::mcap(path, e))?;
+            .create(BufWriter::new(sink))
+            .map_err(|e| write_error(path, e))?;
         mcap.write_metadata(&Metadata {
             name: META_EPISODE.into(),
             metadata: meta.to_map(),
         })
-        .map_err(|e| RecordError::mcap(path, e))?;
-        mcap.flush().map_err(|e| RecordError::mcap(path, e))?;
+        .and_then(|()| mcap.flush())
+        .map_err(|e| write_error(path, e))?;
         Ok(Self {
             path: path.to_path_buf(),
-            mcap,
+            mcap: Some(mcap),
+            budget: SizeBudget::new(config.max_file_bytes, meter.len_bytes()),
+            meter,
+            status: RecorderStatus::Recording,
             channels: [None; TOPICS.len()],
             sequence: 0,
             last_flush_ns: 0,
+            last_time_ns: 0,
             config,
             stats: RecordingStats::default(),
+            closed_chunks: 0,
+            closed_messages: 0,
         })
     }
 
@@ -226,184 +354,230 @@ impl EpisodeWriter {
         &self.path
     }
 
-    fn channel(&mut self, sample: &Sample) -> Result<u16, RecordError> {
+    pub fn status(&self) -> &RecorderStatus {
+        &self.status
+    }
+
+    pub fn stats(&self) -> RecordingStats {
+        self.stats
+    }
+
+    /// The error for a call once the writer no longer records.
+    fn not_recording(&self) -> RecordError {
+        match &self.status {
+            RecorderStatus::Stopped(reason) => RecordError::Stopped {
+                path: self.path.clone(),
+                reason: *reason,
+            },
+            RecorderStatus::Failed(message) => RecordError::Recorder {
+                path: self.path.clone(),
+                message: message.clone(),
+            },
+            RecorderStatus::Recording => RecordError::Recorder {
+                path: self.path.clone(),
+                message: "the episode is closed".into(),
+            },
+        }
+    }
+
+    /// Writes one sample at simulated time `t_ns`; closes the chunk when it is full or the flush
+    /// period has passed. Once the writer has stopped or failed, the sample is counted as dropped and
+    /// the error says why.
+    pub fn write(&mut self, t_ns: TimeNs, sample: &Sample) -> Result<(), RecordError> {
+        if self.status != RecorderStatus::Recording {
+            self.stats.dropped += 1;
+            return Err(self.not_recording());
+        }
         let spec = sample.topic();
-        let index = TOPICS
+        let topic = TOPICS
             .iter()
             .position(|t| t.topic == spec.topic)
             .unwrap_or_default();
-        if let Some(id) = self.channels[index] {
-            return Ok(id);
-        }
-        let err = |e| RecordError::mcap(&self.path, e);
-        let schema = self
-            .mcap
-            .add_schema(
-                spec.schema_name,
-                spec.schema_encoding,
-                spec.schema.as_bytes(),
-            )
-            .map_err(err)?;
-        let id = self
-            .mcap
-            .add_channel(schema, spec.topic, spec.message_encoding, &BTreeMap::new())
-            .map_err(|e| RecordError::mcap(&self.path, e))?;
-        self.channels[index] = Some(id);
-        Ok(id)
-    }
-
-    /// Writes one sample at simulated time `t_ns`; closes the chunk when the flush period has passed.
-    pub fn write(&mut self, t_ns: TimeNs, sample: &Sample) -> Result<(), RecordError> {
-        let channel_id = self.channel(sample)?;
         let data = sample.encode(t_ns);
-        self.mcap
-            .write_to_known_channel(
-                &MessageHeader {
-                    channel_id,
-                    sequence: self.sequence,
-                    log_time: t_ns,
-                    publish_time: t_ns,
-                },
-                &data,
-            )
-            .map_err(|e| RecordError::mcap(&self.path, e))?;
+        let message_bytes = MESSAGE_FRAME_BYTES + data.len() as u64;
+        let new_channel_bytes = match self.channels[topic] {
+            Some(_) => 0,
+            None => channel_records_bytes(spec),
+        };
+        let key = topic as u16;
+        let stop = if data.len() as u64 > MAX_MESSAGE_BYTES {
+            Some(StopReason::SampleTooLarge {
+                topic: spec.topic,
+                bytes: data.len() as u64,
+            })
+        } else if !self.budget.fits(key, message_bytes, new_channel_bytes) {
+            Some(StopReason::SizeCeiling {
+                max_file_bytes: self.config.max_file_bytes,
+            })
+        } else {
+            None
+        };
+        if let Some(reason) = stop {
+            self.stats.dropped += 1;
+            return Err(self.stop(reason));
+        }
+        let channel_id = self.channel(topic, spec)?;
+        let header = MessageHeader {
+            channel_id,
+            sequence: self.sequence,
+            log_time: t_ns,
+            publish_time: t_ns,
+        };
+        let written = match self.mcap.as_mut() {
+            Some(mcap) => mcap.write_to_known_channel(&header, &data),
+            None => Err(mcap::McapError::AttemptedWriteAfterFailure),
+        };
+        if let Err(e) = written {
+            return Err(self.fail(e));
+        }
+        self.budget.add(key, message_bytes, new_channel_bytes);
         self.sequence = self.sequence.wrapping_add(1);
         self.stats.messages += 1;
+        self.last_time_ns = self.last_time_ns.max(t_ns);
         let period_ns = (self.config.flush_period_s * 1e9) as u64;
-        if t_ns.saturating_sub(self.last_flush_ns) >= period_ns {
+        if t_ns.saturating_sub(self.last_flush_ns) >= period_ns
+            || self.budget.open_chunk_bytes() >= self.config.chunk_size_bytes
+        {
             self.flush()?;
             self.last_flush_ns = t_ns;
         }
         Ok(())
     }
 
+    /// The channel of a topic, added (with its schema) before its first message.
+    fn channel(&mut self, topic: usize, spec: &TopicSpec) -> Result<u16, RecordError> {
+        if let Some(id) = self.channels[topic] {
+            return Ok(id);
+        }
+        let added = match self.mcap.as_mut() {
+            Some(mcap) => mcap
+                .add_schema(
+                    spec.schema_name,
+                    spec.schema_encoding,
+                    spec.schema.as_bytes(),
+                )
+                .and_then(|schema| {
+                    mcap.add_channel(schema, spec.topic, spec.message_encoding, &BTreeMap::new())
+                }),
+            None => Err(mcap::McapError::AttemptedWriteAfterFailure),
+        };
+        match added {
+            Ok(id) => {
+                self.channels[topic] = Some(id);
+                Ok(id)
+            }
+            Err(e) => Err(self.fail(e)),
+        }
+    }
+
     /// Closes the current chunk and pushes it to the file.
     pub fn flush(&mut self) -> Result<(), RecordError> {
-        self.stats.flushes += 1;
-        self.mcap
-            .flush()
-            .map_err(|e| RecordError::mcap(&self.path, e))
-    }
-
-    /// Writes the result metadata, the index and the summary.
-    pub fn finish(mut self, result: &EpisodeResult) -> Result<RecordingStats, RecordError> {
-        self.mcap
-            .write_metadata(&Metadata {
-                name: META_RESULT.into(),
-                metadata: result.to_map(),
-            })
-            .map_err(|e| RecordError::mcap(&self.path, e))?;
-        self.mcap
-            .finish()
-            .map_err(|e| RecordError::mcap(&self.path, e))?;
-        Ok(self.stats)
-    }
-}
-
-enum Command {
-    Sample(TimeNs, Box<Sample>),
-    Flush,
-    Finish(EpisodeResult),
-}
-
-/// An [`EpisodeWriter`] on its own thread. Sending never blocks (the queue is unbounded; at the
-/// rates recorded here the writer keeps up with room to spare, see README's performance section).
-#[derive(Debug)]
-pub struct EpisodeRecorder {
-    path: PathBuf,
-    tx: Option<Sender<Command>>,
-    thread: Option<JoinHandle<Result<RecordingStats, RecordError>>>,
-}
-
-impl EpisodeRecorder {
-    /// Opens the file here (so a bad path fails now, not later) and starts the writer thread.
-    pub fn create(
-        path: &Path,
-        meta: &EpisodeMeta,
-        config: RecorderConfig,
-    ) -> Result<Self, RecordError> {
-        let writer = EpisodeWriter::create(path, meta, config)?;
-        let (tx, rx) = channel();
-        let thread = std::thread::Builder::new()
-            .name("episode-recorder".into())
-            .spawn(move || run_writer(writer, rx))
-            .map_err(|e| RecordError::io(path, e))?;
-        Ok(Self {
-            path: path.to_path_buf(),
-            tx: Some(tx),
-            thread: Some(thread),
-        })
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
-    /// Queues a sample. A writer that has failed is reported by [`EpisodeRecorder::finish`].
-    pub fn record(&self, t_ns: TimeNs, sample: Sample) {
-        if let Some(tx) = &self.tx {
-            // A send fails only when the writer has stopped on an error; finish() returns it.
-            let _ = tx.send(Command::Sample(t_ns, Box::new(sample)));
-        }
-    }
-
-    /// Asks the writer to close its chunk now (for example when the operator marks an event).
-    pub fn flush(&self) {
-        if let Some(tx) = &self.tx {
-            let _ = tx.send(Command::Flush);
-        }
-    }
-
-    /// Waits for the queue to drain, then writes the result and the index.
-    pub fn finish(mut self, result: EpisodeResult) -> Result<RecordingStats, RecordError> {
-        if let Some(tx) = self.tx.take() {
-            let _ = tx.send(Command::Finish(result));
-        }
-        self.join()
-    }
-
-    /// Stops recording and deletes the file (discard and re-record).
-    pub fn discard(mut self) -> Result<(), RecordError> {
-        drop(self.tx.take());
-        let _ = self.join();
-        std::fs::remove_file(&self.path).map_err(|e| RecordError::io(&self.path, e))
-    }
-
-    fn join(&mut self) -> Result<RecordingStats, RecordError> {
-        let Some(thread) = self.thread.take() else {
-            return Ok(RecordingStats::default());
+        let Some(mcap) = self.mcap.as_mut() else {
+            return Err(self.not_recording());
         };
-        thread.join().unwrap_or_else(|_| {
-            Err(RecordError::Recorder {
-                path: self.path.clone(),
-                message: "the writer thread panicked".into(),
-            })
-        })
+        self.stats.flushes += 1;
+        if let Err(e) = mcap.flush() {
+            return Err(self.fail(e));
+        }
+        if self.budget.open_chunk_bytes() > 0 {
+            self.closed_chunks += 1;
+            self.closed_messages = self.stats.messages;
+        }
+        self.budget.chunk_closed(self.meter.len_bytes());
+        Ok(())
     }
-}
 
-impl Drop for EpisodeRecorder {
-    /// Dropped without `finish`: what was queued is written and the file closed with its index but
-    /// without a result record (read as an episode that did not finish).
-    fn drop(&mut self) {
-        drop(self.tx.take());
-        let _ = self.join();
-    }
-}
-
-fn run_writer(
-    mut writer: EpisodeWriter,
-    rx: Receiver<Command>,
-) -> Result<RecordingStats, RecordError> {
-    while let Ok(cmd) = rx.recv() {
-        match cmd {
-            Command::Sample(t, s) => writer.write(t, &s)?,
-            Command::Flush => writer.flush()?,
-            Command::Finish(result) => return writer.finish(&result),
+    /// Writes the result metadata, the index and the summary. After an early stop the file is
+    /// already closed (with a result saying why): the stats say so, and `result` is not written.
+    pub fn finish(mut self, result: &EpisodeResult) -> Result<RecordingStats, RecordError> {
+        match self.status {
+            RecorderStatus::Recording => {
+                self.close(Some(result.to_map()))?;
+                Ok(self.stats)
+            }
+            RecorderStatus::Stopped(_) => Ok(self.stats),
+            RecorderStatus::Failed(_) => Err(self.not_recording()),
         }
     }
-    // The sender went away without a result: keep what was written (the MCAP writer closes the file
-    // with its index when dropped), with no result record.
-    writer.flush()?;
-    Ok(writer.stats)
+
+    /// Closes the file with its index but no result record (read as an episode that did not finish).
+    pub fn close_without_result(mut self) -> Result<RecordingStats, RecordError> {
+        match self.status {
+            RecorderStatus::Recording => {
+                self.close(None)?;
+                Ok(self.stats)
+            }
+            RecorderStatus::Stopped(_) => Ok(self.stats),
+            RecorderStatus::Failed(_) => Err(self.not_recording()),
+        }
+    }
+
+    /// Writes the result record (if any), the summary and the footer, and flushes them to the file.
+    fn close(&mut self, result: Option<BTreeMap<String, String>>) -> Result<(), RecordError> {
+        let Some(mut mcap) = self.mcap.take() else {
+            return Err(self.not_recording());
+        };
+        let closed = result
+            .map_or(Ok(()), |metadata| {
+                mcap.write_metadata(&Metadata {
+                    name: META_RESULT.into(),
+                    metadata,
+                })
+            })
+            .and_then(|()| mcap.finish().map(drop))
+            .and_then(|()| Ok(mcap.into_inner().flush()?));
+        closed.map_err(|e| self.fail(e))
+    }
+
+    /// Closes the episode early, with a result record saying why.
+    fn stop(&mut self, reason: StopReason) -> RecordError {
+        let result = EpisodeResult {
+            success: false,
+            duration_s: self.last_time_ns as f64 * 1e-9,
+            notes: format!(
+                "recording stopped at {:.3} s of simulated time: {reason}",
+                self.last_time_ns as f64 * 1e-9
+            ),
+        };
+        let mut map = result.to_map();
+        map.insert("stopped".into(), reason.key().into());
+        match self.close(Some(map)) {
+            Ok(()) => {
+                self.status = RecorderStatus::Stopped(reason);
+                self.stats.stopped = Some(reason);
+                RecordError::Stopped {
+                    path: self.path.clone(),
+                    reason,
+                }
+            }
+            Err(e) => e,
+        }
+    }
+
+    /// Writing failed: nothing more reaches the file (no summary is attempted after a failure, which
+    /// could land after a half-written chunk), and the status says what the file holds.
+    fn fail(&mut self, e: mcap::McapError) -> RecordError {
+        self.meter.blow();
+        if let Some(mcap) = self.mcap.take() {
+            // Unwraps the writer without writing a summary; the fuse stops its buffer's last flush.
+            drop(mcap.into_inner());
+        }
+        // The I/O error itself (the MCAP error's own words hide it).
+        let e = match e {
+            mcap::McapError::Io(e) => e.to_string(),
+            other => other.to_string(),
+        };
+        let message = format!(
+            "writing failed at byte {}: {e}; nothing more is written, and the file is readable up to \
+             its last closed chunk ({} chunks, {} messages; `recover` indexes it)",
+            self.meter.len_bytes(),
+            self.closed_chunks,
+            self.closed_messages
+        );
+        self.status = RecorderStatus::Failed(message.clone());
+        RecordError::Recorder {
+            path: self.path.clone(),
+            message,
+        }
+    }
 }
