@@ -13,7 +13,6 @@ use sono_control::plugin::ControllerKind;
 use sono_control::plugin::{
     ActiveRoutine, ContactEstimate, ControlStatus, Controllers, OperatorCommand,
 };
-use sono_control::safety::SafetyState;
 use sono_imaging::plugin::{LatestUltrasound, LatestWristCamera};
 use sono_imaging::raster::robot_solids;
 use sono_record::plugin::{Recording, Sink};
@@ -413,8 +412,9 @@ impl SimThread {
             history: Arc::new(self.history.iter().copied().collect()),
             in_contact: s.contact.contact_fraction() > 0.0,
             started: world.resource::<Started>().0,
-            safety: safety_label(safety.supervisor.state()).into(),
+            safety: safety.supervisor.state().name().into(),
             safety_events: safety.log.len(),
+            run_failure: scan.run_status().failure,
             ultrasound: self.ultrasound.1.clone(),
             ultrasound_index: self.ultrasound.0,
             wrist: self.wrist.1.clone(),
@@ -434,15 +434,6 @@ fn close_session(scan: &mut ScanApp) {
         && let Err(e) = session.close(t_ns)
     {
         eprintln!("error: closing the recording: {e}");
-    }
-}
-
-fn safety_label(state: &SafetyState) -> &'static str {
-    match state {
-        SafetyState::Normal => "normal",
-        SafetyState::Holding(_) => "holding",
-        SafetyState::Retracting { .. } => "retracting",
-        SafetyState::Stopped(_) => "stopped",
     }
 }
 

@@ -425,6 +425,10 @@ fn draw_panels(
             } else {
                 ui.colored_label(Color32::YELLOW, safety);
             }
+            if let Some(why) = &v.run_failure {
+                ui.separator();
+                ui.colored_label(Color32::YELLOW, format!("run failed: {why}"));
+            }
             ui.separator();
             for (name, status) in &v.devices {
                 ui.label(format!("{name}: {status}"));

@@ -27,6 +27,8 @@ pub struct Replay {
     pub path: String,
     pub meta: sono_record::prelude::EpisodeMeta,
     pub result: Option<String>,
+    /// The recorded result's reason, when it was no success.
+    failure: Option<String>,
     pub start_s: f64,
     pub end_s: f64,
     ultrasound: Vec<(f64, Arc<UltrasoundImage>)>,
@@ -80,6 +82,11 @@ impl Replay {
                     r.notes
                 )
             }),
+            failure: episode
+                .result
+                .as_ref()
+                .filter(|r| !r.success)
+                .map(|r| r.notes.clone()),
             start_s: f64::INFINITY,
             end_s: f64::NEG_INFINITY,
             ultrasound: Vec::new(),
@@ -239,6 +246,7 @@ impl Replay {
             started: true,
             safety: "recorded".into(),
             safety_events: self.safety.partition_point(|ts| *ts <= t),
+            run_failure: self.failure.clone(),
             ultrasound: us_i.checked_sub(1).map(|i| self.ultrasound[i].1.clone()),
             ultrasound_index: us_i as u64,
             wrist: wrist_i.checked_sub(1).map(|i| self.wrist[i].1.clone()),

@@ -90,6 +90,8 @@ pub struct View {
     pub started: bool,
     pub safety: String,
     pub safety_events: usize,
+    /// Why the run is no success, once known (the same status as `scan` and `collect` report).
+    pub run_failure: Option<String>,
     pub ultrasound: Option<Arc<UltrasoundImage>>,
     /// Counts ultrasound frames: a new value means a new image.
     pub ultrasound_index: u64,

@@ -34,7 +34,7 @@ use sono_sim::subject::{Split, Subject};
 
 use crate::scan::{RunLimits, ScanApp};
 use crate::scenario::{Landmark, Scenario, resolve_subject};
-use sono_scan::status::Ending;
+use sono_scan::status::{Ending, RunStatus};
 
 /// The scenario every carotid demonstration starts from.
 pub const CAROTID_DEMO_SCENARIO: &str = "carotid_demo";
@@ -179,7 +179,7 @@ pub(crate) fn drive_sonographer(
 }
 
 /// The ultrasound imager of the sim's probe and subject (imaging starts when it is inserted).
-pub(crate) fn imager_for(world: &sono_sim::world::SimWorld, scatter_seed: u64) -> UltrasoundImager {
+pub fn imager_for(world: &sono_sim::world::SimWorld, scatter_seed: u64) -> UltrasoundImager {
     UltrasoundImager {
         renderer: BmodeRenderer::new(ImagingConfig::for_probe(&world.probe)),
         anatomy: PatientAnatomy::new(&world.subject),
@@ -518,6 +518,8 @@ pub struct ReplayReport {
     pub max_position_error_m: f64,
     pub max_rotation_error_rad: f64,
     pub inputs_applied: usize,
+    /// The replayed run's own status (a replay that the supervisor stopped is no success).
+    pub status: RunStatus,
 }
 
 /// Re-drives the simulation with `path`'s recorded operator input (open loop) and compares the probe
@@ -588,6 +590,7 @@ pub fn replay_episode(path: &Path) -> Result<ReplayReport> {
         max_position_error_m: 0.0,
         max_rotation_error_rad: 0.0,
         inputs_applied: n_inputs,
+        status: scan.run_status(),
     };
     let mut next = 0;
     while step_ns(scan.sim().state().step, scan.sim().config.dt_s) <= end_ns {
@@ -614,5 +617,7 @@ pub fn replay_episode(path: &Path) -> Result<ReplayReport> {
     if report.compared_poses == 0 {
         bail!("{}: no recorded probe pose to compare with", path.display());
     }
+    scan.end(Ending::Completed);
+    report.status = scan.run_status();
     Ok(report)
 }

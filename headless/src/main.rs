@@ -414,21 +414,14 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 r.max_position_error_m,
                 r.max_rotation_error_rad
             );
+            if let Some(why) = &r.status.failure {
+                anyhow::bail!("{}: the replayed run failed: {why}", r.path.display());
+            }
             Ok(())
         }
         Command::Recover { input, output } => {
             let r = sono_record::recover::recover(&input, &output)?;
-            outln!(
-                "{} -> {}: {} messages on {} channels kept{}",
-                input.display(),
-                output.display(),
-                r.messages,
-                r.channels,
-                match &r.truncated {
-                    Some(why) if !r.was_complete => format!(" (input cut short: {why})"),
-                    _ => " (input was complete)".into(),
-                }
-            );
+            outln!("{} -> {}: {r}", input.display(), output.display());
             Ok(())
         }
         Command::Teleop {

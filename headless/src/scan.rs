@@ -22,7 +22,10 @@ use sono_control::plugin::{
     ActiveRoutine, ContactEstimate, ControlPlugin, ControlStatus, Controllers, Safety,
 };
 use sono_control::routine::{ContactRoutine, Phase};
-use sono_control::safety::{SafetyEvent, SafetyState, SafetySupervisor};
+use sono_control::safety::{SafetyEvent, SafetyKind, SafetyState, SafetySupervisor};
+use sono_imaging::plugin::ImagingHealth;
+use sono_record::plugin::Recording;
+use sono_record::writer::RecorderStatus;
 use sono_scan::status::{Ending, RunMonitor, RunStatus};
 use sono_sim::ft_sensor::PayloadEstimate;
 use sono_sim::plugin::{Sim, SimPlugin, SimSystems};
@@ -259,6 +262,43 @@ fn record(
     }
 }
 
+/// `Control`: a recorder that failed (a full disk: the file keeps every closed chunk) or stopped early
+/// (its size ceiling) is a fault of the run, reported to the supervisor once per episode.
+fn report_recorder_faults(
+    recording: Res<Recording>,
+    mut safety: ResMut<Safety>,
+    mut reported: Local<bool>,
+) {
+    let message = match recording.status() {
+        Some(RecorderStatus::Failed(why)) => format!("recording failed: {why}"),
+        Some(RecorderStatus::Stopped(why)) => format!("recording stopped: {why}"),
+        Some(RecorderStatus::Recording) | None => {
+            *reported = false;
+            return;
+        }
+    };
+    if !*reported {
+        *reported = true;
+        safety.supervisor.report(SafetyKind::RecorderFault, message);
+    }
+}
+
+/// `Control` (before the supervisor checks): a gap in the ultrasound frames is reported to it once.
+fn report_missing_frames(
+    health: Res<ImagingHealth>,
+    mut safety: ResMut<Safety>,
+    mut seen_gaps: Local<u32>,
+) {
+    if health.gaps > *seen_gaps {
+        *seen_gaps = health.gaps;
+        let since = health.missing_since_s.unwrap_or(f64::NAN);
+        safety.supervisor.report(
+            SafetyKind::ObservationMissing,
+            format!("no ultrasound frame since {since:.2} s: holding"),
+        );
+    }
+}
+
 /// A scan in progress: the Bevy app with every plugin and resource in place, stepped by hand.
 pub struct ScanApp {
     pub app: App,
@@ -409,6 +449,18 @@ impl ScanApp {
             .insert_resource(Sim(world))
             .add_systems(FixedUpdate, record.in_set(SimSystems::Record));
         extras(&mut app);
+        if app.world().contains_resource::<Recording>() {
+            app.add_systems(
+                FixedUpdate,
+                report_recorder_faults.in_set(SimSystems::Control),
+            );
+        }
+        if app.world().contains_resource::<ImagingHealth>() {
+            app.add_systems(
+                FixedUpdate,
+                report_missing_frames.in_set(SimSystems::Control),
+            );
+        }
         app.finish();
         app.cleanup();
         let r = &scenario.routine;
@@ -476,6 +528,15 @@ impl ScanApp {
 
     /// Advances 10 ms (ten 1 kHz steps) and checks for failure.
     pub fn update(&mut self) -> Result<()> {
+        if let Some(reason) = self.step()? {
+            bail!("scan `{}` failed: {reason}", self.scenario.name);
+        }
+        Ok(())
+    }
+
+    /// Advances 10 ms; a failed routine is `Ok(Some(why))` (with the safety events so far), a diverged
+    /// simulation or an unwritable trace an error.
+    fn step(&mut self) -> Result<Option<String>> {
         self.app.update();
         let world = self.app.world();
         if let Some(e) = &world.resource::<ActiveRoutine>().error {
@@ -486,13 +547,9 @@ impl ScanApp {
                 .map(|e| format!("{:.2} s {:?}: {}", e.time_s, e.kind, e.message))
                 .collect();
             if events.is_empty() {
-                bail!("scan `{}` failed: {e}", self.scenario.name);
+                return Ok(Some(e.clone()));
             }
-            bail!(
-                "scan `{}` failed: {e}; safety events: {}",
-                self.scenario.name,
-                events.join("; ")
-            );
+            return Ok(Some(format!("{e}; safety events: {}", events.join("; "))));
         }
         if let Some(e) = &world.resource::<Recorder>().write_error {
             bail!("trace could not be written: {e}");
@@ -505,7 +562,7 @@ impl ScanApp {
                 state.time_s
             );
         }
-        Ok(())
+        Ok(None)
     }
 
     /// The simulated-time ceiling of this run under `limits` (s).
@@ -554,7 +611,9 @@ impl ScanApp {
         let wall = Instant::now();
         let mut stopped_since = None;
         let ending = loop {
-            self.update()?;
+            if let Some(reason) = self.step()? {
+                break Ending::RoutineFailed { reason };
+            }
             on_step(self);
             if let Some(e) = done(self) {
                 break e;

@@ -53,7 +53,7 @@ fn scripted_carotid_demos_keep_the_artery_centred_and_replay_exactly() {
     // The episode file: metadata, result, every topic, a mark at the bifurcation.
     let path = &outcomes[0].path;
     let ep = Episode::open(path).unwrap();
-    assert!(ep.complete && ep.undecoded == 0);
+    assert!(ep.status.is_complete() && ep.undecoded == 0);
     assert_eq!(ep.meta.task, "carotid");
     assert_eq!(ep.meta.split, "train");
     assert_eq!(ep.meta.subject, Subject::generate(Split::Train, 40).id);

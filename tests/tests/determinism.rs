@@ -16,6 +16,7 @@ fn same_seed_gives_a_bit_identical_trace_and_another_seed_does_not() {
             &ScanOptions {
                 out_dir: Some(out.clone()),
                 progress: false,
+                ..ScanOptions::default()
             },
         )
         .unwrap();

@@ -61,7 +61,8 @@ fn excessive_force_warns_then_retracts_and_stops() {
     let k = kinds(&scan);
     assert!(
         k.contains(&SafetyKind::ForceWarning) && k.contains(&SafetyKind::ForceLimit),
-        "{k:?}"
+        "{:?}",
+        scan.safety().log
     );
     assert!(
         matches!(scan.safety().supervisor.state(), SafetyState::Stopped(_)),
@@ -137,7 +138,7 @@ fn a_non_finite_target_is_rejected_and_the_pose_held() {
 }
 
 #[test]
-fn a_target_jump_trips_the_speed_limit_and_the_arm_holds() {
+fn a_target_jump_is_rejected_and_the_arm_holds() {
     let mut scan = holding_scan();
     let mut jump = scan.sim().state().world_from_probe;
     jump.translation.vector.z += 0.25;
@@ -158,8 +159,8 @@ fn a_target_jump_trips_the_speed_limit_and_the_arm_holds() {
             break;
         }
     }
-    assert_eq!(kinds(&scan), vec![SafetyKind::SpeedLimit]);
-    assert_safe_after(&mut scan, 1.5, "speed limit");
+    assert_eq!(kinds(&scan), vec![SafetyKind::TargetJump]);
+    assert_safe_after(&mut scan, 1.5, "target jump");
 }
 
 #[test]
@@ -177,7 +178,11 @@ fn leaving_the_workspace_or_nearing_a_joint_limit_stops_the_arm() {
     let mut scan = holding_scan();
     scan.safety_mut().supervisor.config.joint_margin_rad = 2.5;
     scan.update().unwrap();
-    assert!(kinds(&scan).iter().all(|k| *k == SafetyKind::JointLimit) && !kinds(&scan).is_empty());
+    assert!(
+        kinds(&scan).iter().all(|k| *k == SafetyKind::JointLimit) && !kinds(&scan).is_empty(),
+        "{:?}",
+        scan.safety().log
+    );
     assert!(matches!(
         scan.safety().supervisor.state(),
         SafetyState::Stopped(_)

@@ -84,3 +84,44 @@ fn keys_move_the_probe_in_assist_and_in_teleop_mode() {
         moved.translation
     );
 }
+
+/// Fault injection: a gamepad unplugged while its stick pushes the probe in assist mode. Its push stops
+/// at once, the supervisor logs `DeviceLost` and holds the pose, and the contact stays under the limit.
+#[test]
+fn a_device_lost_mid_push_holds_the_pose_with_a_safety_event() {
+    use sono_control::safety::{SafetyKind, SafetyState};
+    use sono_teleop::mapping::{DeviceMapping, DeviceState};
+    use sono_teleop::plugin::TeleopDevices;
+    let mut scan = app_in_contact();
+    {
+        let mut t = scan.app.world_mut().resource_mut::<Teleop>();
+        t.enabled = true;
+        t.mode = DriveMode::Assist;
+    }
+    let pad = scan
+        .app
+        .world_mut()
+        .non_send_mut::<TeleopDevices>()
+        .add_virtual("pad", DeviceMapping::shipped("gamepad").unwrap());
+    let mut state = DeviceState::default();
+    state.axes.insert("left_stick_x".into(), 1.0);
+    pad.set(state);
+    hold_keys(&mut scan, &[], 0.5);
+    assert!(scan.safety().log.is_empty(), "{:?}", scan.safety().log);
+    pad.disconnect();
+    let (_, _) = hold_keys(&mut scan, &[], 1.0);
+    let log = &scan.safety().log;
+    assert_eq!(
+        log.iter().map(|e| e.kind).collect::<Vec<_>>(),
+        vec![SafetyKind::DeviceLost],
+        "{log:?}"
+    );
+    assert!(matches!(
+        scan.safety().supervisor.state(),
+        SafetyState::Holding(_)
+    ));
+    let speed = sono_tests::probe_speed(&scan);
+    let force = scan.sim().state().true_pressing_force_n();
+    assert!(speed < 0.005 && force < 20.0, "{speed} m/s, {force} N");
+    println!("device lost: {}", log[0].message);
+}

@@ -67,7 +67,7 @@ fn buttons_record_discard_and_mark_episodes() {
         .collect();
     assert_eq!(files.len(), 1, "{files:?}");
     let ep = Episode::open(&files[0]).unwrap();
-    assert!(ep.complete);
+    assert!(ep.status.is_complete());
     assert_eq!(ep.meta.operator, "tester");
     assert_eq!(ep.topic("/marks").count(), 1);
     // About 1.2 s of 1 kHz input; the hand pushed along the array (probe x) while KeyD was held.

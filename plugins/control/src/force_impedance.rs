@@ -98,6 +98,16 @@ impl Validate for ForceImpedanceGains {
             500.0,
             "Cartesian damping",
         );
+        // libfranka damps with 2 sqrt(K) (critical for a unit mass); under half of that the arm rings
+        // and overshoots into the tissue after every step of the target.
+        for axis in 0..3 {
+            let (k, d) = (k[axis].max(0.0), d[axis]);
+            c.require(
+                !(d < k.sqrt()),
+                &format!("translational_damping_ns_per_m[{axis}]"),
+                format_args!("= {d}: must be at least sqrt(stiffness) = {:.1}", k.sqrt()),
+            );
+        }
         let (k, d) = (
             &self.rotational_stiffness_nm_per_rad,
             &self.rotational_damping_nms_per_rad,

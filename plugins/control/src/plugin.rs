@@ -17,7 +17,8 @@ use crate::kinematics::ArmKinematics;
 use crate::normal::{ContactPointEstimate, Facet, estimate_contact_point};
 use crate::routine::{ContactRoutine, ControlCommand};
 use crate::safety::{
-    SafetyEvent, SafetyInputs, SafetyState, SafetySupervisor, TargetSeen, bounded_force_target_n,
+    RETRACT_STEP_M, SafetyEvent, SafetyInputs, SafetyState, SafetySupervisor, TargetSeen,
+    bounded_force_target_n,
 };
 use crate::target::{DriveMode, OperatorInput, ProbeTarget, pose_is_finite};
 use crate::wrench::{contact_wrench_probe, pressing_force_n};
@@ -324,6 +325,10 @@ pub fn run_controllers(
 }
 
 /// `Safety`: check this step and override the command when the supervisor is not in normal operation.
+#[expect(
+    clippy::too_many_arguments,
+    reason = "a Bevy system takes each resource it reads as a parameter"
+)]
 pub fn supervise(
     controllers: Option<Res<Controllers>>,
     safety: Option<ResMut<Safety>>,
@@ -401,8 +406,8 @@ pub fn supervise(
             let distance = (to.translation.vector - from.translation.vector)
                 .norm()
                 .max(1e-9);
-            let s =
-                (elapsed_s * safety.supervisor.limits().retract_speed_m_per_s / distance).min(1.0);
+            let speed = safety.supervisor.limits().retract_speed_m_per_s;
+            let s = ((RETRACT_STEP_M + elapsed_s * speed) / distance).min(1.0);
             hold_at(from.lerp_slerp(&to, s))
         }
         SafetyState::Stopped(q_stop) => joint_impedance(&c.joint_gains, q, qd, &q_stop),

@@ -143,7 +143,8 @@ impl Validate for ContactRoutineConfig {
             "must be below target_force_n",
         );
         let r = self.ramp_rate_n_per_s;
-        c.range("ramp_rate_n_per_s", r, 0.1, 50.0, "force ramp");
+        // The controllers filter their force target, so a ramp of 10^4 N/s is a step, and a valid one.
+        c.range("ramp_rate_n_per_s", r, 0.1, 1e4, "force ramp");
         // A run's simulated-time ceiling follows from the routine: an hour of holding is the most.
         c.range("hold_s", self.hold_s, 0.0, 3600.0, "hold at the force");
         c.optional("sweep", self.sweep.as_ref());

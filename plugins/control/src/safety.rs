@@ -41,13 +41,21 @@ pub const FORCE_STOP_CEILING_N: f64 = 45.0;
 pub const SPEED_CEILING_M_PER_S: f64 = 0.5;
 /// The longest a decision maker may go silent (s).
 pub const TARGET_TIMEOUT_CEILING_S: f64 = 2.0;
-/// A change of the F/T reading faster than this is not a contact but a glitch (N/s): pressing hard into
-/// the stiffest tissue, the simulated contact changed by 5 N in a millisecond, never by 20.
-pub const FT_JUMP_MAX_N_PER_S: f64 = 20_000.0;
+/// A change of the F/T reading faster than this is not a contact but a glitch (N/s): the simulated
+/// contact changed by up to 21 N in a millisecond when a probe slid fast into the side of the neck, never
+/// by 40.
+pub const FT_JUMP_MAX_N_PER_S: f64 = 40_000.0;
 /// A reading that repeats bit for bit this long comes from a hung driver: noise never repeats (s).
 pub const FT_FROZEN_S: f64 = 0.02;
 /// How long the F/T and joint-torque estimates may disagree by more than `sensor_disagreement_n` (s).
 pub const DISAGREEMENT_S: f64 = 0.05;
+/// Pressing force above which the probe counts as on the skin, for the contact speed limit (N): above
+/// the F/T bias and the joint-torque estimate's error.
+pub const CONTACT_FORCE_N: f64 = 2.0;
+/// A retraction first moves its target this far off the skin at once (m), so that the arm's
+/// momentum into the tissue is met by the impedance's pull rather than by a target at the pose where
+/// the force was already too high; then it backs off at `retract_speed_m_per_s`.
+pub const RETRACT_STEP_M: f64 = 0.005;
 /// Cutoff of the low-pass on the joint-torque estimate before it is compared (Hz).
 const EXTERNAL_FILTER_HZ: f64 = 30.0;
 
@@ -60,6 +68,10 @@ pub struct SafetyConfig {
     pub force_stop_n: f64,
     /// Hold above this probe speed (m/s), at most [`SPEED_CEILING_M_PER_S`].
     pub max_speed_m_per_s: f64,
+    /// Hold above this probe speed while pressing on the skin (m/s), at most `max_speed_m_per_s`:
+    /// sonographers move a probe at a few mm/s, and a fast probe drives the force up faster than any
+    /// retraction can take it back.
+    pub max_contact_speed_m_per_s: f64,
     /// Workspace box for the probe-face origin, world frame (m), within 2 m of the bed's origin.
     pub workspace_min_m: [f64; 3],
     pub workspace_max_m: [f64; 3],
@@ -83,6 +95,7 @@ impl Default for SafetyConfig {
             force_warn_n: 20.0,
             force_stop_n: 30.0,
             max_speed_m_per_s: 0.3,
+            max_contact_speed_m_per_s: 0.1,
             workspace_min_m: [-0.2, -0.4, 0.02],
             workspace_max_m: [1.0, 0.9, 0.9],
             joint_margin_rad: 0.03,
@@ -125,6 +138,19 @@ impl Validate for SafetyConfig {
             0.0,
             SPEED_CEILING_M_PER_S,
             "the compiled ceiling",
+        );
+        let vc = self.max_contact_speed_m_per_s;
+        c.above(
+            "max_contact_speed_m_per_s",
+            vc,
+            0.0,
+            SPEED_CEILING_M_PER_S,
+            "in contact",
+        );
+        c.require(
+            !(vc > v),
+            "max_contact_speed_m_per_s",
+            "must not exceed max_speed_m_per_s",
         );
         c.each(
             "workspace_min_m",
@@ -195,10 +221,12 @@ impl SafetyConfig {
         let d = SafetyConfig::default();
         let finite_or = |v: f64, fallback: f64| if v.is_finite() { v } else { fallback };
         let force_stop_n = cap(self.force_stop_n, FORCE_STOP_CEILING_N);
+        let max_speed_m_per_s = cap(self.max_speed_m_per_s, SPEED_CEILING_M_PER_S);
         SafetyConfig {
             force_warn_n: cap(self.force_warn_n, force_stop_n).min(force_stop_n),
             force_stop_n,
-            max_speed_m_per_s: cap(self.max_speed_m_per_s, SPEED_CEILING_M_PER_S),
+            max_speed_m_per_s,
+            max_contact_speed_m_per_s: cap(self.max_contact_speed_m_per_s, max_speed_m_per_s),
             workspace_min_m: std::array::from_fn(|k| {
                 finite_or(self.workspace_min_m[k], d.workspace_min_m[k])
             }),
@@ -246,6 +274,8 @@ pub enum SafetyKind {
     SensorFault,
     /// The operator's device went away.
     DeviceLost,
+    /// The ultrasound or camera frames stopped coming: decisions on old images are not taken.
+    ObservationMissing,
     /// The recorder could not write (disk full, I/O error): the run stops, what was written is kept.
     RecorderFault,
     EStop,
@@ -347,6 +377,8 @@ pub struct SafetySupervisor {
     external_filtered_n: Option<f64>,
     ft_faulted: bool,
     last_target: Option<TargetSeen>,
+    /// Reported, not yet acted on: (kind, message) of a fault outside the arm (frames, device).
+    pending: Vec<(SafetyKind, String)>,
 }
 
 impl SafetySupervisor {
@@ -364,6 +396,7 @@ impl SafetySupervisor {
             external_filtered_n: None,
             ft_faulted: false,
             last_target: None,
+            pending: Vec::new(),
         }
     }
 
@@ -379,6 +412,12 @@ impl SafetySupervisor {
     /// Press the e-stop: the next check stops the arm.
     pub fn estop(&mut self) {
         self.estop_requested = true;
+    }
+
+    /// A fault outside the arm (`ObservationMissing`, `DeviceLost`): the next check holds the pose and
+    /// logs it.
+    pub fn report(&mut self, kind: SafetyKind, message: impl Into<String>) {
+        self.pending.push((kind, message.into()));
     }
 
     /// The operator acknowledges: back to normal operation (a faulted F/T sensor stays faulted).
@@ -549,6 +588,24 @@ impl SafetySupervisor {
             }
         }
         let hold = SafetyState::Holding(hold_here);
+        // On the skin when every estimate says so: a swinging payload alone moves one of them.
+        let in_contact = force.is_some()
+            && ft_force.is_none_or(|f| f > CONTACT_FORCE_N)
+            && external.is_none_or(|f| f > CONTACT_FORCE_N);
+        if in_contact && !(i.probe_speed_m_per_s <= c.max_contact_speed_m_per_s) {
+            let v = i.probe_speed_m_per_s;
+            let limit = c.max_contact_speed_m_per_s;
+            let msg = format!("probe speed {v:.3} m/s in contact, above {limit:.3} m/s: holding");
+            let e = event(SafetyKind::SpeedLimit, v, limit, msg);
+            enter(&mut events, &mut self.state, hold, e);
+        }
+        for (kind, message) in std::mem::take(&mut self.pending) {
+            // Logged even when the state is already as safe or safer.
+            events.push(event(kind, f64::NAN, f64::NAN, message));
+            if hold.rank() > self.state.rank() {
+                self.state = hold;
+            }
+        }
         if !(i.probe_speed_m_per_s <= c.max_speed_m_per_s) {
             let v = i.probe_speed_m_per_s;
             let msg = format!(
@@ -564,7 +621,7 @@ impl SafetySupervisor {
         }
         if let Some(t) = i.target {
             let previous = self.last_target.replace(t);
-            let new = previous.is_none_or(|p| p.stamp_s != t.stamp_s);
+            let new = previous.is_none_or(|p| p.stamp_s.to_bits() != t.stamp_s.to_bits());
             if !t.finite {
                 let msg = "target has non-finite values: rejected, holding".into();
                 let (nan, kind) = (f64::NAN, SafetyKind::NonFiniteTarget);
@@ -854,9 +911,17 @@ mod tests {
 
     #[test]
     fn force_targets_are_bounded() {
-        assert_eq!(bounded_force_target_n(f64::NAN), 0.0);
-        assert_eq!(bounded_force_target_n(1e9), FORCE_STOP_CEILING_N);
-        assert_eq!(bounded_force_target_n(-3.0), 0.0);
-        assert_eq!(bounded_force_target_n(5.0), 5.0);
+        let cases = [
+            (f64::NAN, 0.0),
+            (1e9, FORCE_STOP_CEILING_N),
+            (-3.0, 0.0),
+            (5.0, 5.0),
+        ];
+        for (given, bounded) in cases {
+            assert!(
+                (bounded_force_target_n(given) - bounded).abs() < 1e-12,
+                "{given}"
+            );
+        }
     }
 }

@@ -41,20 +41,48 @@ pub struct LatestWristCamera {
 #[derive(Debug, Clone)]
 pub struct ImagingPlugin {
     pub rate_hz: f64,
+    /// A fault to inject: no frames in this window of simulated time `[from_s, to_s)`.
+    pub dropout_s: Option<(f64, f64)>,
 }
 
 impl Default for ImagingPlugin {
     fn default() -> Self {
-        Self { rate_hz: 30.0 }
+        Self {
+            rate_hz: 30.0,
+            dropout_s: None,
+        }
     }
+}
+
+/// Frames later than this many periods mean the imager has stopped delivering.
+pub const MISSING_AFTER_PERIODS: f64 = 3.0;
+
+/// Whether the frames keep coming, for the supervisor and the status bar.
+#[derive(Resource, Debug, Default, Clone, PartialEq)]
+pub struct ImagingHealth {
+    /// Simulated time since which no frame has come although one was due, if that is the case now.
+    pub missing_since_s: Option<f64>,
+    /// Gaps seen so far.
+    pub gaps: u32,
 }
 
 #[derive(Resource, Debug)]
 struct ImagingRate(f64);
 
+/// An injected imaging fault, set from [`ImagingPlugin::dropout_s`] and changeable while running.
+#[derive(Resource, Debug, Default, Clone, PartialEq)]
+pub struct ImagingFault {
+    /// No frames in `[from_s, to_s)` of simulated time.
+    pub dropout_s: Option<(f64, f64)>,
+}
+
 impl Plugin for ImagingPlugin {
     fn build(&self, app: &mut App) {
         app.insert_resource(ImagingRate(self.rate_hz))
+            .insert_resource(ImagingFault {
+                dropout_s: self.dropout_s,
+            })
+            .init_resource::<ImagingHealth>()
             .init_resource::<LatestUltrasound>()
             .init_resource::<LatestWristCamera>()
             .add_systems(
@@ -69,17 +97,33 @@ fn render_ultrasound(
     sim: Option<Res<Sim>>,
     imager: Option<Res<UltrasoundImager>>,
     rate: Res<ImagingRate>,
+    fault: Res<ImagingFault>,
     mut latest: ResMut<LatestUltrasound>,
     mut wrist: ResMut<LatestWristCamera>,
+    mut health: ResMut<ImagingHealth>,
 ) {
     let (Some(sim), Some(imager)) = (sim, imager) else {
         return;
     };
     let s = sim.0.state();
-    let due = latest.frame.is_none() || s.time_s - latest.time_s >= 1.0 / rate.0 - 1e-9;
+    let period_s = 1.0 / rate.0;
+    let due = latest.frame.is_none() || s.time_s - latest.time_s >= period_s - 1e-9;
     if !due {
         return;
     }
+    let dropped = fault
+        .dropout_s
+        .is_some_and(|(from, to)| (from..to).contains(&s.time_s));
+    if dropped {
+        let late =
+            latest.frame.is_some() && s.time_s - latest.time_s > MISSING_AFTER_PERIODS * period_s;
+        if late && health.missing_since_s.is_none() {
+            health.missing_since_s = Some(latest.time_s + period_s);
+            health.gaps += 1;
+        }
+        return;
+    }
+    health.missing_since_s = None;
     let view = ProbeView {
         world_from_probe: &s.world_from_probe,
         face: &sim.0.face,

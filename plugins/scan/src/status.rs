@@ -13,6 +13,8 @@ pub enum Ending {
     Completed,
     /// The demonstration ended by its own rule without reaching its goal.
     GaveUp { reason: String },
+    /// The routine could not go on (no contact where it expected the skin, say).
+    RoutineFailed { reason: String },
     /// The supervisor stopped the arm, and the run ended after the retraction.
     SafetyStop,
     /// The simulated-time ceiling was reached (s).
@@ -26,8 +28,10 @@ pub enum Ending {
 /// What a summary, an episode's result and the status bar say about a run.
 #[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct RunStatus {
+    /// The run ended and did what it was for (false while it runs).
     pub success: bool,
-    /// Why not, in one line; `None` on success.
+    /// Why not, in one line, as soon as it is known (a safety stop shows while the run goes on);
+    /// `None` on success and while a run goes well.
     pub failure: Option<String>,
     /// Largest true pressing force over the whole run (N).
     pub force_peak_n: f64,
@@ -104,6 +108,7 @@ impl RunMonitor {
             (Ending::Completed, None, None) => Some("never touched the patient".into()),
             (Ending::Completed, None, Some(_)) => None,
             (Ending::GaveUp { reason }, None, _) => Some(reason.clone()),
+            (Ending::RoutineFailed { reason }, None, _) => Some(reason.clone()),
             (Ending::SafetyStop, None, _) => Some("stopped by safety".into()),
             (Ending::SimTimeCeiling { limit_s }, None, _) => Some(format!(
                 "did not finish within the {limit_s:.0} s simulated-time ceiling"
@@ -111,10 +116,11 @@ impl RunMonitor {
             (Ending::WallClockCeiling { limit_s }, None, _) => Some(format!(
                 "did not finish within the {limit_s:.0} s wall-clock ceiling"
             )),
-            (Ending::Running, None, _) => Some("still running".into()),
+            // Not over, and nothing has gone wrong yet.
+            (Ending::Running, None, _) => None,
         };
         RunStatus {
-            success: failure.is_none(),
+            success: failure.is_none() && self.ending != Ending::Running,
             failure,
             force_peak_n: self.force_peak_n,
             time_to_first_contact_s: self.first_contact_s,
@@ -148,7 +154,7 @@ mod tests {
         let s = m.status();
         assert!(s.success, "{s:?}");
         assert_eq!(s.time_to_first_contact_s, Some(2.0));
-        assert_eq!(s.force_peak_n, 9.0);
+        assert!((s.force_peak_n - 9.0).abs() < 1e-12);
 
         let mut stopped = m.clone();
         stopped.safety(&event(SafetyKind::ForceLimit));

@@ -24,6 +24,7 @@ use sono_control::filters::ProbeMotion;
 use sono_control::force_impedance::{AxisMode, ForceImpedanceGains, ImpedanceTarget};
 use sono_control::plugin::{ActiveRoutine, Controllers, OperatorCommand, Safety, run_routine};
 use sono_control::routine::ControlCommand;
+use sono_control::safety::SafetyKind;
 use sono_control::target::{DriveMode, OperatorInput};
 use sono_sim::plugin::{Sim, SimSystems};
 
@@ -580,10 +581,16 @@ fn poll_devices(
     };
     let time_s = sim.as_ref().map_or(0.0, |s| s.0.state().time_s);
     let polled = devices.poll_at(&mut teleop, &keys.0, time_s);
+    let mut safety = safety;
     for l in polled.lost {
+        // The operator's hand is gone from the controls: the supervisor holds the pose and logs it.
+        if l.driving
+            && let Some(s) = safety.as_mut()
+        {
+            s.supervisor.report(SafetyKind::DeviceLost, l.to_string());
+        }
         lost.write(l);
     }
-    let mut safety = safety;
     for (device, action) in polled.actions {
         if action == DeviceAction::EStop
             && let Some(s) = safety.as_mut()
