@@ -91,3 +91,72 @@ fn shipped_controller_files_hold_the_documented_defaults() {
         ForcePositionConfig::default()
     );
 }
+
+/// Corrupted copies of the default scenario that once ran (NaN limits switched the supervisor off, stiff
+/// or negative gains pressed thousands of newtons, some never ended): each is refused, naming the file
+/// and the key.
+#[test]
+fn corrupted_scenarios_are_refused_with_file_and_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let text =
+        std::fs::read_to_string(sono_sim::assets::dir().join("scenarios/default.toml")).unwrap();
+    let path = dir.path().join("corrupt.toml");
+    let cases = [
+        ("[safety]\nforce_stop_n = nan", "safety.force_stop_n"),
+        ("[safety]\nforce_warn_n = nan", "safety.force_warn_n"),
+        ("[safety]\nforce_stop_n = 1e9", "safety.force_stop_n"),
+        (
+            "[safety]\nmax_speed_m_per_s = 1e9",
+            "safety.max_speed_m_per_s",
+        ),
+        (
+            "[safety]\ntarget_timeout_s = inf",
+            "safety.target_timeout_s",
+        ),
+        (
+            "[gains]\ntranslational_stiffness_n_per_m = [1e9, 1e9, 1e9]",
+            "gains.translational_stiffness_n_per_m[0]",
+        ),
+        (
+            "[gains]\ntranslational_damping_ns_per_m = [-60.0, 60.0, 60.0]",
+            "gains.translational_damping_ns_per_m[0]",
+        ),
+        ("[gains]\nforce_kp = 1e9", "gains.force_kp"),
+        ("[gains]\ntarget_cutoff_hz = nan", "gains.target_cutoff_hz"),
+        ("[sim]\ndt_s = 1e-7", "sim.dt_s"),
+        ("[sim.contact]\nexponent = -1.5", "sim.contact.exponent"),
+        (
+            "[routine.sweep]\ndirection_world = [1.0, 0.0, 0.0]\nlength_m = 0.04\nspeed_m_per_s = 0.0",
+            "routine.sweep.speed_m_per_s",
+        ),
+        (
+            "[sim.ft_sensor]\nforce_noise_std_n = -0.1",
+            "sim.ft_sensor.force_noise_std_n",
+        ),
+    ];
+    for (section, key) in cases {
+        std::fs::write(&path, format!("{text}\n{section}\n")).unwrap();
+        let err = format!("{:#}", Scenario::load(&path).unwrap_err());
+        assert!(
+            err.contains("corrupt.toml") && err.contains(&format!("`{key}`")),
+            "{section}: {err}"
+        );
+    }
+    for (from, to, key) in [
+        (
+            "descend_speed_m_per_s = 0.01",
+            "descend_speed_m_per_s = nan",
+            "routine.descend_speed_m_per_s",
+        ),
+        ("hold_s = 20.0", "hold_s = inf", "routine.hold_s"),
+        ("hold_s = 20.0", "hold_s = 1e12", "routine.hold_s"),
+    ] {
+        assert!(text.contains(from), "{from}");
+        std::fs::write(&path, text.replace(from, to)).unwrap();
+        let err = format!("{:#}", Scenario::load(&path).unwrap_err());
+        assert!(
+            err.contains("corrupt.toml") && err.contains(&format!("`{key}`")),
+            "{to}: {err}"
+        );
+    }
+}

@@ -11,7 +11,7 @@ use std::cell::Cell;
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use proptest::prelude::*;
-use proptest::test_runner::{Config, TestRunner};
+use proptest::test_runner::{Config, RngSeed, TestRunner};
 use sono_control::force_impedance::{AxisMode, ForceImpedanceGains, ImpedanceTarget};
 use sono_control::routine::{ControlCommand, Phase};
 use sono_sim::ft_sensor::FtFault;
@@ -23,6 +23,16 @@ use sonodojo_headless::scenario::Scenario;
 /// the supervisor sees a force one step late, and the arm's momentum and the tissue's stiffness carry
 /// the probe a little further in while the retraction starts.
 const OVERSHOOT_N: f64 = 5.0;
+
+/// The cases are drawn from a fixed seed, so CI sees the same ones every run;
+/// `SONODOJO_PROPTEST_SEED=N` draws others (to explore, not to tune).
+fn seed() -> RngSeed {
+    let n = std::env::var("SONODOJO_PROPTEST_SEED")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(11);
+    RngSeed::Fixed(n)
+}
 
 /// One decision, 100 ms long.
 #[derive(Clone, Debug)]
@@ -186,6 +196,7 @@ fn no_decision_gain_or_sensor_fault_pushes_past_the_stop_limit() {
     let mut runner = TestRunner::new(Config {
         cases: 32,
         failure_persistence: None,
+        rng_seed: seed(),
         ..Config::default()
     });
     let strategy = (decisions(), gains(), fault());
@@ -282,6 +293,7 @@ fn whole_scans_from_extreme_valid_scenario_files_end_safely_and_say_how() {
     let mut runner = TestRunner::new(Config {
         cases: 6,
         failure_persistence: None,
+        rng_seed: seed(),
         ..Config::default()
     });
     let strategy = (

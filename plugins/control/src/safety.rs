@@ -510,6 +510,16 @@ impl SafetySupervisor {
             return events;
         }
 
+        // The joint-torque estimate, low-passed: it guards the force alone once the F/T sensor faults.
+        let alpha = {
+            let tau = 1.0 / (2.0 * std::f64::consts::PI * EXTERNAL_FILTER_HZ);
+            i.dt_s / (i.dt_s + tau)
+        };
+        self.external_filtered_n = match (i.external_pressing_force_n, self.external_filtered_n) {
+            (Some(x), Some(f)) if x.is_finite() => Some(f + alpha * (x - f)),
+            (Some(x), None) if x.is_finite() => Some(x),
+            (_, f) => f,
+        };
         // The F/T sensor's own health: a faulted sensor is not trusted again until a new supervisor.
         if !self.ft_faulted {
             let fault = self.ft_fault(i, &c);
@@ -669,15 +679,6 @@ impl SafetySupervisor {
     fn ft_fault(&mut self, i: &SafetyInputs, c: &SafetyConfig) -> Option<(f64, f64, String)> {
         let raw = *i.ft_raw_sensor;
         let previous = self.last_ft.replace(raw);
-        let alpha = {
-            let tau = 1.0 / (2.0 * std::f64::consts::PI * EXTERNAL_FILTER_HZ);
-            i.dt_s / (i.dt_s + tau)
-        };
-        self.external_filtered_n = match (i.external_pressing_force_n, self.external_filtered_n) {
-            (Some(x), Some(f)) if x.is_finite() => Some(f + alpha * (x - f)),
-            (Some(x), None) if x.is_finite() => Some(x),
-            (_, f) => f,
-        };
         if !raw.is_finite() || !i.pressing_force_n.is_finite() {
             let msg = "the F/T reading is not finite (sensor dropout): retracting".into();
             return Some((f64::NAN, f64::NAN, msg));
@@ -790,13 +791,43 @@ mod tests {
     }
 
     #[test]
-    fn a_lost_ft_reading_retracts_and_the_joint_torques_still_guard_the_force() {
+    fn a_lost_ft_reading_retracts() {
         let mut rig = Rig::new();
         let mut s = SafetySupervisor::new(SafetyConfig::default());
         assert!(s.check(&rig.inputs(5.0)).is_empty());
         rig.ft.force_n.z = f64::NAN;
         let events = s.check(&rig.inputs(f64::NAN));
         assert_eq!(events[0].kind, SafetyKind::SensorFault, "{events:?}");
+        assert!(matches!(s.state(), SafetyState::Retracting { .. }));
+    }
+
+    #[test]
+    fn after_an_ft_fault_the_joint_torques_still_guard_the_force() {
+        let mut rig = Rig::new();
+        let mut s = SafetySupervisor::new(SafetyConfig::default());
+        s.check(&rig.inputs(5.0));
+        rig.ft.force_n.z = f64::NAN;
+        let reading = |s: &mut SafetySupervisor, joint_torque_n: f64| {
+            let i = SafetyInputs {
+                external_pressing_force_n: Some(joint_torque_n),
+                ..rig.inputs(f64::NAN)
+            };
+            s.check(&i)
+        };
+        assert_eq!(reading(&mut s, 5.0)[0].kind, SafetyKind::SensorFault);
+        for _ in 0..1500 {
+            reading(&mut s, 5.0);
+        }
+        assert!(
+            matches!(s.state(), SafetyState::Stopped(_)),
+            "{:?}",
+            s.state()
+        );
+        let kinds: Vec<_> = (0..100)
+            .flat_map(|_| reading(&mut s, 40.0))
+            .map(|e| e.kind)
+            .collect();
+        assert!(kinds.contains(&SafetyKind::ForceLimit), "{kinds:?}");
         assert!(matches!(s.state(), SafetyState::Retracting { .. }));
     }
 

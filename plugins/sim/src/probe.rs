@@ -315,5 +315,13 @@ mod tests {
         p.mass_kg = -1.0;
         let err = p.validate().unwrap_err().to_string();
         assert!(err.contains("mass_kg"), "{err}");
+        // A grid of 1e5 x 1e5 elements once aborted on a 640 GB allocation.
+        let mut p = linear();
+        p.contact_grid = [100_000, 100_000];
+        let err = p.validate().unwrap_err().to_string();
+        assert!(
+            err.contains("`contact_grid[0]`") && err.contains("`contact_grid[1]`"),
+            "{err}"
+        );
     }
 }
