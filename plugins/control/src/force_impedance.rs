@@ -235,6 +235,15 @@ pub struct ImpedanceTarget {
 }
 
 impl ImpedanceTarget {
+    /// Pose and force all finite (as [`crate::target::ProbeTarget::is_finite`]).
+    pub fn is_finite(&self) -> bool {
+        crate::target::pose_is_finite(&self.world_from_probe)
+            && match self.z_mode {
+                AxisMode::Force { pressing_force_n } => pressing_force_n.is_finite(),
+                AxisMode::Position => true,
+            }
+    }
+
     /// Whether z is position- or force-controlled, ignoring the force value.
     pub fn z_mode_kind(&self) -> u8 {
         match self.z_mode {

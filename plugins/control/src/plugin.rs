@@ -20,7 +20,7 @@ use crate::safety::{
     RETRACT_STEP_M, SafetyEvent, SafetyInputs, SafetyState, SafetySupervisor, TargetSeen,
     bounded_force_target_n,
 };
-use crate::target::{DriveMode, OperatorInput, ProbeTarget, pose_is_finite};
+use crate::target::{DriveMode, OperatorInput, ProbeTarget};
 use crate::wrench::{contact_wrench_probe, pressing_force_n};
 
 /// Which controller turns Cartesian targets into torques.
@@ -350,11 +350,7 @@ pub fn supervise(
         Some(ControlCommand::Cartesian(t)) => Some(TargetSeen {
             stamp_s: r.command_stamp_s,
             world_from_probe: t.world_from_probe,
-            finite: pose_is_finite(&t.world_from_probe)
-                && match t.z_mode {
-                    AxisMode::Force { pressing_force_n } => pressing_force_n.is_finite(),
-                    AxisMode::Position => true,
-                },
+            finite: t.is_finite(),
         }),
         _ => None,
     });
