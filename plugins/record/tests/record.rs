@@ -5,6 +5,8 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 use std::process::{Command, Stdio};
+use std::sync::mpsc::{self, RecvTimeoutError};
+use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use serde::Deserialize;
@@ -362,11 +364,16 @@ fn foxglove_and_ros_schemas_decode_with_independent_readers() {
 }
 
 /// The child half of the crash test: records until killed, reporting each closed chunk on stdout.
+/// Ignored, so a plain run reports it as such rather than as a pass: the parent below runs it alone
+/// (`--ignored --exact crash_child`) with `SONO_RECORD_CRASH_CHILD` naming the file to write.
 #[test]
+#[ignore = "the child half of the crash test, spawned by its parent with SONO_RECORD_CRASH_CHILD set"]
 fn crash_child() {
-    let Ok(path) = std::env::var("SONO_RECORD_CRASH_CHILD") else {
-        return;
-    };
+    let path = std::env::var("SONO_RECORD_CRASH_CHILD").expect(
+        "crash_child is the child half of \
+         a_killed_recorder_leaves_a_file_readable_to_its_last_chunk_and_recover_indexes_it, \
+         which runs it with SONO_RECORD_CRASH_CHILD set to the file to record into: run that test",
+    );
     let config = RecorderConfig {
         flush_period_s: 0.5,
         ..Default::default()
@@ -382,16 +389,22 @@ fn crash_child() {
             w.flush().unwrap();
             println!("flushed {t}");
         }
-        std::thread::sleep(std::time::Duration::from_millis(2));
+        std::thread::sleep(Duration::from_millis(2));
     }
 }
+
+/// How long the crash child may take to report its flushes (it needs well under a second).
+const CHILD_DEADLINE: Duration = Duration::from_secs(60);
 
 #[test]
 fn a_killed_recorder_leaves_a_file_readable_to_its_last_chunk_and_recover_indexes_it() {
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("crashed.mcap");
+    let stderr_path = dir.path().join("child.stderr");
     let mut child = Command::new(std::env::current_exe().unwrap())
         .args([
+            // `--ignored` runs only the ignored tests, so this is the child alone.
+            "--ignored",
             "--exact",
             "crash_child",
             "--nocapture",
@@ -400,20 +413,46 @@ fn a_killed_recorder_leaves_a_file_readable_to_its_last_chunk_and_recover_indexe
         ])
         .env("SONO_RECORD_CRASH_CHILD", &path)
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
+        .stderr(std::fs::File::create(&stderr_path).unwrap())
         .spawn()
         .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    // Lines come through a channel, so a child that hangs fails the test at a deadline instead of
+    // blocking it.
+    let stdout = child.stdout.take().unwrap();
+    let (tx, lines) = mpsc::channel();
+    std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines() {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let deadline = Instant::now() + CHILD_DEADLINE;
     let mut last_flushed_ns = 0;
     let mut flushes = 0;
+    let mut other_lines = Vec::new();
     while flushes < 4 {
-        let line = lines
-            .next()
-            .expect("the child reports its flushes")
-            .unwrap();
+        let line = match lines.recv_timeout(deadline.saturating_duration_since(Instant::now())) {
+            Ok(line) => line.unwrap(),
+            Err(RecvTimeoutError::Timeout) => {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("the crash child reported {flushes} of 4 flushes in {CHILD_DEADLINE:?}");
+            }
+            Err(RecvTimeoutError::Disconnected) => {
+                let status = child.wait().unwrap();
+                let stderr = std::fs::read_to_string(&stderr_path).unwrap_or_default();
+                panic!(
+                    "the crash child exited ({status}) after {flushes} of 4 flushes; \
+                     its other output: {other_lines:?}; its stderr:\n{stderr}"
+                );
+            }
+        };
         if let Some(t) = line.strip_prefix("flushed ") {
             last_flushed_ns = t.parse().unwrap();
             flushes += 1;
+        } else {
+            other_lines.push(line);
         }
     }
     // SIGKILL: no destructor, no footer, perhaps half a chunk on disk.

@@ -3,7 +3,9 @@
 //! lost mid-push, and the shipped device mappings (and corrupted copies of them).
 //!
 //! Sockets are real, on 127.0.0.1 only. Nothing sleeps and then asserts: every wait polls until a
-//! condition holds or a deadline passes, and no assertion is on timing.
+//! condition holds and fails the test, naming the condition, once a deadline passes. The bridge's
+//! time-outs are either driven by telling it the time (`poll_at`) or shortened and polled for; no
+//! assertion is on timing.
 
 use std::collections::BTreeSet;
 use std::net::SocketAddr;
@@ -41,30 +43,43 @@ fn twist(vx: f64) -> Motion {
     }
 }
 
-/// Polls `b` until `done` holds (true) or the deadline passes (false).
-fn poll_until(b: &mut HapticBridge, mut done: impl FnMut(&HapticBridge) -> bool) -> bool {
+/// Polls `b` until `done` holds, or fails the test, naming what it waited for, once the deadline
+/// passes.
+#[track_caller]
+fn poll_until(b: &mut HapticBridge, what: &str, mut done: impl FnMut(&HapticBridge) -> bool) {
     let end = Instant::now() + DEADLINE;
     loop {
         b.poll();
         if done(b) {
-            return true;
+            return;
         }
-        if Instant::now() > end {
-            return false;
-        }
+        assert!(
+            Instant::now() <= end,
+            "waited {DEADLINE:?} for {what}: session {:?}, peer {:?}, stats {:?}",
+            b.session(),
+            b.peer(),
+            b.stats
+        );
         std::thread::sleep(Duration::from_millis(1));
     }
 }
 
-fn wait_for(b: &mut HapticBridge) -> Option<DevicePacket> {
+/// Polls `b` until a packet is accepted, or fails the test once the deadline passes.
+#[track_caller]
+fn wait_for(b: &mut HapticBridge) -> DevicePacket {
     let end = Instant::now() + DEADLINE;
-    while Instant::now() < end {
+    loop {
         if let Some(p) = b.poll() {
-            return Some(p);
+            return p;
         }
+        assert!(
+            Instant::now() <= end,
+            "waited {DEADLINE:?} for a packet to be accepted: session {:?}, stats {:?}",
+            b.session(),
+            b.stats
+        );
         std::thread::sleep(Duration::from_millis(1));
     }
-    None
 }
 
 fn vx(b: &HapticBridge) -> Option<f64> {
@@ -89,7 +104,7 @@ fn the_reference_client_drives_the_bridge_and_gets_the_wrench_back() {
             1_000,
         )
         .unwrap();
-    let p = wait_for(&mut b).expect("the packet arrives");
+    let p = wait_for(&mut b);
     assert_eq!(p.buttons, 0b101);
     assert_eq!(
         p.session,
@@ -142,11 +157,7 @@ fn the_reference_client_drives_the_bridge_and_gets_the_wrench_back() {
             20_000_000,
         )
         .unwrap();
-    assert!(
-        poll_until(&mut b, |b| b.stats.accepted == 3),
-        "{:?}",
-        b.stats
-    );
+    poll_until(&mut b, "three packets accepted", |b| b.stats.accepted == 3);
     let s = b.state();
     assert!(
         (s.axes["vx"] - 0.1).abs() < 1e-9 && (s.axes["wz"] - 1.0).abs() < 1e-6,
@@ -205,11 +216,9 @@ fn bad_packets_are_dropped_and_counted_by_reason() {
         .send_packet(&DevicePacket::new(11, 0, 6, twist(0.02)))
         .unwrap();
     let total = bad.len() as u64 + 3;
-    assert!(
-        poll_until(&mut b, |b| b.stats.accepted + b.stats.dropped() == total),
-        "{:?}",
-        b.stats
-    );
+    poll_until(&mut b, "every datagram accepted or dropped", |b| {
+        b.stats.accepted + b.stats.dropped() == total
+    });
     let s = b.stats;
     assert_eq!(s.accepted, 1, "{s:?}");
     assert_eq!(
@@ -264,7 +273,7 @@ fn a_takeover_from_a_second_socket_does_not_take_the_session() {
     let mut device = HapticClient::connect(b.local_address()).unwrap();
     let mut m = Mapper::new(DeviceMapping::shipped("haptic").unwrap());
     device.send(twist(0.05), 0, 1_000).unwrap();
-    assert!(poll_until(&mut b, |b| b.is_active()));
+    poll_until(&mut b, "the device's session", |b| b.is_active());
     let pinned = device.local_address().unwrap();
 
     let attacker = HapticClient::connect(b.local_address()).unwrap();
@@ -280,10 +289,10 @@ fn a_takeover_from_a_second_socket_does_not_take_the_session() {
     attacker
         .send_packet(&DevicePacket::new(u32::MAX, E_STOP_BIT, 2_000, twist(0.0)))
         .unwrap();
-    assert!(
-        poll_until(&mut b, |b| b.stats.wrong_peer == 3),
-        "{:?}",
-        b.stats
+    poll_until(
+        &mut b,
+        "the attacker's three datagrams dropped as the wrong peer",
+        |b| b.stats.wrong_peer == 3,
     );
     assert_eq!(b.peer(), Some(pinned));
     assert!(!b.state().buttons.contains("e_stop"));
@@ -291,11 +300,9 @@ fn a_takeover_from_a_second_socket_does_not_take_the_session() {
 
     // The pinned device goes on with its own count and still drives.
     device.send(twist(0.04), 0, 3_000).unwrap();
-    assert!(
-        poll_until(&mut b, |b| b.stats.accepted == 2),
-        "{:?}",
-        b.stats
-    );
+    poll_until(&mut b, "the pinned device's second packet accepted", |b| {
+        b.stats.accepted == 2
+    });
     assert!((vx(&b).unwrap() - 0.04).abs() < 1e-12);
     let mapped = m.map(&b.state());
     assert!(
@@ -304,7 +311,8 @@ fn a_takeover_from_a_second_socket_does_not_take_the_session() {
         mapped.channels
     );
 
-    // Its feedback goes to it, not to the attacker.
+    // Its feedback goes to it, not to the attacker (which the end of the test checks without
+    // waiting out a timeout).
     let w = Wrench {
         force_n: Vector3::new(0.0, 0.0, -5.0),
         torque_nm: Vector3::zeros(),
@@ -312,13 +320,14 @@ fn a_takeover_from_a_second_socket_does_not_take_the_session() {
     b.send_feedback(&w, true, 7);
     let fb = device.receive(DEADLINE).unwrap().expect("feedback");
     assert_eq!((fb.wrench_probe, fb.sequence), (w, device.sequence()));
-    assert_eq!(attacker.receive(Duration::from_millis(20)).unwrap(), None);
 
     // Its e-stop works even with a stale sequence number (and is counted as stale).
     device
         .send_packet(&DevicePacket::new(1, E_STOP_BIT, 4_000, twist(0.0)))
         .unwrap();
-    assert!(poll_until(&mut b, |b| b.stats.stale == 1), "{:?}", b.stats);
+    poll_until(&mut b, "the stale e-stop counted as stale", |b| {
+        b.stats.stale == 1
+    });
     assert!(b.state().buttons.contains("e_stop"));
     assert!(m.map(&b.state()).pressed.contains(&DeviceAction::EStop));
     assert_eq!(b.stats.e_stops, 1);
@@ -326,13 +335,39 @@ fn a_takeover_from_a_second_socket_does_not_take_the_session() {
     let mut nan = DevicePacket::new(2, E_STOP_BIT, 5_000, twist(0.0)).encode();
     nan[24..32].copy_from_slice(&f64::NAN.to_le_bytes());
     device.send_raw(&nan).unwrap();
-    assert!(
-        poll_until(&mut b, |b| b.stats.non_finite == 1),
-        "{:?}",
-        b.stats
-    );
+    poll_until(&mut b, "the NaN e-stop dropped as non-finite", |b| {
+        b.stats.non_finite == 1
+    });
     assert!(b.state().buttons.contains("e_stop"));
     assert_eq!(b.peer(), Some(pinned), "still the device's session");
+
+    // Nothing reached the attacker meanwhile. Once the pin is released (the bridge is told the time)
+    // the attacker may take a session of its own; the first datagram it then reads must be the
+    // feedback sent to it now, as loopback keeps the datagrams from one socket to another in order.
+    // Feedback meant for the device would be read first.
+    b.poll_at(Instant::now() + Duration::from_secs(10));
+    assert_eq!((b.session(), b.peer()), (SessionState::Waiting, None));
+    attacker
+        .send_packet(&DevicePacket {
+            session: SessionFlag::Hello,
+            ..DevicePacket::new(1, 0, 6_000, twist(0.0))
+        })
+        .unwrap();
+    let attacker_address = attacker.local_address().unwrap();
+    poll_until(
+        &mut b,
+        "the attacker's session once the pin is released",
+        |b| b.is_active() && b.peer() == Some(attacker_address),
+    );
+    b.send_feedback(&Wrench::default(), false, 8);
+    let first = attacker
+        .receive(DEADLINE)
+        .unwrap()
+        .expect("feedback reaches the attacker once it holds the session");
+    assert_eq!(
+        first.sim_time_ns, 8,
+        "the attacker had feedback meant for the pinned device: {first:?}"
+    );
 }
 
 #[test]
@@ -342,14 +377,14 @@ fn a_pinned_device_restarting_its_sequence_is_accepted() {
     for i in 0..5 {
         device.send(twist(0.01), 0, i).unwrap();
     }
-    assert!(poll_until(&mut b, |b| b.stats.accepted == 5));
+    poll_until(&mut b, "five packets accepted", |b| b.stats.accepted == 5);
     // The driver restarts: its count starts again at 1, with a hello.
     device.restart();
     device.send(twist(0.03), 0, 10).unwrap();
-    assert!(
-        poll_until(&mut b, |b| b.stats.accepted == 6),
-        "{:?}",
-        b.stats
+    poll_until(
+        &mut b,
+        "the restarted driver's first packet accepted",
+        |b| b.stats.accepted == 6,
     );
     assert_eq!((b.stats.restarts, b.stats.stale), (1, 0));
     assert!((vx(&b).unwrap() - 0.03).abs() < 1e-12);
@@ -368,11 +403,9 @@ fn a_pinned_device_restarting_its_sequence_is_accepted() {
     device
         .send_packet(&DevicePacket::new(1, 0, 20, twist(0.02)))
         .unwrap();
-    assert!(
-        poll_until(&mut b, |b| b.stats.accepted == 7),
-        "{:?}",
-        b.stats
-    );
+    poll_until(&mut b, "the packet after the loss accepted", |b| {
+        b.stats.accepted == 7
+    });
     assert_eq!(b.session(), SessionState::Active);
     assert_eq!(b.stats.restarts, 2);
     assert!((vx(&b).unwrap() - 0.02).abs() < 1e-12);
@@ -381,12 +414,14 @@ fn a_pinned_device_restarting_its_sequence_is_accepted() {
     // once the pin is released after the silence.
     let mut restarted = HapticClient::connect(b.local_address()).unwrap();
     restarted.send(twist(0.01), 0, 30).unwrap();
-    assert!(poll_until(&mut b, |b| b.stats.wrong_peer == 1));
+    poll_until(&mut b, "the new port dropped as the wrong peer", |b| {
+        b.stats.wrong_peer == 1
+    });
     assert_eq!(b.peer(), Some(device.local_address().unwrap()));
     b.poll_at(Instant::now() + Duration::from_secs(10));
     assert_eq!((b.session(), b.peer()), (SessionState::Waiting, None));
     restarted.send(twist(0.01), 0, 40).unwrap();
-    assert!(poll_until(&mut b, |b| b.is_active()));
+    poll_until(&mut b, "the new port's session", |b| b.is_active());
     assert_eq!(b.peer(), Some(restarted.local_address().unwrap()));
     assert_eq!(b.stats.sessions, 2);
 }
@@ -413,20 +448,21 @@ fn a_wrong_key_or_tag_is_dropped_and_counted() {
     wrong.send(twist(0.05), 0, 1).unwrap();
     let mut plain = HapticClient::connect(b.local_address()).unwrap();
     plain.send(twist(0.05), E_STOP_BIT, 1).unwrap();
-    assert!(
-        poll_until(&mut b, |b| b.stats.bad_tag == 2),
-        "{:?}",
-        b.stats
-    );
+    poll_until(&mut b, "the wrong key and the missing tag dropped", |b| {
+        b.stats.bad_tag == 2
+    });
     assert_eq!((b.session(), b.stats.accepted), (SessionState::Waiting, 0));
     assert!(!b.state().buttons.contains("e_stop"), "unauthenticated");
 
     let mut device = HapticClient::connect_with(b.local_address(), Some(shared.clone())).unwrap();
     device.send(twist(0.02), 0, 2).unwrap();
-    assert!(poll_until(&mut b, |b| b.is_active()), "{:?}", b.stats);
+    poll_until(&mut b, "the keyed device's session", |b| b.is_active());
     // Tagged feedback, checked by the client.
     b.send_feedback(&Wrench::default(), false, 3);
-    assert!(device.receive(DEADLINE).unwrap().is_some());
+    device
+        .receive(DEADLINE)
+        .unwrap()
+        .expect("tagged feedback arrives and checks with the device's key");
 
     // From the pinned socket: a byte altered after tagging, and another key's tag; an e-stop among them
     // does not count.
@@ -437,10 +473,10 @@ fn a_wrong_key_or_tag_is_dropped_and_counted() {
     let other =
         DevicePacket::new(101, 0, 5, twist(0.9)).encode_keyed(Some(&key("another key entirely")));
     device.send_raw(&other).unwrap();
-    assert!(
-        poll_until(&mut b, |b| b.stats.bad_tag == 4),
-        "{:?}",
-        b.stats
+    poll_until(
+        &mut b,
+        "the altered and the wrongly keyed datagrams dropped",
+        |b| b.stats.bad_tag == 4,
     );
     assert!(!b.state().buttons.contains("e_stop"));
     assert!(
@@ -453,7 +489,9 @@ fn a_wrong_key_or_tag_is_dropped_and_counted() {
     device
         .send_packet(&DevicePacket::new(1, E_STOP_BIT, 6, twist(0.0)))
         .unwrap();
-    assert!(poll_until(&mut b, |b| b.stats.stale == 1), "{:?}", b.stats);
+    poll_until(&mut b, "the stale e-stop counted as stale", |b| {
+        b.stats.stale == 1
+    });
     assert!(b.state().buttons.contains("e_stop"));
 }
 
@@ -475,23 +513,31 @@ fn push_n(teleop: &Teleop) -> f64 {
         .norm()
 }
 
-/// Polls the devices until `done` holds or the deadline passes.
+/// Polls the devices until `done` holds, or fails the test, naming what it waited for, once the
+/// deadline passes.
+#[track_caller]
 fn poll_devices_until(
     devices: &mut TeleopDevices,
     teleop: &mut Teleop,
+    what: &str,
     mut done: impl FnMut(&Teleop, &Polled) -> bool,
-) -> bool {
+) {
     let end = Instant::now() + DEADLINE;
     let mut t = 0.0;
     loop {
         t += 0.01;
         let polled = devices.poll_at(teleop, &BTreeSet::new(), t);
         if done(teleop, &polled) {
-            return true;
+            return;
         }
-        if Instant::now() > end {
-            return false;
-        }
+        assert!(
+            Instant::now() <= end,
+            "waited {DEADLINE:?} for {what}: push {} N, haptic {:?}, status {:?}, lost {:?}",
+            push_n(teleop),
+            teleop.haptic,
+            teleop.status,
+            teleop.lost
+        );
         std::thread::sleep(Duration::from_millis(1));
     }
 }
@@ -506,17 +552,20 @@ fn a_haptic_device_lost_mid_push_drops_to_zero_and_is_reported() {
     // Closed mid-push (bye): zero from the poll that reads it.
     let mut device = HapticClient::connect(address).unwrap();
     device.send(twist(0.05), 0, 1).unwrap();
-    assert!(poll_devices_until(
-        &mut devices,
-        &mut teleop,
-        |t, _| push_n(t) > 1.0
-    ));
+    poll_devices_until(&mut devices, &mut teleop, "the device's push", |t, _| {
+        push_n(t) > 1.0
+    });
     device.close(2).unwrap();
     let mut lost = Vec::new();
-    assert!(poll_devices_until(&mut devices, &mut teleop, |t, p| {
-        lost = p.lost.clone();
-        !lost.is_empty() && push_n(t) == 0.0
-    }));
+    poll_devices_until(
+        &mut devices,
+        &mut teleop,
+        "the closed device reported lost, its push zero",
+        |t, p| {
+            lost = p.lost.clone();
+            !lost.is_empty() && push_n(t) == 0.0
+        },
+    );
     assert_eq!(lost.len(), 1, "{lost:?}");
     assert!(lost[0].device == "haptic" && lost[0].was_pushing && lost[0].driving);
     assert!(lost[0].reason.contains("closed"), "{}", lost[0].reason);
@@ -526,16 +575,22 @@ fn a_haptic_device_lost_mid_push_drops_to_zero_and_is_reported() {
         b.set_timeouts(Duration::from_millis(50), Duration::from_secs(2));
     }
     device.send(twist(0.05), 0, 3).unwrap();
-    assert!(poll_devices_until(
+    poll_devices_until(
         &mut devices,
         &mut teleop,
-        |t, _| push_n(t) > 1.0
-    ));
+        "the device's push again",
+        |t, _| push_n(t) > 1.0,
+    );
     let mut lost = Vec::new();
-    assert!(poll_devices_until(&mut devices, &mut teleop, |t, p| {
-        lost = p.lost.clone();
-        !lost.is_empty() && push_n(t) == 0.0
-    }));
+    poll_devices_until(
+        &mut devices,
+        &mut teleop,
+        "the silent device reported lost, its push zero",
+        |t, p| {
+            lost = p.lost.clone();
+            !lost.is_empty() && push_n(t) == 0.0
+        },
+    );
     assert!(
         lost[0].was_pushing && lost[0].reason.contains("no datagram"),
         "{lost:?}"
@@ -556,12 +611,11 @@ fn a_haptic_device_lost_mid_push_drops_to_zero_and_is_reported() {
     device
         .send_packet(&DevicePacket::new(1, E_STOP_BIT, 4, twist(0.0)))
         .unwrap();
-    assert!(
-        poll_devices_until(&mut devices, &mut teleop, |_, p| p
-            .actions
-            .contains(&("haptic", DeviceAction::EStop))),
-        "{:?}",
-        teleop.haptic
+    poll_devices_until(
+        &mut devices,
+        &mut teleop,
+        "the lost device's e-stop among the actions",
+        |_, p| p.actions.contains(&("haptic", DeviceAction::EStop)),
     );
 }
 
