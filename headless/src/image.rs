@@ -4,12 +4,9 @@
 use std::path::Path;
 
 use anyhow::{Context, Result, bail};
-use sono_imaging::anatomy::PatientAnatomy;
-use sono_imaging::bmode::{BmodeRenderer, ImagingConfig, ProbeView, UltrasoundFrame};
-use sono_imaging::speckle::ScatterField;
 use sono_imaging::tissue::Label;
-use sono_imaging::views::{VIEW_NAMES, ViewSpec, named_view};
-use sono_sim::patient::body::PatientBody;
+use sono_imaging::views::ViewSpec;
+use sono_scan::views::render_view;
 use sono_sim::probe::ProbeSpec;
 use sono_sim::subject::Subject;
 
@@ -30,50 +27,6 @@ fn save_png<P: image::PixelWithColorType<Subpixel = u8>>(
         .save(path)
         .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(path.display().to_string())
-}
-
-/// The named view of `subject`, or an error listing the known ones.
-pub fn view_spec(subject: &Subject, view: &str) -> Result<ViewSpec> {
-    let body = PatientBody::from_subject(subject);
-    let Some(spec) = named_view(subject, &body, view) else {
-        bail!("unknown view `{view}` (known: {})", VIEW_NAMES.join(", "));
-    };
-    Ok(spec)
-}
-
-/// A probe pose given by the user: the probe at world `(x, y)` on the skin, its array turned
-/// `heading_deg` from the world y axis toward +x, tilted and pressed (see [`ViewSpec::on_skin`]).
-pub fn pose_spec(subject: &Subject, pose: &sono_imaging::views::SkinPose) -> Result<ViewSpec> {
-    let body = PatientBody::from_subject(subject);
-    match ViewSpec::on_skin(&body, pose) {
-        Some(spec) => Ok(spec),
-        None => bail!(
-            "--at {},{}: no patient skin there (world metres: x along the body, head toward +x; y \
-             toward the patient's right)",
-            pose.x_m,
-            pose.y_m,
-        ),
-    }
-}
-
-/// Renders `spec` of `subject` with the view's probe.
-pub fn render_view(subject: &Subject, spec: &ViewSpec, seed: u64) -> Result<UltrasoundFrame> {
-    let body = PatientBody::from_subject(subject);
-    let probe = ProbeSpec::load(&sono_sim::assets::probe(spec.probe))?;
-    let face = probe.face_elements();
-    let placed = spec.place(&face, &body);
-    let renderer = BmodeRenderer::new(ImagingConfig::for_probe(&probe));
-    Ok(renderer.render(
-        &PatientAnatomy::new(subject),
-        &ScatterField { seed },
-        &ProbeView {
-            world_from_probe: &placed.world_from_probe,
-            face: &face,
-            contact: &placed.contact,
-            time_s: 0.0,
-            pressing_force_n: placed.pressing_force_n,
-        },
-    ))
 }
 
 /// Writes the wrist and overhead RGB-D frames (colour and depth PNGs) for `spec`, named `view`.

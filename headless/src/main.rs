@@ -4,9 +4,11 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+
+mod image;
+use sono_scan::scan::{RunLimits, ScanOptions, run_scan};
+use sono_scan::scenario::{Scenario, SubjectChoice};
 use sono_sim::subject::Split;
-use sonodojo_headless::scan::{RunLimits, ScanOptions, run_scan};
-use sonodojo_headless::scenario::{Scenario, SubjectChoice};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -124,6 +126,22 @@ enum Command {
         #[arg(long, default_value = "out/demos")]
         out: PathBuf,
     },
+    /// Run one episode of a registered decision maker (see README, "The decision door"): the routine
+    /// makes contact, the policy drives; prints the outcome (status, the task's score) as JSON.
+    Policy {
+        /// A registered policy's name (`hold` ships).
+        name: String,
+        #[arg(long, value_parser = ["carotid", "liver"], default_value = "carotid")]
+        task: String,
+        #[command(flatten)]
+        who: SubjectArgs,
+        /// Episode seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Longest the policy drives before the episode ends unfinished (simulated s).
+        #[arg(long, default_value_t = 40.0, value_parser = bounded(0.1, 3600.0, "s"))]
+        max_s: f64,
+    },
     /// Re-drive the simulation open loop with an episode's recorded operator input and compare the
     /// probe trajectory with the recorded one.
     Replay { episode: PathBuf },
@@ -186,7 +204,7 @@ struct SubjectArgs {
 
 impl SubjectArgs {
     fn resolve(&self) -> anyhow::Result<sono_sim::subject::Subject> {
-        sonodojo_headless::scenario::resolve_subject(
+        sono_scan::scenario::resolve_subject(
             &self.subject,
             self.split.as_deref(),
             self.subject_seed,
@@ -305,7 +323,6 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out,
         } => {
             let subject = who.resolve()?;
-            use sonodojo_headless::image;
             let views: Vec<(String, sono_imaging::views::ViewSpec)> = if let Some((x_m, y_m)) = at {
                 let pose = sono_imaging::views::SkinPose {
                     x_m,
@@ -321,7 +338,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     },
                 };
                 let name = view.unwrap_or_else(|| "pose".into());
-                vec![(name, image::pose_spec(&subject, &pose)?)]
+                vec![(name, sono_scan::views::pose_spec(&subject, &pose)?)]
             } else {
                 let names: Vec<String> = match view.as_deref() {
                     None | Some("all") => sono_imaging::views::VIEW_NAMES
@@ -332,7 +349,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 };
                 names
                     .into_iter()
-                    .map(|v| image::view_spec(&subject, &v).map(|s| (v, s)))
+                    .map(|v| sono_scan::views::view_spec(&subject, &v).map(|s| (v, s)))
                     .collect::<anyhow::Result<_>>()?
             };
             for (v, spec) in views {
@@ -350,7 +367,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             out,
         } => {
-            let outcomes = sonodojo_headless::collect::collect(
+            let outcomes = sono_scan::collect::collect(
                 task.parse()?,
                 split.parse()?,
                 episodes as usize,
@@ -358,7 +375,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 seed,
                 &out,
                 |o| {
-                    if o.task == sonodojo_headless::collect::Task::Liver {
+                    if o.task == sono_scan::task::Task::Liver {
                         let found: Vec<String> = o
                             .planes
                             .iter()
@@ -404,8 +421,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        Command::Policy {
+            name,
+            task,
+            who,
+            seed,
+            max_s,
+        } => {
+            let task = task.parse()?;
+            let policy = sono_scan::policies::PolicyRegistry::builtin().make(&name, task)?;
+            let outcome = sono_scan::decide::run_policy(task, who.resolve()?, seed, policy, max_s)?;
+            out(&serde_json::to_string_pretty(&outcome)?);
+            Ok(())
+        }
         Command::Replay { episode } => {
-            let r = sonodojo_headless::collect::replay_episode(&episode)?;
+            let r = sono_scan::replay::replay_episode(&episode)?;
             outln!(
                 "{}: replayed {} inputs; probe pose vs recording over {} samples: max {:.3e} m, {:.3e} rad",
                 r.path.display(),
@@ -433,7 +463,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             haptic,
             out,
         } => {
-            let options = sonodojo_headless::teleop::TeleopOptions {
+            let options = sono_scan::teleop::TeleopOptions {
                 task: task.parse()?,
                 subject: who.resolve()?,
                 subject_seed: who.subject_seed,
@@ -448,8 +478,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 },
                 real_time: true,
             };
-            let saved =
-                sonodojo_headless::teleop::run_teleop(&options, duration_s, |l| outln!("{l}"))?;
+            let saved = sono_scan::teleop::run_teleop(&options, duration_s, |l| outln!("{l}"))?;
             outln!("{} episodes saved", saved.len());
             Ok(())
         }

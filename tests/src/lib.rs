@@ -2,8 +2,8 @@
 //! to a phase.
 
 use sono_control::routine::Phase;
-use sonodojo_headless::scan::ScanApp;
-use sonodojo_headless::scenario::Scenario;
+use sono_scan::scan::ScanApp;
+use sono_scan::scenario::Scenario;
 
 /// The shipped default scenario with a shorter hold.
 pub fn default_scenario(hold_s: f64) -> Scenario {

@@ -4,10 +4,10 @@
 //! contact may happen before the routine starts descending, on any subject.
 
 use sono_control::routine::Phase;
+use sono_scan::scan::ScanApp;
+use sono_scan::scenario::SubjectChoice;
 use sono_sim::subject::Split;
 use sono_tests::default_scenario;
-use sonodojo_headless::scan::ScanApp;
-use sonodojo_headless::scenario::SubjectChoice;
 
 #[test]
 fn no_contact_before_the_descend_on_generated_subjects() {

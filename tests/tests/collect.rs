@@ -4,8 +4,9 @@
 
 use sono_record::prelude::*;
 use sono_record::schema::TOPICS;
+use sono_scan::collect::collect_carotid;
+use sono_scan::replay::replay_episode;
 use sono_sim::subject::{Split, Subject};
-use sonodojo_headless::collect::{collect_carotid, replay_episode};
 
 #[test]
 fn scripted_carotid_demos_keep_the_artery_centred_and_replay_exactly() {
@@ -83,14 +84,14 @@ fn scripted_carotid_demos_keep_the_artery_centred_and_replay_exactly() {
 fn two_episodes_on_one_subject_are_different_demonstrations() {
     let dir = tempfile::tempdir().unwrap();
     let subject = Subject::generate(Split::Train, 41);
-    let a = sonodojo_headless::collect::collect_carotid_episode(
+    let a = sono_scan::collect::collect_carotid_episode(
         subject.clone(),
         Some(41),
         1,
         &dir.path().join("a.mcap"),
     )
     .unwrap();
-    let b = sonodojo_headless::collect::collect_carotid_episode(
+    let b = sono_scan::collect::collect_carotid_episode(
         subject,
         Some(41),
         2,
@@ -127,7 +128,8 @@ fn two_episodes_on_one_subject_are_different_demonstrations() {
 
 #[test]
 fn the_scripted_liver_demo_visits_the_standard_planes() {
-    use sonodojo_headless::collect::{Task, collect};
+    use sono_scan::collect::collect;
+    use sono_scan::task::Task;
     let dir = tempfile::tempdir().unwrap();
     let outcomes = collect(Task::Liver, Split::Train, 1, 40, 100, dir.path(), |_| {}).unwrap();
     let o = &outcomes[0];

@@ -2,8 +2,8 @@
 //! force and penetration bounded.
 
 use sono_control::routine::Phase;
+use sono_scan::scan::ScanApp;
 use sono_tests::default_scenario;
-use sonodojo_headless::scan::ScanApp;
 
 #[test]
 fn sixty_second_contact_hold_is_stable() {

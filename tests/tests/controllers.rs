@@ -12,11 +12,11 @@ use sono_control::force_impedance::{
 use sono_control::kinematics::ArmKinematics;
 use sono_control::normal::{estimate_contact_point, probe_facets};
 use sono_control::routine::{Phase, SweepConfig};
+use sono_scan::scan::{ScanApp, ScanOptions, run_scan};
+use sono_scan::scenario::Landmark;
 use sono_sim::ft_sensor::Wrench;
 use sono_sim::world::shipped_world;
 use sono_tests::{default_scenario, run_until, scenario};
-use sonodojo_headless::scan::{ScanApp, ScanOptions, run_scan};
-use sonodojo_headless::scenario::Landmark;
 
 #[test]
 fn force_step_settles_without_large_overshoot() {
@@ -52,7 +52,7 @@ fn force_step_settles_without_large_overshoot() {
     assert!(settling_s < 1.0, "settling time {settling_s:.3} s");
 }
 
-fn sweep_60mm(name: &str, force_n: f64) -> sonodojo_headless::scan::Summary {
+fn sweep_60mm(name: &str, force_n: f64) -> sono_scan::scan::Summary {
     let mut s = scenario(name, 1.0);
     s.routine.target_force_n = force_n;
     let dir = s.routine.sweep.as_ref().unwrap().direction_world;

@@ -5,9 +5,9 @@
 
 use sono_control::routine::Phase;
 use sono_control::safety::{SafetyKind, SafetyState};
+use sono_scan::scan::ScanApp;
 use sono_sim::ft_sensor::FtFault;
 use sono_tests::{default_scenario, probe_speed, run_until};
-use sonodojo_headless::scan::ScanApp;
 
 /// Injects `fault` (times relative to now) into a scan holding 5 N and runs 3 s; returns the scan, the
 /// largest true force seen and the first event's message.
@@ -93,7 +93,7 @@ fn missing_ultrasound_frames_hold_the_pose_with_an_event() {
     })
     .unwrap();
     run_until(&mut scan, Phase::Hold, 80.0);
-    let imager = sonodojo_headless::collect::imager_for(scan.sim(), 0);
+    let imager = sono_scan::demo::imager_for(scan.sim(), 0);
     scan.app.insert_resource(imager);
     for _ in 0..20 {
         scan.update().unwrap();

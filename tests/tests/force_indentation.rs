@@ -4,11 +4,11 @@
 //! the skin still.
 
 use sono_control::routine::Phase;
+use sono_scan::scan::ScanApp;
+use sono_scan::scenario::{Landmark, SubjectChoice};
 use sono_sim::contact::ContactConfig;
 use sono_sim::probe::ProbeFace;
 use sono_tests::{default_scenario, run_until};
-use sonodojo_headless::scan::ScanApp;
-use sonodojo_headless::scenario::{Landmark, SubjectChoice};
 
 #[test]
 fn flat_press_follows_the_hunt_crossley_model() {

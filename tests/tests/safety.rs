@@ -4,8 +4,8 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use sono_control::force_impedance::{AxisMode, ImpedanceTarget};
 use sono_control::routine::{ControlCommand, Phase};
 use sono_control::safety::{SafetyKind, SafetyState};
+use sono_scan::scan::ScanApp;
 use sono_tests::{default_scenario, probe_speed, run_until};
-use sonodojo_headless::scan::ScanApp;
 
 /// A scan holding 5 N on the default subject's neck.
 fn holding_scan() -> ScanApp {

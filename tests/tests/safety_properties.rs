@@ -14,10 +14,10 @@ use proptest::prelude::*;
 use proptest::test_runner::{Config, RngSeed, TestRunner};
 use sono_control::force_impedance::{AxisMode, ForceImpedanceGains, ImpedanceTarget};
 use sono_control::routine::{ControlCommand, Phase};
+use sono_scan::scan::{RunLimits, ScanApp, ScanOptions, run_scan};
+use sono_scan::scenario::Scenario;
 use sono_sim::ft_sensor::FtFault;
 use sono_tests::{default_scenario, run_until};
-use sonodojo_headless::scan::{RunLimits, ScanApp, ScanOptions, run_scan};
-use sonodojo_headless::scenario::Scenario;
 
 /// How far the true pressing force may pass the stop limit before the retraction takes it back (N):
 /// the supervisor sees a force one step late, and the arm's momentum and the tissue's stiffness carry

@@ -3,9 +3,9 @@
 
 use sono_control::routine::Phase;
 use sono_control::target::DriveMode;
+use sono_scan::scan::ScanApp;
+use sono_scan::scenario::Scenario;
 use sono_teleop::plugin::{KeyboardKeys, Teleop, TeleopPlugin};
-use sonodojo_headless::scan::ScanApp;
-use sonodojo_headless::scenario::Scenario;
 
 fn app_in_contact() -> ScanApp {
     let scenario = Scenario::find("carotid_demo").unwrap();

@@ -3,14 +3,14 @@
 
 use bevy::ecs::message::Messages;
 use sono_record::prelude::*;
+use sono_scan::live::SessionLog;
+use sono_scan::task::Task;
+use sono_scan::teleop::{TeleopOptions, teleop_app};
 use sono_sim::subject::{Split, Subject};
 use sono_teleop::mapping::DeviceAction;
 use sono_teleop::plugin::{DeviceActionMessage, KeyboardKeys, TeleopPlugin};
-use sonodojo_headless::collect::Task;
-use sonodojo_headless::live::SessionLog;
-use sonodojo_headless::teleop::{TeleopOptions, teleop_app};
 
-fn press(scan: &mut sonodojo_headless::scan::ScanApp, action: DeviceAction) {
+fn press(scan: &mut sono_scan::scan::ScanApp, action: DeviceAction) {
     scan.app
         .world_mut()
         .resource_mut::<Messages<DeviceActionMessage>>()
@@ -38,9 +38,13 @@ fn buttons_record_discard_and_mark_episodes() {
     {
         scan.update().unwrap();
     }
-    assert!(scan.app.world().resource::<SessionLog>().0[0].contains("in contact"));
+    let log = &scan.app.world().resource::<SessionLog>().0;
+    assert!(
+        log.first().is_some_and(|l| l.contains("in contact")),
+        "no contact within 40 s of simulated time (session log {log:?})"
+    );
     // Take one, throw it away, take another with a mark while pushing the probe along the array.
-    let run = |scan: &mut sonodojo_headless::scan::ScanApp, n: usize| {
+    let run = |scan: &mut sono_scan::scan::ScanApp, n: usize| {
         for _ in 0..n {
             scan.update().unwrap();
         }

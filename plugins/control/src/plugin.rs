@@ -7,7 +7,7 @@ use bevy::ecs::prelude::*;
 use nalgebra::{Isometry3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
 use sono_sim::ft_sensor::{PayloadEstimate, Wrench};
-use sono_sim::plugin::{JointTorqueCommand, Sensors, Sim, SimSystems, publish_sensors};
+use sono_sim::plugin::{JointTorqueCommand, Sensors, Sim, SimCore, SimSystems, require};
 
 use crate::breathing::BreathingDetector;
 use crate::force_impedance::{AxisMode, ForceImpedanceController, ImpedanceTarget};
@@ -131,8 +131,23 @@ pub struct Safety {
     pub log: Vec<SafetyEvent>,
 }
 
+/// This crate's systems, for the other crates to order against.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ControlSystems {
+    /// `Sense`, after the sim's sensors: the compensated contact wrench.
+    Estimate,
+    /// `Decide`: the scripted routine; every other decision maker runs after it.
+    Routine,
+    /// `Control`: the active controller's joint torques; what reports to the supervisor runs before.
+    Controllers,
+    /// `Safety`: the supervisor.
+    Supervise,
+    /// `Actuate`, before the torque goes out: the operator's hand wrench on the probe.
+    HandWrench,
+}
+
 /// Adds contact estimation, the routine, the controllers and the supervisor to the fixed pipeline. The
-/// app inserts [`Controllers`] and [`Safety`] (and [`ActiveRoutine`] for a scripted scan).
+/// app inserts [`Controllers`], [`Safety`] and [`ActiveRoutine`] before `App::finish`.
 #[derive(Debug, Default, Clone)]
 pub struct ControlPlugin;
 
@@ -143,27 +158,52 @@ impl Plugin for ControlPlugin {
             .init_resource::<ControlStatus>()
             .init_resource::<OperatorCommand>()
             .add_message::<SafetyMessage>()
+            .configure_sets(
+                FixedUpdate,
+                (
+                    ControlSystems::Estimate
+                        .in_set(SimSystems::Sense)
+                        .after(SimCore::PublishSensors),
+                    ControlSystems::Routine.in_set(SimSystems::Decide),
+                    ControlSystems::Controllers.in_set(SimSystems::Control),
+                    ControlSystems::Supervise.in_set(SimSystems::Safety),
+                    ControlSystems::HandWrench
+                        .in_set(SimSystems::Actuate)
+                        .before(SimCore::SendTorque),
+                ),
+            )
             .add_systems(
                 FixedUpdate,
-                estimate_contact
-                    .in_set(SimSystems::Sense)
-                    .after(publish_sensors),
+                estimate_contact.in_set(ControlSystems::Estimate),
             )
-            .add_systems(FixedUpdate, run_routine.in_set(SimSystems::Decide))
-            .add_systems(FixedUpdate, run_controllers.in_set(SimSystems::Control))
-            .add_systems(FixedUpdate, supervise.in_set(SimSystems::Safety))
-            .add_systems(FixedUpdate, apply_hand_wrench.in_set(SimSystems::Actuate));
+            .add_systems(FixedUpdate, run_routine.in_set(ControlSystems::Routine))
+            .add_systems(
+                FixedUpdate,
+                run_controllers.in_set(ControlSystems::Controllers),
+            )
+            .add_systems(FixedUpdate, supervise.in_set(ControlSystems::Supervise))
+            .add_systems(
+                FixedUpdate,
+                apply_hand_wrench.in_set(ControlSystems::HandWrench),
+            );
+    }
+
+    fn finish(&self, app: &mut App) {
+        require::<Controllers>(app, "ControlPlugin");
+        require::<Safety>(app, "ControlPlugin");
+        require::<ActiveRoutine>(app, "ControlPlugin");
+        require::<Sim>(app, "ControlPlugin");
     }
 }
 
 /// `Sense`: compensated contact wrench from the raw reading.
 pub fn estimate_contact(
-    controllers: Option<Res<Controllers>>,
+    c: Res<Controllers>,
     payload: Res<PayloadCompensation>,
     sensors: Res<Sensors>,
     mut estimate: ResMut<ContactEstimate>,
 ) {
-    let (Some(c), Some(p)) = (controllers, payload.0.as_ref()) else {
+    let Some(p) = payload.0.as_ref() else {
         return;
     };
     estimate.0 = Some(contact_wrench_probe(
@@ -176,15 +216,12 @@ pub fn estimate_contact(
 
 /// `Decide`: advance the scripted routine.
 pub fn run_routine(
-    controllers: Option<Res<Controllers>>,
-    routine: Option<ResMut<ActiveRoutine>>,
+    c: Res<Controllers>,
+    mut r: ResMut<ActiveRoutine>,
     sensors: Res<Sensors>,
     estimate: Res<ContactEstimate>,
     mut payload: ResMut<PayloadCompensation>,
 ) {
-    let (Some(c), Some(mut r)) = (controllers, routine) else {
-        return;
-    };
     if r.error.is_some() || r.paused {
         return;
     }
@@ -229,10 +266,9 @@ fn aligned_to_normal(
 /// when assist mode ends.
 pub fn apply_hand_wrench(
     operator: Res<OperatorCommand>,
-    sim: Option<ResMut<Sim>>,
+    mut sim: ResMut<Sim>,
     mut was_assist: Local<bool>,
 ) {
-    let Some(mut sim) = sim else { return };
     let assist = operator.mode == DriveMode::Assist;
     if assist {
         let input = &operator.input;
@@ -251,16 +287,15 @@ pub fn apply_hand_wrench(
 /// `Control`: joint torques from the current command. Without a command, zero torque (the robot
 /// compensates gravity, so the arm stays where it is).
 pub fn run_controllers(
-    controllers: Option<ResMut<Controllers>>,
-    routine: Option<Res<ActiveRoutine>>,
+    mut controllers: ResMut<Controllers>,
+    routine: Res<ActiveRoutine>,
     operator: Res<OperatorCommand>,
     sensors: Res<Sensors>,
     estimate: Res<ContactEstimate>,
     mut status: ResMut<ControlStatus>,
     mut torque: ResMut<JointTorqueCommand>,
 ) {
-    let Some(mut c) = controllers else { return };
-    let c = &mut *c;
+    let c = &mut *controllers;
     let (q, qd) = (&sensors.q_rad, &sensors.qd_rad_per_s);
     let contact = estimate.0.unwrap_or_default();
     let world_from_probe = c.kin.world_from_probe(q);
@@ -272,7 +307,7 @@ pub fn run_controllers(
         .breathing
         .as_mut()
         .and_then(|b| b.update(&world_from_probe, pressing_force_n(&contact), dt_s));
-    let command = routine.and_then(|r| r.command);
+    let command = routine.command;
     torque.0 = match command {
         Some(ControlCommand::Joint(q_target)) => {
             c.force_impedance.reset();
@@ -330,30 +365,27 @@ pub fn run_controllers(
     reason = "a Bevy system takes each resource it reads as a parameter"
 )]
 pub fn supervise(
-    controllers: Option<Res<Controllers>>,
-    safety: Option<ResMut<Safety>>,
-    routine: Option<Res<ActiveRoutine>>,
+    c: Res<Controllers>,
+    mut safety: ResMut<Safety>,
+    routine: Res<ActiveRoutine>,
     operator: Res<OperatorCommand>,
     sensors: Res<Sensors>,
     estimate: Res<ContactEstimate>,
     mut torque: ResMut<JointTorqueCommand>,
     mut messages: MessageWriter<SafetyMessage>,
 ) {
-    let (Some(c), Some(mut safety)) = (controllers, safety) else {
-        return;
-    };
     let (q, qd) = (&sensors.q_rad, &sensors.qd_rad_per_s);
     let (q_min, q_max) = c.kin.model.position_limits();
     let world_from_probe = c.kin.world_from_probe(q);
     let speed = (c.kin.probe_jacobian(q) * qd).fixed_rows::<3>(0).norm();
-    let target = routine.as_ref().and_then(|r| match r.command {
+    let target = match routine.command {
         Some(ControlCommand::Cartesian(t)) => Some(TargetSeen {
-            stamp_s: r.command_stamp_s,
+            stamp_s: routine.command_stamp_s,
             world_from_probe: t.world_from_probe,
             finite: t.is_finite(),
         }),
         _ => None,
-    });
+    };
     // Before calibration the probe file's payload stands in, as the mass set in Franka's Desk does.
     let contact_ft = estimate.0.unwrap_or_else(|| {
         contact_wrench_probe(&c.kin, &safety.nominal_payload, q, &sensors.ft_raw_sensor)

@@ -5,41 +5,8 @@ use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
 use sono_sim::ft_sensor::Wrench;
 
-/// One decision: a pose increment in the probe frame and the desired contact wrench (probe frame, about
-/// the face centre). The controllers of this crate use the wrench's force along probe z
-/// ([`Action::pressing_force_n`]).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
-pub struct Action {
-    /// `probe_from_next_probe`: where the probe should go, in its own current frame.
-    pub probe_delta: Isometry3<f64>,
-    /// Desired patient-on-probe wrench (probe frame).
-    pub desired_wrench_probe: Wrench,
-}
-
-impl Action {
-    /// An action that asks for `pressing_force_n` into the tissue and a pose increment.
-    pub fn new(probe_delta: Isometry3<f64>, pressing_force_n: f64) -> Self {
-        Self {
-            probe_delta,
-            desired_wrench_probe: Wrench {
-                force_n: nalgebra::Vector3::new(0.0, 0.0, -pressing_force_n),
-                torque_nm: nalgebra::Vector3::zeros(),
-            },
-        }
-    }
-
-    /// Desired pressing force along probe z (N), positive into the tissue.
-    pub fn pressing_force_n(&self) -> f64 {
-        -self.desired_wrench_probe.force_n.z
-    }
-
-    pub fn is_finite(&self) -> bool {
-        let p = self.probe_delta.translation.vector;
-        let r = self.probe_delta.rotation.quaternion();
-        p.iter().chain(r.coords.iter()).all(|v| v.is_finite())
-            && self.desired_wrench_probe.is_finite()
-    }
-}
+/// UltraDP's action (pose increment in the probe frame + desired wrench): the decision door's type.
+pub use sono_decide::Action;
 
 /// What the operator does at the probe this step: the device mapping's output and what the recorder
 /// keeps so that a replay can re-drive the simulation.

@@ -5,7 +5,7 @@
 
 use bevy::app::{App, FixedUpdate, Plugin};
 use bevy::ecs::prelude::*;
-use sono_sim::plugin::{Sim, SimSystems, step_world};
+use sono_sim::plugin::{Sim, SimCore, SimSystems, require};
 
 use crate::anatomy::PatientAnatomy;
 use crate::bmode::{BmodeRenderer, ProbeView, UltrasoundFrame};
@@ -85,16 +85,34 @@ impl Plugin for ImagingPlugin {
             .init_resource::<ImagingHealth>()
             .init_resource::<LatestUltrasound>()
             .init_resource::<LatestWristCamera>()
+            .configure_sets(
+                FixedUpdate,
+                ImagingSystems::Render
+                    .in_set(SimSystems::Step)
+                    .after(SimCore::Physics),
+            )
             .add_systems(
                 FixedUpdate,
-                render_ultrasound.in_set(SimSystems::Step).after(step_world),
+                render_ultrasound.in_set(ImagingSystems::Render),
             );
     }
+
+    fn finish(&self, app: &mut App) {
+        require::<Sim>(app, "ImagingPlugin");
+    }
+}
+
+/// This crate's systems, for the other crates to order against.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ImagingSystems {
+    /// `Step`, after the physics: a new ultrasound and wrist-camera frame when one is due (inserting an
+    /// [`UltrasoundImager`] starts imaging).
+    Render,
 }
 
 /// `Step` (after the physics): a new frame when one is due.
 fn render_ultrasound(
-    sim: Option<Res<Sim>>,
+    sim: Res<Sim>,
     imager: Option<Res<UltrasoundImager>>,
     rate: Res<ImagingRate>,
     fault: Res<ImagingFault>,
@@ -102,7 +120,7 @@ fn render_ultrasound(
     mut wrist: ResMut<LatestWristCamera>,
     mut health: ResMut<ImagingHealth>,
 ) {
-    let (Some(sim), Some(imager)) = (sim, imager) else {
+    let Some(imager) = imager else {
         return;
     };
     let s = sim.0.state();

@@ -13,7 +13,7 @@ use sono_control::safety::SafetyKind;
 use sono_control::target::{Action, DriveMode};
 use sono_imaging::plugin::{LatestUltrasound, LatestWristCamera};
 use sono_sim::ft_sensor::Wrench;
-use sono_sim::plugin::{JointTorqueCommand, Sim, SimSystems};
+use sono_sim::plugin::{JointTorqueCommand, Sim, SimSystems, require};
 
 use crate::messages::{
     ControllerMode, FrameTransform, Image, JointState, LogLevel, LogLine, Pixels, Sample,
@@ -35,14 +35,30 @@ pub fn step_ns(step: u64, dt_s: f64) -> u64 {
 #[derive(Resource, Debug, Default)]
 pub struct Marks(pub Vec<(f64, String)>);
 
-/// Adds [`record_samples`] to `Record`. The app inserts a [`Recording`].
+/// Adds [`record_samples`] to `Record`. The app inserts a [`Recording`] before `App::finish`.
 #[derive(Debug, Default, Clone)]
 pub struct RecordPlugin;
+
+/// This crate's systems, for the other crates to order against.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum RecordSystems {
+    /// `Record`: the episode's samples of this step.
+    Samples,
+}
 
 impl Plugin for RecordPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<Marks>()
-            .add_systems(FixedUpdate, record_samples.in_set(SimSystems::Record));
+            .configure_sets(
+                FixedUpdate,
+                RecordSystems::Samples.in_set(SimSystems::Record),
+            )
+            .add_systems(FixedUpdate, record_samples.in_set(RecordSystems::Samples));
+    }
+
+    fn finish(&self, app: &mut App) {
+        require::<Recording>(app, "RecordPlugin");
+        require::<Sim>(app, "RecordPlugin");
     }
 }
 
@@ -114,7 +130,7 @@ impl Recording {
     reason = "a Bevy system's parameters are its data access"
 )]
 pub fn record_samples(
-    rec: Option<ResMut<Recording>>,
+    mut rec: ResMut<Recording>,
     sim: Res<Sim>,
     operator: Res<OperatorCommand>,
     estimate: Res<ContactEstimate>,
@@ -125,7 +141,6 @@ pub fn record_samples(
     wrist: Option<Res<LatestWristCamera>>,
     mut marks: ResMut<Marks>,
 ) {
-    let Some(mut rec) = rec else { return };
     if operator.mode == DriveMode::Autonomous {
         return;
     }

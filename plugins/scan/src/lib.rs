@@ -1,14 +1,37 @@
-//! # sono_scan
+//! # sono_scan: the session library
 //!
-//! Scan tasks as plain Rust. [`sonographer::ScriptedSonographer`] is the demonstration source for
-//! training: it sees privileged ground truth (where the artery is, whether the bifurcation is in view)
-//! with a human's reaction delay, and acts only as a person in assist mode does, with a hand wrench on
-//! the probe and a force target ([`sono_control::target::OperatorInput`]). [`liver`] visits the eight
-//! liver standard planes the same way; both push through a [`hand::Hand`]. [`metrics`] scores a
-//! carotid scan by the papers' criteria.
+//! Everything a front door (the headless CLI, the app, the tests, the coming policies) needs to run a
+//! scan, with the Bevy app assembled and stepped by hand:
+//! - [`scenario`]: scenario files, subjects and landmarks; [`task`]: the scan tasks;
+//! - [`scan`]: one episode ([`scan::ScanApp`]): the plugins, controllers and supervisor, the trace and
+//!   the summary; [`status`]: how a run ended and whether it succeeded;
+//! - [`decide`]: the decision door's plugin (the clock, the live observation, chunk execution, the
+//!   target Control tracks) and a headless policy episode; [`policies`]: decision makers by name;
+//! - the scripted sonographers ([`sonographer`] for the carotid, [`liver`] for the
+//!   eight liver planes, both pushing through a [`hand::Hand`] on privileged truth with a human's
+//!   reaction delay) in a running scan ([`demo`]);
+//! - [`collect`]: demonstrations to MCAP; [`replay`]: a recording re-driving the simulation;
+//!   [`live`]: an operator's session with devices and recording; [`teleop`]: one in real time;
+//! - [`metrics`]: one definition of each score; [`views`]: still views for the `image` command.
 
+pub mod collect;
+pub mod decide;
+pub mod demo;
 pub mod hand;
+pub mod live;
 pub mod liver;
 pub mod metrics;
+pub mod policies;
+pub mod replay;
+pub mod scan;
+pub mod scenario;
 pub mod sonographer;
 pub mod status;
+pub mod task;
+pub mod teleop;
+pub mod views;
+
+// The README's examples are compiled and run as doc tests.
+#[cfg(doctest)]
+#[doc = include_str!("../../../README.md")]
+pub struct ReadmeDoctests;

@@ -3,6 +3,7 @@
 
 use bevy::app::{App, FixedUpdate, Plugin};
 use bevy::ecs::prelude::*;
+use bevy::ecs::schedule::{LogLevel, ScheduleBuildSettings, SingleThreadedExecutor};
 use bevy::time::{Fixed, Time};
 
 use crate::ft_sensor::Wrench;
@@ -30,6 +31,30 @@ pub enum SimSystems {
     Record,
 }
 
+/// The simulation crate's own systems, for the other crates to order against (never by function name).
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum SimCore {
+    /// `Sense`: the sensor values of the current state ([`Sensors`]); everything else in `Sense` after.
+    PublishSensors,
+    /// `Actuate`: the torque command to the robot, after anything else that acts in `Actuate`.
+    SendTorque,
+    /// `Step`: the physics step; what renders the new state runs after it.
+    Physics,
+}
+
+/// Makes any two systems of the fixed pipeline that touch the same data without an order between them
+/// an error when the schedule is built (as avian's tests do): their order would be up to Bevy, and a
+/// run would no longer be a function of its seed. The session library turns it on in debug builds, so
+/// every test checks every pipeline it assembles.
+pub fn deny_ambiguities(app: &mut App) {
+    app.edit_schedule(FixedUpdate, |schedule| {
+        schedule.set_build_settings(ScheduleBuildSettings {
+            ambiguity_detection: LogLevel::Error,
+            ..ScheduleBuildSettings::default()
+        });
+    });
+}
+
 /// The simulation, as a resource.
 #[derive(Resource, Debug)]
 pub struct Sim(pub SimWorld);
@@ -53,7 +78,7 @@ pub struct JointTorqueCommand(pub JointVector);
 
 /// Runs the simulation in Bevy's fixed schedule at `rate_hz` (1 kHz, the Franka control rate).
 ///
-/// The app inserts a [`Sim`] resource before it first updates; without one these systems do nothing.
+/// The app inserts a [`Sim`] resource before `App::finish` ([`require`] checks it there).
 #[derive(Debug, Clone)]
 pub struct SimPlugin {
     pub rate_hz: f64,
@@ -83,15 +108,42 @@ impl Plugin for SimPlugin {
                 )
                     .chain(),
             )
-            .add_systems(FixedUpdate, publish_sensors.in_set(SimSystems::Sense))
-            .add_systems(FixedUpdate, send_torque_command.in_set(SimSystems::Actuate))
-            .add_systems(FixedUpdate, step_world.in_set(SimSystems::Step));
+            .configure_sets(
+                FixedUpdate,
+                SimCore::PublishSensors.in_set(SimSystems::Sense),
+            )
+            .configure_sets(FixedUpdate, SimCore::SendTorque.in_set(SimSystems::Actuate))
+            .configure_sets(FixedUpdate, SimCore::Physics.in_set(SimSystems::Step))
+            .add_systems(FixedUpdate, publish_sensors.in_set(SimCore::PublishSensors))
+            .add_systems(FixedUpdate, send_torque_command.in_set(SimCore::SendTorque))
+            .add_systems(FixedUpdate, step_world.in_set(SimCore::Physics));
+        // One step is one thread: the pipeline is a chain, and a run must not depend on scheduling.
+        app.edit_schedule(FixedUpdate, |schedule| {
+            schedule.set_executor(SingleThreadedExecutor::new());
+        });
+    }
+
+    fn finish(&self, app: &mut App) {
+        require::<Sim>(app, "SimPlugin");
     }
 }
 
+/// A plugin's required resource must be in place when the app is finished: a missing one is a mistake
+/// in assembling the app, reported there with what to insert, never a pipeline that silently does
+/// nothing.
+///
+/// # Panics
+/// When `R` is missing (a programming error, not bad input).
+pub fn require<R: Resource>(app: &App, plugin: &str) {
+    assert!(
+        app.world().contains_resource::<R>(),
+        "{plugin} needs the resource {} before App::finish: insert it when assembling the app",
+        std::any::type_name::<R>()
+    );
+}
+
 /// `Sense`: copy the robot's sensor values out of the world.
-pub fn publish_sensors(sim: Option<Res<Sim>>, mut sensors: ResMut<Sensors>) {
-    let Some(sim) = sim else { return };
+pub fn publish_sensors(sim: Res<Sim>, mut sensors: ResMut<Sensors>) {
     let s = sim.0.state();
     *sensors = Sensors {
         time_s: s.time_s,
@@ -103,15 +155,55 @@ pub fn publish_sensors(sim: Option<Res<Sim>>, mut sensors: ResMut<Sensors>) {
 }
 
 /// `Actuate`: hand this step's torque to the robot.
-pub fn send_torque_command(sim: Option<ResMut<Sim>>, command: Res<JointTorqueCommand>) {
-    if let Some(mut sim) = sim {
-        sim.0.command_torque(&command.0);
-    }
+pub fn send_torque_command(mut sim: ResMut<Sim>, command: Res<JointTorqueCommand>) {
+    sim.0.command_torque(&command.0);
 }
 
 /// `Step`: advance the world.
-pub fn step_world(sim: Option<ResMut<Sim>>) {
-    if let Some(mut sim) = sim {
-        sim.0.step();
+pub fn step_world(mut sim: ResMut<Sim>) {
+    sim.0.step();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Resource, Default)]
+    struct Count(u32);
+
+    fn add_one(mut c: ResMut<Count>) {
+        c.0 += 1;
+    }
+
+    fn double(mut c: ResMut<Count>) {
+        c.0 *= 2;
+    }
+
+    fn pipeline(ordered: bool) -> App {
+        let mut app = App::new();
+        app.init_resource::<Count>();
+        deny_ambiguities(&mut app);
+        if ordered {
+            app.add_systems(
+                FixedUpdate,
+                (add_one, double).chain().in_set(SimSystems::Record),
+            );
+        } else {
+            app.add_systems(FixedUpdate, (add_one, double).in_set(SimSystems::Record));
+        }
+        app
+    }
+
+    #[test]
+    fn ordered_writers_of_one_resource_build() {
+        let mut app = pipeline(true);
+        app.world_mut().run_schedule(FixedUpdate);
+        assert_eq!(app.world().resource::<Count>().0, 2);
+    }
+
+    #[test]
+    #[should_panic(expected = "mbigu")]
+    fn two_unordered_writers_of_one_resource_are_an_error() {
+        pipeline(false).world_mut().run_schedule(FixedUpdate);
     }
 }

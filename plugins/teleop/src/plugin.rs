@@ -22,7 +22,7 @@ use bevy::ecs::prelude::*;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use sono_control::filters::ProbeMotion;
 use sono_control::force_impedance::{AxisMode, ForceImpedanceGains, ImpedanceTarget};
-use sono_control::plugin::{ActiveRoutine, Controllers, OperatorCommand, Safety, run_routine};
+use sono_control::plugin::{ActiveRoutine, ControlSystems, Controllers, OperatorCommand, Safety};
 use sono_control::routine::ControlCommand;
 use sono_control::safety::SafetyKind;
 use sono_control::target::{DriveMode, OperatorInput};
@@ -547,16 +547,26 @@ impl Teleop {
     }
 }
 
+/// This crate's systems, for the other crates to order against.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum TeleopSystems {
+    /// `Decide`, after the routine: the devices' input to the operator command (or the moved target).
+    Drive,
+}
+
 impl Plugin for TeleopPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<KeyboardKeys>()
             .add_message::<DeviceActionMessage>()
             .add_message::<DeviceLost>()
             .add_systems(PreUpdate, poll_devices)
-            .add_systems(
+            .configure_sets(
                 FixedUpdate,
-                drive_probe.in_set(SimSystems::Decide).after(run_routine),
-            );
+                TeleopSystems::Drive
+                    .in_set(SimSystems::Decide)
+                    .after(ControlSystems::Routine),
+            )
+            .add_systems(FixedUpdate, drive_probe.in_set(TeleopSystems::Drive));
     }
 
     fn finish(&self, app: &mut App) {

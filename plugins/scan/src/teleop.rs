@@ -20,9 +20,9 @@ use sono_record::prelude::*;
 use sono_sim::subject::Subject;
 use sono_teleop::plugin::{Teleop, TeleopPlugin};
 
-use crate::collect::Task;
 use crate::live::{Decider, LiveOptions, SessionLog, Started, live_app};
 use crate::scan::ScanApp;
+use crate::task::Task;
 
 #[derive(Clone, Debug)]
 pub struct TeleopOptions {

@@ -1,9 +1,9 @@
 //! Every shipped asset loads, and bad scenario files give errors that name the file and the key.
 
+use sono_scan::scenario::Scenario;
 use sono_sim::patient::body::PatientBody;
 use sono_sim::probe::ProbeSpec;
 use sono_sim::subject::Subject;
-use sonodojo_headless::scenario::Scenario;
 
 fn files(dir: &str) -> Vec<std::path::PathBuf> {
     let mut out: Vec<_> = std::fs::read_dir(sono_sim::assets::dir().join(dir))
@@ -72,7 +72,7 @@ fn bad_scenario_names_file_and_key() {
     let scenario = Scenario::load(&path).unwrap();
     let err = format!(
         "{:#}",
-        sonodojo_headless::scan::ScanApp::new(&scenario, None).unwrap_err()
+        sono_scan::scan::ScanApp::new(&scenario, None).unwrap_err()
     );
     assert!(err.contains("no_such_probe.toml"), "{err}");
 }

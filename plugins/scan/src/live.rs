@@ -4,31 +4,29 @@
 
 use std::path::PathBuf;
 
+use crate::liver::{LiverConfig, LiverSonographer};
+use crate::sonographer::{ScriptedSonographer, SonographerConfig};
 use anyhow::Result;
 use bevy::app::{App, FixedUpdate, Update};
 use bevy::ecs::message::MessageReader;
 use bevy::ecs::prelude::*;
 use serde::Serialize;
-use sono_control::plugin::{ActiveRoutine, Controllers, OperatorCommand, run_routine};
+use sono_control::plugin::{ActiveRoutine, Controllers, OperatorCommand};
 use sono_control::routine::Phase;
 use sono_imaging::plugin::ImagingPlugin;
 use sono_record::prelude::*;
 use sono_record::session::{RecordingSession, SessionAction, SessionEvent};
-use sono_scan::liver::{LiverConfig, LiverSonographer};
-use sono_scan::sonographer::{ScriptedSonographer, SonographerConfig};
-use sono_sim::plugin::{Sim, SimSystems};
+use sono_sim::plugin::Sim;
 use sono_sim::subject::Subject;
 use sono_teleop::mapping::DeviceAction;
 use sono_teleop::plugin::{DeviceActionMessage, Teleop, TeleopPlugin};
 
 use sono_record::plugin::{RecordPlugin, Recording, Sink};
 
-use crate::collect::{
-    Demo, Demonstrator, Task, demo_scenario, drive_sonographer, imager_for, liver_goals,
-    start_assist,
-};
-use crate::scan::ScanApp;
+use crate::demo::{Demo, Demonstrator, drive_sonographer, imager_for, start_assist};
+use crate::scan::{ScanApp, ScanSystems};
 use crate::scenario::Scenario;
+use crate::task::{Task, demo_scenario, liver_goals, routine_scenario};
 
 /// Who drives the probe.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -80,14 +78,6 @@ impl std::str::FromStr for Decider {
             .ok_or_else(|| {
                 anyhow::anyhow!("unknown decision maker `{s}` (known: routine, scripted, operator)")
             })
-    }
-}
-
-/// The routine scenario of a task (the decider [`Decider::Routine`]).
-pub fn routine_scenario(task: Task) -> &'static str {
-    match task {
-        Task::Carotid => "carotid_sweep",
-        Task::Liver => "abdomen_sweep_pid_breathing",
     }
 }
 
@@ -267,10 +257,7 @@ pub fn live_app(o: &LiveOptions) -> Result<ScanApp> {
             .add_systems(Update, session_buttons);
         match decider {
             Decider::Operator => {
-                app.add_systems(
-                    FixedUpdate,
-                    hand_over.in_set(SimSystems::Decide).after(run_routine),
-                );
+                app.add_systems(FixedUpdate, hand_over.in_set(ScanSystems::Deciders));
             }
             Decider::ScriptedSonographer => {
                 if let Some(demo) = demo {
@@ -280,15 +267,11 @@ pub fn live_app(o: &LiveOptions) -> Result<ScanApp> {
                     FixedUpdate,
                     (drive_sonographer, note_contact)
                         .chain()
-                        .in_set(SimSystems::Decide)
-                        .after(run_routine),
+                        .in_set(ScanSystems::Deciders),
                 );
             }
             Decider::Routine => {
-                app.add_systems(
-                    FixedUpdate,
-                    note_contact.in_set(SimSystems::Decide).after(run_routine),
-                );
+                app.add_systems(FixedUpdate, note_contact.in_set(ScanSystems::Deciders));
             }
         }
     })

@@ -12,10 +12,10 @@ use std::time::{Duration, Instant};
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use sono_control::routine::Phase;
+use sono_scan::scan::ScanApp;
+use sono_scan::scenario::Scenario;
 use sono_sim::contact::{ContactField, compute_contact};
 use sono_sim::plugin::{JointTorqueCommand, Sim};
-use sonodojo_headless::scan::ScanApp;
-use sonodojo_headless::scenario::Scenario;
 
 fn scan_in_contact() -> ScanApp {
     let mut scenario = Scenario::find("default").expect("default scenario");

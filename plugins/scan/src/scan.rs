@@ -6,6 +6,7 @@ use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
+use crate::status::{Ending, RunMonitor, RunStatus};
 use anyhow::{Context, Result, bail};
 use bevy::MinimalPlugins;
 use bevy::app::{App, FixedUpdate};
@@ -19,20 +20,21 @@ use sono_control::joint::JointImpedanceGains;
 use sono_control::kinematics::ArmKinematics;
 use sono_control::normal::probe_facets;
 use sono_control::plugin::{
-    ActiveRoutine, ContactEstimate, ControlPlugin, ControlStatus, Controllers, Safety,
+    ActiveRoutine, ContactEstimate, ControlPlugin, ControlStatus, ControlSystems, Controllers,
+    Safety,
 };
 use sono_control::routine::{ContactRoutine, Phase};
 use sono_control::safety::{SafetyEvent, SafetyKind, SafetyState, SafetySupervisor};
 use sono_imaging::plugin::ImagingHealth;
-use sono_record::plugin::Recording;
+use sono_record::plugin::{RecordSystems, Recording};
 use sono_record::writer::RecorderStatus;
-use sono_scan::status::{Ending, RunMonitor, RunStatus};
 use sono_sim::ft_sensor::PayloadEstimate;
 use sono_sim::plugin::{Sim, SimPlugin, SimSystems};
 use sono_sim::probe::ProbeSpec;
 use sono_sim::robot::config::RobotConfig;
 use sono_sim::subject::Subject;
 use sono_sim::world::SimWorld;
+use sono_teleop::plugin::TeleopSystems;
 
 use crate::metrics::{DetectionScore, SmoothnessMeter, Stats};
 use crate::scenario::Scenario;
@@ -101,7 +103,8 @@ pub struct Summary {
     pub calibrated_payload_kg: Option<f64>,
     pub true_payload_kg: f64,
     pub final_phase: Phase,
-    /// Hash of every step's state bits: equal for bit-identical runs.
+    /// FNV-1a hash of every step's state bits: equal for bit-identical runs, and stable across builds
+    /// and Rust releases (the determinism test pins it per scenario).
     pub state_hash: String,
     /// Which controller ran the Cartesian phases.
     pub controller: String,
@@ -153,7 +156,7 @@ struct Recorder {
     hold_s: f64,
     dt_s: f64,
     target_force_n: f64,
-    hasher: std::hash::DefaultHasher,
+    hasher: fnv::FnvHasher,
     monitor: RunMonitor,
     trace_bytes: u64,
     max_trace_bytes: u64,
@@ -299,6 +302,19 @@ fn report_missing_frames(
     }
 }
 
+/// The session library's systems in the pipeline.
+#[derive(SystemSet, Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ScanSystems {
+    /// `Decide`, after the routine and the devices: the session's decision maker (the scripted
+    /// sonographer, a replay, the hand-over to the operator).
+    Deciders,
+    /// `Control`, before the controllers: faults of the recorder and the imaging, reported to the
+    /// supervisor.
+    Reports,
+    /// `Record`: the trace and the run's metrics.
+    Trace,
+}
+
 /// A scan in progress: the Bevy app with every plugin and resource in place, stepped by hand.
 pub struct ScanApp {
     pub app: App,
@@ -440,25 +456,44 @@ impl ScanApp {
                 hold_s: 0.0,
                 dt_s,
                 target_force_n: scenario.routine.target_force_n,
-                hasher: std::hash::DefaultHasher::new(),
+                hasher: fnv::FnvHasher::default(),
                 monitor: RunMonitor::default(),
                 trace_bytes: 0,
                 max_trace_bytes: RunLimits::default().max_trace_bytes,
                 trace_truncated_at_s: None,
             })
             .insert_resource(Sim(world))
-            .add_systems(FixedUpdate, record.in_set(SimSystems::Record));
+            .configure_sets(
+                FixedUpdate,
+                (
+                    ScanSystems::Deciders
+                        .in_set(SimSystems::Decide)
+                        .after(ControlSystems::Routine)
+                        .after(TeleopSystems::Drive),
+                    ScanSystems::Reports
+                        .in_set(SimSystems::Control)
+                        .before(ControlSystems::Controllers),
+                    ScanSystems::Trace
+                        .in_set(SimSystems::Record)
+                        .after(RecordSystems::Samples),
+                ),
+            )
+            .add_systems(FixedUpdate, record.in_set(ScanSystems::Trace));
+        #[cfg(debug_assertions)]
+        sono_sim::plugin::deny_ambiguities(&mut app);
         extras(&mut app);
         if app.world().contains_resource::<Recording>() {
             app.add_systems(
                 FixedUpdate,
-                report_recorder_faults.in_set(SimSystems::Control),
+                report_recorder_faults.in_set(ScanSystems::Reports),
             );
         }
         if app.world().contains_resource::<ImagingHealth>() {
             app.add_systems(
                 FixedUpdate,
-                report_missing_frames.in_set(SimSystems::Control),
+                report_missing_frames
+                    .in_set(ScanSystems::Reports)
+                    .after(report_recorder_faults),
             );
         }
         app.finish();

@@ -1,0 +1,235 @@
+//! `collect`: demonstrations by the scripted sonographer, one MCAP episode each. An episode runs the
+//! demo scenario's calibration, approach and contact ramp, then the sonographer in assist mode
+//! ([`crate::demo`]); recording starts at the hand-over.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use bevy::app::{App, FixedUpdate};
+use bevy::ecs::prelude::*;
+use serde::Serialize;
+use sono_imaging::plugin::ImagingPlugin;
+use sono_record::plugin::{RecordPlugin, Recording, Sink};
+use sono_record::prelude::*;
+use sono_sim::subject::{Split, Subject};
+
+use crate::demo::{Demo, Demonstrator, drive_sonographer};
+use crate::liver::{LiverConfig, LiverSonographer, PlaneVisit};
+use crate::scan::{RunLimits, ScanApp, ScanSystems};
+use crate::scenario::Landmark;
+use crate::sonographer::{ScriptedSonographer, SonographerConfig};
+use crate::status::Ending;
+use crate::task::{Task, demo_scenario, liver_goals};
+
+/// The outcome of one demonstration.
+#[derive(Clone, Debug, Serialize)]
+pub struct EpisodeOutcome {
+    pub task: Task,
+    pub path: PathBuf,
+    pub subject: String,
+    pub split: String,
+    pub subject_seed: Option<u64>,
+    pub seed: u64,
+    pub success: bool,
+    pub reason: String,
+    /// Carotid: share of the ultrasound frames during the scan with the artery centred
+    /// (`crate::metrics::CENTRED_TOLERANCE_M`).
+    pub centred_share: f64,
+    pub mean_offset_mm: f64,
+    pub mean_offset_px: f64,
+    pub frames: u64,
+    pub scan_duration_s: f64,
+    pub scanned_mm: f64,
+    /// Liver: each plane, found or not, and how long its search took.
+    pub planes: Vec<PlaneVisit>,
+    pub reaction_delay_s: f64,
+    pub messages: u64,
+    pub safety_events: usize,
+}
+
+/// Records one demonstration of the scripted sonographer on `task` to `path`.
+pub fn collect_episode(
+    task: Task,
+    subject: Subject,
+    subject_seed: Option<u64>,
+    seed: u64,
+    path: &Path,
+) -> Result<EpisodeOutcome> {
+    let scenario = demo_scenario(task, &subject, seed)?;
+    let mut extra: std::collections::BTreeMap<String, String> =
+        [("scenario".to_string(), scenario.name.clone())].into();
+    if let Landmark::SkinAbove { x_m, y_m } = scenario.landmark {
+        extra.insert("landmark_x_m".into(), format!("{x_m:?}"));
+        extra.insert("landmark_y_m".into(), format!("{y_m:?}"));
+    }
+    let meta = EpisodeMeta {
+        task: task.as_str().into(),
+        subject: subject.id.clone(),
+        split: subject.split.as_str().into(),
+        subject_seed,
+        seed,
+        operator: "scripted-sonographer".into(),
+        device: "scripted".into(),
+        probe: scenario.probe.clone(),
+        controller: scenario.controller.as_str().into(),
+        extra,
+    };
+    let sonographer = match task {
+        Task::Carotid => Demonstrator::Carotid(Box::new(ScriptedSonographer::new(
+            SonographerConfig::default(),
+            seed,
+        ))),
+        Task::Liver => Demonstrator::Liver(Box::new(LiverSonographer::new(
+            liver_goals(&subject)?,
+            LiverConfig::default(),
+            seed,
+        ))),
+    };
+    let max_demo_s = match task {
+        Task::Carotid => SonographerConfig::default().max_duration_s,
+        Task::Liver => 8.0 * LiverConfig::default().plane_timeout_s,
+    };
+    let recorder = EpisodeRecorder::create(path, &meta, RecorderConfig::default())?;
+    let controller = scenario.controller.as_str().to_string();
+    let mut scan = ScanApp::with_extras(&scenario, subject, None, |app: &mut App| {
+        app.add_plugins((ImagingPlugin::default(), RecordPlugin))
+            .insert_resource(Demo::new(sonographer, seed))
+            .insert_resource(Recording::new(Sink::Episode(Some(recorder)), controller))
+            .add_systems(FixedUpdate, drive_sonographer.in_set(ScanSystems::Deciders));
+    })?;
+    let limits = RunLimits {
+        max_sim_s: Some(scan.expected_duration_s() + max_demo_s + 10.0),
+        ..RunLimits::default()
+    };
+    let mut demo_end = None;
+    scan.run_until(
+        &limits,
+        |scan| {
+            let e = scan.app.world().resource::<Demo>().ended.clone()?;
+            let ending = if e.0 {
+                Ending::Completed
+            } else {
+                Ending::GaveUp {
+                    reason: e.1.clone(),
+                }
+            };
+            demo_end = Some(e);
+            Some(ending)
+        },
+        |_| {},
+    )?;
+    // One verdict for every run: the demonstration's own, unless safety, no contact or a ceiling
+    // overrules it.
+    let status = scan.run_status();
+    let end_now_s = scan.sim().state().time_s;
+    let (success, reason, end_s) = match (demo_end, &status.failure) {
+        (Some((ok, reason, end_s)), None) => (ok, reason, end_s),
+        (Some((_, _, end_s)), Some(why)) => (false, why.clone(), end_s),
+        (None, why) => (false, why.clone().unwrap_or_default(), end_now_s),
+    };
+    let safety_events = scan.safety().log.len();
+    let dt_s = scan.sim().config.dt_s;
+    let world = scan.app.world_mut();
+    let demo = world.resource::<Demo>();
+    let start_s = demo.started_step.map_or(0.0, |n| n as f64 * dt_s);
+    let score = demo.score.clone();
+    let centring = score.centring;
+    let delay_s = demo.sonographer.reaction_delay_s();
+    let (scanned_m, planes) = match &demo.sonographer {
+        Demonstrator::Carotid(s) => (s.scanned_m(), Vec::new()),
+        Demonstrator::Liver(s) => (0.0, s.visits().to_vec()),
+    };
+    let recorder = match &mut world.resource_mut::<Recording>().sink {
+        Sink::Episode(r) => r.take(),
+        Sink::Session(_) => None,
+    }
+    .context("the recorder was already closed")?;
+    let stats = recorder.finish(EpisodeResult {
+        success,
+        duration_s: end_s - start_s,
+        notes: reason.clone(),
+    })?;
+    let subject = &scan.sim().subject;
+    Ok(EpisodeOutcome {
+        task,
+        path: path.to_path_buf(),
+        subject: subject.id.clone(),
+        split: subject.split.as_str().into(),
+        subject_seed,
+        seed,
+        success,
+        reason,
+        centred_share: centring.centred_share(),
+        mean_offset_mm: centring.mean_offset_mm(),
+        mean_offset_px: centring.mean_offset_px(),
+        frames: score.frames,
+        scan_duration_s: end_s - start_s,
+        scanned_mm: scanned_m * 1e3,
+        planes,
+        reaction_delay_s: delay_s,
+        messages: stats.messages,
+        safety_events,
+    })
+}
+
+/// Records one carotid demonstration (see [`collect_episode`]).
+pub fn collect_carotid_episode(
+    subject: Subject,
+    subject_seed: Option<u64>,
+    seed: u64,
+    path: &Path,
+) -> Result<EpisodeOutcome> {
+    collect_episode(Task::Carotid, subject, subject_seed, seed, path)
+}
+
+/// `collect --task T --split S --episodes N`: subjects `first_subject_seed ..` of the split, one
+/// episode each, episode seeds `seed ..`.
+pub fn collect(
+    task: Task,
+    split: Split,
+    episodes: usize,
+    first_subject_seed: u64,
+    seed: u64,
+    out: &Path,
+    mut on_episode: impl FnMut(&EpisodeOutcome),
+) -> Result<Vec<EpisodeOutcome>> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut outcomes = Vec::with_capacity(episodes);
+    for k in 0..episodes as u64 {
+        let subject_seed = first_subject_seed + k;
+        let subject = Subject::generate(split, subject_seed);
+        let path = out.join(format!(
+            "{}-{}-{subject_seed:04}-seed{}.mcap",
+            task.as_str(),
+            split.as_str(),
+            seed + k
+        ));
+        let outcome = collect_episode(task, subject, Some(subject_seed), seed + k, &path)?;
+        on_episode(&outcome);
+        outcomes.push(outcome);
+    }
+    let summary = out.join("collect.json");
+    std::fs::write(&summary, serde_json::to_string_pretty(&outcomes)? + "\n")
+        .with_context(|| format!("cannot write {}", summary.display()))?;
+    Ok(outcomes)
+}
+
+/// Carotid demonstrations (see [`collect`]).
+pub fn collect_carotid(
+    split: Split,
+    episodes: usize,
+    first_subject_seed: u64,
+    seed: u64,
+    out: &Path,
+    on_episode: impl FnMut(&EpisodeOutcome),
+) -> Result<Vec<EpisodeOutcome>> {
+    collect(
+        Task::Carotid,
+        split,
+        episodes,
+        first_subject_seed,
+        seed,
+        out,
+        on_episode,
+    )
+}
