@@ -1,5 +1,5 @@
 //! The interactive app: the live session on a simulation thread, a Bevy window with the 3-D scene, and
-//! egui panels. The pure parts (pacing, pickers, recording controls, score, replay) are tested without a
+//! egui panels. The pure parts (pacing, pickers, recording controls, replay) are tested without a
 //! window.
 
 pub mod clock;
@@ -7,7 +7,6 @@ pub mod link;
 pub mod panels;
 pub mod replay;
 pub mod scene;
-pub mod score;
 pub mod smoke;
 pub mod ui_state;
 pub mod view;

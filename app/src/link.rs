@@ -1,4 +1,4 @@
-//! The simulation thread: the headless live session ([`sonodojo_headless::live`]), paced against the wall
+//! The simulation thread: the headless live session ([`sono_scan::live`]), paced against the wall
 //! clock, publishing a [`View`] for the window and taking [`SimCommand`]s from it. The 1 kHz loop never
 //! waits for rendering and rendering never waits for it: they share only the latest view.
 
@@ -16,10 +16,10 @@ use sono_control::plugin::{
 use sono_imaging::plugin::{LatestUltrasound, LatestWristCamera};
 use sono_imaging::raster::robot_solids;
 use sono_record::plugin::{Recording, Sink};
+use sono_scan::live::{LiveOptions, SessionLog, Started, live_app};
+use sono_scan::scan::ScanApp;
 use sono_teleop::mapping::{DeviceAction, ForceSteps};
 use sono_teleop::plugin::{DeviceActionMessage, KeyboardKeys, Teleop};
-use sonodojo_headless::live::{LiveOptions, SessionLog, Started, live_app};
-use sonodojo_headless::scan::ScanApp;
 
 use crate::clock::{Pace, Pacer, RateMeter};
 use crate::view::{RgbImage, SessionView, Source, UltrasoundImage, View, WrenchSample};
@@ -145,6 +145,8 @@ struct SimThread {
     options: Option<LiveOptions>,
     epoch: Instant,
     last_publish_s: f64,
+    /// Views published so far.
+    published: u64,
 }
 
 impl SimThread {
@@ -164,6 +166,7 @@ impl SimThread {
             options: None,
             epoch: Instant::now(),
             last_publish_s: f64::NEG_INFINITY,
+            published: 0,
         }
     }
 
@@ -351,11 +354,13 @@ impl SimThread {
         }
     }
 
-    fn publish(&self, scan: Option<&ScanApp>) {
+    fn publish(&mut self, scan: Option<&ScanApp>) {
+        self.published += 1;
         let view = match scan {
             Some(scan) => self.view_of(scan),
             None => View {
                 source: Source::Live,
+                published: self.published,
                 error: self.error.clone(),
                 ..View::default()
             },
@@ -423,6 +428,7 @@ impl SimThread {
             devices: teleop.map(|t| t.status.clone()).unwrap_or_default(),
             real_time_factor: self.rtf.rate().unwrap_or(0.0),
             running: self.running && self.error.is_none(),
+            published: self.published,
             error: self.error.clone(),
         }
     }

@@ -6,6 +6,7 @@ use anyhow::Result;
 use bevy::prelude::*;
 use bevy_egui::{EguiGlobalSettings, EguiPlugin, PrimaryEguiContext};
 use clap::Parser;
+use sono_scan::live::Decider;
 use sono_sim::subject::Split;
 use sono_teleop::plugin::TeleopPlugin;
 use sonodojo_app::link::SimLink;
@@ -14,7 +15,6 @@ use sonodojo_app::replay::{Playback, Replay};
 use sonodojo_app::scene::{RenderScale, SOFTWARE_SCENE_RATE_HZ, ScenePlugin, SceneRate};
 use sonodojo_app::smoke::{Smoke, SmokePlugin};
 use sonodojo_app::ui_state::{EpisodeChoice, Pickers, SessionSettings, SubjectPick, options_for};
-use sonodojo_headless::live::Decider;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -24,7 +24,7 @@ use sonodojo_headless::live::Decider;
 struct Cli {
     /// carotid or liver.
     #[arg(long, default_value = "carotid")]
-    task: sonodojo_headless::collect::Task,
+    task: sono_scan::task::Task,
     /// routine (autonomous), scripted (scripted sonographer) or operator (devices).
     #[arg(long, default_value = "routine")]
     decider: Decider,

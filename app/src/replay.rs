@@ -10,16 +10,17 @@ use sono_imaging::bmode::FrameTruth;
 use sono_imaging::raster::robot_solids_at;
 use sono_record::messages::{Pixels, Sample};
 use sono_record::prelude::Episode;
+use sono_scan::metrics::TaskScore;
+use sono_scan::replay::episode_scenario;
+use sono_scan::task::Task;
 use sono_sim::ft_sensor::Wrench;
 use sono_sim::patient::body::PatientBody;
 use sono_sim::probe::ProbeSpec;
 use sono_sim::robot::config::RobotConfig;
 use sono_sim::robot::model::JointVector;
 use sono_sim::world::SimWorld;
-use sonodojo_headless::collect::episode_scenario;
 
 use crate::link::HISTORY_S;
-use crate::score::LiveScore;
 use crate::view::{RgbImage, SessionView, Source, UltrasoundImage, View, WrenchSample};
 
 /// An episode ready to scrub.
@@ -174,8 +175,8 @@ impl Replay {
     }
 
     /// The score over the frames up to `t`.
-    pub fn score_until(&self, t: f64) -> LiveScore {
-        let mut s = LiveScore::default();
+    pub fn score_until(&self, task: Task, t: f64) -> TaskScore {
+        let mut s = TaskScore::new(task);
         for (ti, img) in self.ultrasound.iter().take_while(|(ti, _)| *ti <= t) {
             if let Some(truth) = &img.truth {
                 s.push(truth, img.width, *ti);
@@ -260,6 +261,7 @@ impl Replay {
             devices: Vec::new(),
             real_time_factor: 0.0,
             running: false,
+            published: 0,
             error: None,
         }
     }

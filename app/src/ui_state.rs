@@ -4,11 +4,11 @@
 use std::path::PathBuf;
 
 use anyhow::{Result, bail};
+use sono_scan::live::{Decider, LiveOptions};
+use sono_scan::task::Task;
 use sono_sim::subject::{Split, Subject};
 use sono_teleop::mapping::DeviceAction;
 use sono_teleop::plugin::TeleopPlugin;
-use sonodojo_headless::collect::Task;
-use sonodojo_headless::live::{Decider, LiveOptions};
 
 use crate::link::SimCommand;
 use crate::view::SessionView;

@@ -103,6 +103,9 @@ pub struct View {
     /// Simulated seconds per wall second over the last second (live), or the playback speed.
     pub real_time_factor: f64,
     pub running: bool,
+    /// Views the simulation thread has published (it keeps publishing while paused; 0 in a replay): a
+    /// test waits on it instead of sleeping.
+    pub published: u64,
     /// A failure that stopped the simulation (shown in the status bar).
     pub error: Option<String>,
 }

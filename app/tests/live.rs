@@ -6,13 +6,13 @@
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
+use sono_scan::live::Decider;
 use sono_teleop::mapping::DeviceAction;
 use sono_teleop::plugin::TeleopPlugin;
 use sonodojo_app::link::{SimCommand, SimLink};
 use sonodojo_app::replay::Replay;
 use sonodojo_app::ui_state::{EpisodeChoice, SessionSettings, options_for};
 use sonodojo_app::view::View;
-use sonodojo_headless::live::Decider;
 
 fn wait_for(link: &SimLink, what: &str, limit_s: f64, ok: impl Fn(&View) -> bool) -> View {
     let start = Instant::now();
@@ -68,10 +68,13 @@ fn keys_record_pause_step_reset_and_replay() {
 
     // Pause holds the clock; a step advances it by one update (10 ms).
     link.send(SimCommand::Pause);
-    std::thread::sleep(Duration::from_millis(200));
-    let t1 = link.latest().time_s;
-    std::thread::sleep(Duration::from_millis(300));
-    let t2 = link.latest().time_s;
+    let v = wait_for(&link, "paused", 30.0, |v| !v.running);
+    let (t1, seen) = (v.time_s, v.published);
+    // Thirty more views from the paused thread (about a quarter second of it running): the clock stays.
+    let v = wait_for(&link, "views while paused", 30.0, |v| {
+        v.published >= seen + 30
+    });
+    let t2 = v.time_s;
     assert!((t2 - t1).abs() < 1e-9, "paused clock moved {t1} -> {t2}");
     link.send(SimCommand::Step);
     let v = wait_for(&link, "single step", 30.0, |v| v.time_s > t2);
@@ -122,7 +125,13 @@ fn keys_record_pause_step_reset_and_replay() {
         - start.world_from_probe.translation.vector)
         .norm();
     assert!(travel > 0.001, "{travel}");
-    assert!(replay.score_until(replay.end_s).centring.frames > 0);
+    assert!(
+        replay
+            .score_until(sono_scan::task::Task::Carotid, replay.end_s)
+            .centring
+            .frames
+            > 0
+    );
 
     // A file that is not an episode names itself.
     let bad = dir.path().join("bad.mcap");
