@@ -332,3 +332,39 @@ fn force_position_regulates_along_a_specified_direction() {
         "the probe axis should carry more than 5 N, carries {axial:.3} N"
     );
 }
+
+#[test]
+fn control_picks_the_gains_from_the_drive_mode() {
+    use sono_control::plugin::{Controllers, OperatorCommand};
+    use sono_control::target::DriveMode;
+    let mut scan = ScanApp::new(&default_scenario(1.0), None).unwrap();
+    let tracking = scan
+        .app
+        .world()
+        .resource::<Controllers>()
+        .tracking_gains
+        .clone();
+    let gains = |scan: &ScanApp| {
+        scan.app
+            .world()
+            .resource::<Controllers>()
+            .force_impedance
+            .gains
+            .clone()
+    };
+    let mut drive = |scan: &mut ScanApp, mode: DriveMode| {
+        scan.app.world_mut().resource_mut::<OperatorCommand>().mode = mode;
+        // The first update of an app only starts the clock; later ones run ten fixed steps each.
+        for _ in 0..3 {
+            scan.update().unwrap();
+        }
+    };
+    assert_eq!(gains(&scan), tracking);
+    drive(&mut scan, DriveMode::Assist);
+    assert_eq!(gains(&scan), tracking.assist());
+    drive(&mut scan, DriveMode::Teleop);
+    assert_eq!(gains(&scan), tracking);
+    drive(&mut scan, DriveMode::Assist);
+    drive(&mut scan, DriveMode::Autonomous);
+    assert_eq!(gains(&scan), tracking);
+}

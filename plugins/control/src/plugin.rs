@@ -10,7 +10,9 @@ use sono_sim::ft_sensor::{PayloadEstimate, Wrench};
 use sono_sim::plugin::{JointTorqueCommand, Sensors, Sim, SimCore, SimSystems, require};
 
 use crate::breathing::BreathingDetector;
-use crate::force_impedance::{AxisMode, ForceImpedanceController, ImpedanceTarget};
+use crate::force_impedance::{
+    AxisMode, ForceImpedanceController, ForceImpedanceGains, ImpedanceTarget,
+};
 use crate::force_position::ForcePositionController;
 use crate::joint::{JointImpedanceGains, joint_impedance};
 use crate::kinematics::ArmKinematics;
@@ -58,6 +60,12 @@ pub struct Controllers {
     pub facets: Vec<Facet>,
     /// Breathing detection and the force boost during inspiration, when configured.
     pub breathing: Option<BreathingDetector>,
+    /// The force-impedance gains for tracking a target (autonomous and teleop modes); assist mode uses
+    /// their [`ForceImpedanceGains::assist`] form. Control picks between them from the drive mode, and
+    /// nothing else switches them.
+    pub tracking_gains: ForceImpedanceGains,
+    /// The drive mode whose gains the force-impedance controller has now.
+    pub gains_mode: DriveMode,
 }
 
 /// What the controllers did this step, for the recorder and the UI.
@@ -296,6 +304,16 @@ pub fn run_controllers(
     mut torque: ResMut<JointTorqueCommand>,
 ) {
     let c = &mut *controllers;
+    // The drive mode picks the gains: zero stiffness and damping but the force loop while a hand moves
+    // the probe, tracking gains otherwise (the filter state carries over).
+    if c.gains_mode != operator.mode {
+        let gains = match operator.mode {
+            DriveMode::Assist => c.tracking_gains.assist(),
+            DriveMode::Autonomous | DriveMode::Teleop => c.tracking_gains.clone(),
+        };
+        c.force_impedance.set_gains(gains);
+        c.gains_mode = operator.mode;
+    }
     let (q, qd) = (&sensors.q_rad, &sensors.qd_rad_per_s);
     let contact = estimate.0.unwrap_or_default();
     let world_from_probe = c.kin.world_from_probe(q);

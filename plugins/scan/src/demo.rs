@@ -3,7 +3,7 @@
 //! starts, and the sonographer pushes on the probe until it ends the episode.
 
 use bevy::ecs::prelude::*;
-use sono_control::plugin::{ActiveRoutine, Controllers, OperatorCommand};
+use sono_control::plugin::{ActiveRoutine, OperatorCommand};
 use sono_control::routine::Phase;
 use sono_control::target::DriveMode;
 use sono_imaging::anatomy::PatientAnatomy;
@@ -87,7 +87,6 @@ pub(crate) fn drive_sonographer(
     sim: Res<Sim>,
     routine: Res<ActiveRoutine>,
     latest: Option<Res<LatestUltrasound>>,
-    mut controllers: ResMut<Controllers>,
     mut operator: ResMut<OperatorCommand>,
     mut marks: ResMut<Marks>,
 ) {
@@ -100,7 +99,7 @@ pub(crate) fn drive_sonographer(
             return;
         }
         demo.started_step = Some(s.step);
-        start_assist(&mut controllers, &mut operator);
+        start_assist(&mut operator);
         commands.insert_resource(imager_for(&sim.0, demo.seed));
     }
     if let Some(latest) = latest
@@ -174,9 +173,8 @@ pub fn imager_for(world: &sono_sim::world::SimWorld, scatter_seed: u64) -> Ultra
     }
 }
 
-/// Assist mode: the force-impedance controller with every stiffness and damping zero but the force loop.
-pub(crate) fn start_assist(controllers: &mut Controllers, operator: &mut OperatorCommand) {
-    let assist = controllers.force_impedance.gains.assist();
-    controllers.force_impedance.set_gains(assist);
+/// Assist mode from now on: Control then gives the force-impedance controller every stiffness and
+/// damping zero but the force loop.
+pub(crate) fn start_assist(operator: &mut OperatorCommand) {
     operator.mode = DriveMode::Assist;
 }

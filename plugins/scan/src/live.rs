@@ -11,7 +11,7 @@ use bevy::app::{App, FixedUpdate, Update};
 use bevy::ecs::message::MessageReader;
 use bevy::ecs::prelude::*;
 use serde::Serialize;
-use sono_control::plugin::{ActiveRoutine, Controllers, OperatorCommand};
+use sono_control::plugin::{ActiveRoutine, OperatorCommand};
 use sono_control::routine::Phase;
 use sono_imaging::plugin::ImagingPlugin;
 use sono_record::prelude::*;
@@ -109,7 +109,6 @@ fn hand_over(
     sim: Res<Sim>,
     routine: Res<ActiveRoutine>,
     mut teleop: ResMut<Teleop>,
-    mut controllers: ResMut<Controllers>,
     mut operator: ResMut<OperatorCommand>,
     mut log: ResMut<SessionLog>,
 ) {
@@ -117,7 +116,7 @@ fn hand_over(
         return;
     }
     started.0 = true;
-    start_assist(&mut controllers, &mut operator);
+    start_assist(&mut operator);
     teleop.enabled = true;
     log.0.push(format!(
         "{:.1} s: in contact; the devices drive the probe (assist mode)",

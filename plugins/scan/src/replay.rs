@@ -9,7 +9,7 @@ use bevy::app::{App, FixedUpdate};
 use bevy::ecs::prelude::*;
 use nalgebra::Isometry3;
 use serde::Serialize;
-use sono_control::plugin::{Controllers, OperatorCommand};
+use sono_control::plugin::OperatorCommand;
 use sono_control::target::OperatorInput;
 use sono_record::messages::Sample;
 use sono_record::plugin::step_ns;
@@ -35,13 +35,12 @@ struct ReplayInputs {
 fn replay_inputs(
     mut replay: ResMut<ReplayInputs>,
     sim: Res<Sim>,
-    mut controllers: ResMut<Controllers>,
     mut operator: ResMut<OperatorCommand>,
 ) {
     let t = step_ns(sim.0.state().step, sim.0.config.dt_s);
     if !replay.started && t >= replay.assist_from_ns {
         replay.started = true;
-        start_assist(&mut controllers, &mut operator);
+        start_assist(&mut operator);
     }
     while let Some(&(ti, input)) = replay.inputs.front() {
         if ti > t {

@@ -25,6 +25,7 @@ use sono_control::plugin::{
 };
 use sono_control::routine::{ContactRoutine, Phase};
 use sono_control::safety::{SafetyEvent, SafetyKind, SafetyState, SafetySupervisor};
+use sono_control::target::DriveMode;
 use sono_imaging::plugin::ImagingHealth;
 use sono_record::plugin::{RecordSystems, Recording};
 use sono_record::writer::RecorderStatus;
@@ -418,6 +419,8 @@ impl ScanApp {
                 kin,
                 active: scenario.controller,
                 force_impedance: ForceImpedanceController::new(gains.clone(), q0),
+                tracking_gains: gains.clone(),
+                gains_mode: DriveMode::Autonomous,
                 force_position: ForcePositionController::new(force_position, q0),
                 joint_gains: JointImpedanceGains::default(),
                 dt_s,

@@ -21,8 +21,8 @@ use bevy::ecs::message::{Message, MessageWriter};
 use bevy::ecs::prelude::*;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use sono_control::filters::ProbeMotion;
-use sono_control::force_impedance::{AxisMode, ForceImpedanceGains, ImpedanceTarget};
-use sono_control::plugin::{ActiveRoutine, ControlSystems, Controllers, OperatorCommand, Safety};
+use sono_control::force_impedance::{AxisMode, ImpedanceTarget};
+use sono_control::plugin::{ActiveRoutine, ControlSystems, OperatorCommand, Safety};
 use sono_control::routine::ControlCommand;
 use sono_control::safety::SafetyKind;
 use sono_control::target::{DriveMode, OperatorInput};
@@ -235,9 +235,6 @@ pub struct Teleop {
     target: Option<Isometry3<f64>>,
     /// The probe's velocity as a hand feels it, for the hand's damping.
     motion: ProbeMotion,
-    /// The mode whose gains the controller has, and the gains it had before assist mode.
-    applied_mode: Option<DriveMode>,
-    tracking_gains: Option<ForceImpedanceGains>,
 }
 
 /// A device stands in for the sonographer's hand, so in assist mode it adds a hand's damping to its
@@ -338,8 +335,6 @@ impl TeleopDevices {
                 force_target_n: 5.0,
                 target: None,
                 motion: ProbeMotion::new(0.02),
-                applied_mode: None,
-                tracking_gains: None,
             },
         )
     }
@@ -621,7 +616,6 @@ fn drive_probe(
     teleop: Option<ResMut<Teleop>>,
     sim: Option<Res<Sim>>,
     routine: Option<ResMut<ActiveRoutine>>,
-    controllers: Option<ResMut<Controllers>>,
     mut operator: ResMut<OperatorCommand>,
 ) {
     let (Some(mut teleop), Some(sim)) = (teleop, sim) else {
@@ -630,24 +624,8 @@ fn drive_probe(
     if !teleop.enabled {
         return;
     }
-    // Assist mode: every stiffness and damping zero but the force loop; teleop mode tracks the moved
-    // target with the gains the controller had.
-    if let Some(mut c) = controllers
-        && teleop.applied_mode != Some(teleop.mode)
-    {
-        let t = &mut *teleop;
-        let tracking = t
-            .tracking_gains
-            .get_or_insert_with(|| c.force_impedance.gains.clone())
-            .clone();
-        let gains = if t.mode == DriveMode::Assist {
-            tracking.assist()
-        } else {
-            tracking
-        };
-        c.force_impedance.set_gains(gains);
-        t.applied_mode = Some(t.mode);
-    }
+    // The mode goes to Control, which picks the gains for it (assist: every stiffness and damping zero
+    // but the force loop; teleop: tracking the moved target).
     let s = sim.0.state();
     let dt = sim.0.config.dt_s;
     teleop.motion.update(s.time_s, &s.world_from_probe, dt);
