@@ -10,9 +10,7 @@ use std::time::{Duration, Instant};
 
 use bevy::ecs::schedule::SingleThreadedExecutor;
 use sono_control::plugin::ControllerKind;
-use sono_control::plugin::{
-    ActiveRoutine, ContactEstimate, ControlStatus, Controllers, OperatorCommand,
-};
+use sono_control::plugin::{ActiveRoutine, ControlStatus, Controllers, OperatorCommand};
 use sono_imaging::plugin::{LatestUltrasound, LatestWristCamera};
 use sono_imaging::raster::robot_solids;
 use sono_record::plugin::{Recording, Sink};
@@ -311,7 +309,10 @@ impl SimThread {
     fn collect(&mut self, scan: &ScanApp) {
         let world = scan.app.world();
         let t = scan.sim().state().time_s;
-        if let Some(w) = world.resource::<ContactEstimate>().0 {
+        if let Some(w) = world
+            .resource::<sono_sim::plugin::Sensors>()
+            .contact_wrench_probe
+        {
             self.history.push_back(WrenchSample {
                 time_s: t,
                 wrench: w,
@@ -413,7 +414,9 @@ impl SimThread {
             world_from_probe: s.world_from_probe,
             solids: robot_solids(sim),
             body: self.body.clone(),
-            wrench: world.resource::<ContactEstimate>().0,
+            wrench: world
+                .resource::<sono_sim::plugin::Sensors>()
+                .contact_wrench_probe,
             history: Arc::new(self.history.iter().copied().collect()),
             in_contact: s.contact.contact_fraction() > 0.0,
             started: world.resource::<Started>().0,

@@ -352,7 +352,7 @@ fn control_picks_the_gains_from_the_drive_mode() {
             .gains
             .clone()
     };
-    let mut drive = |scan: &mut ScanApp, mode: DriveMode| {
+    let drive = |scan: &mut ScanApp, mode: DriveMode| {
         scan.app.world_mut().resource_mut::<OperatorCommand>().mode = mode;
         // The first update of an app only starts the clock; later ones run ten fixed steps each.
         for _ in 0..3 {

@@ -33,7 +33,7 @@ pub mod prelude {
     pub use crate::joint::JointImpedanceGains;
     pub use crate::kinematics::ArmKinematics;
     pub use crate::plugin::{
-        ActiveRoutine, ContactEstimate, ControlPlugin, ControlStatus, ControllerKind, Controllers,
+        ActiveRoutine, ContactSense, ControlPlugin, ControlStatus, ControllerKind, Controllers,
         Safety,
     };
     pub use crate::routine::{ContactRoutine, ContactRoutineConfig, ControlCommand, Phase};

@@ -73,8 +73,16 @@ pub struct Controllers {
 pub struct ControlStatus {
     /// The pressing force the controller aims at, boost included (N).
     pub force_target_n: f64,
-    pub inspiration_detected: Option<bool>,
+}
+
+/// What `Sense` estimates about the contact this step, beyond the compensated wrench (which is in
+/// [`Sensors::contact_wrench_probe`]): for the decision makers, the controllers and the recorder.
+#[derive(Resource, Debug, Default, Clone)]
+pub struct ContactSense {
+    /// Contact point and normal from the wrench, when normal alignment runs and the wrench is known.
     pub contact_point: Option<ContactPointEstimate>,
+    /// Inspiration under the probe, when breathing detection runs.
+    pub inspiration_detected: Option<bool>,
 }
 
 /// The operator's latest input (a person through a device, or the scripted sonographer). In assist mode
@@ -89,10 +97,6 @@ pub struct OperatorCommand {
 /// The calibrated payload, once known.
 #[derive(Resource, Debug, Default)]
 pub struct PayloadCompensation(pub Option<PayloadEstimate>);
-
-/// The compensated contact wrench (probe frame, about the face centre), once calibrated.
-#[derive(Resource, Debug, Default)]
-pub struct ContactEstimate(pub Option<Wrench>);
 
 /// The decision maker of a scripted scan: its latest command, when it set it, and its failure if any.
 #[derive(Resource, Debug)]
@@ -162,7 +166,7 @@ pub struct ControlPlugin;
 impl Plugin for ControlPlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<PayloadCompensation>()
-            .init_resource::<ContactEstimate>()
+            .init_resource::<ContactSense>()
             .init_resource::<ControlStatus>()
             .init_resource::<OperatorCommand>()
             .add_message::<SafetyMessage>()
@@ -204,22 +208,31 @@ impl Plugin for ControlPlugin {
     }
 }
 
-/// `Sense`: compensated contact wrench from the raw reading.
+/// `Sense`, after the raw values: the probe pose from the kinematics, the compensated contact wrench
+/// (once calibrated), the contact point and normal, and breathing detection.
 pub fn estimate_contact(
-    c: Res<Controllers>,
+    mut controllers: ResMut<Controllers>,
     payload: Res<PayloadCompensation>,
-    sensors: Res<Sensors>,
-    mut estimate: ResMut<ContactEstimate>,
+    mut sensors: ResMut<Sensors>,
+    mut sense: ResMut<ContactSense>,
 ) {
-    let Some(p) = payload.0.as_ref() else {
-        return;
-    };
-    estimate.0 = Some(contact_wrench_probe(
-        &c.kin,
-        p,
-        &sensors.q_rad,
-        &sensors.ft_raw_sensor,
-    ));
+    let c = &mut *controllers;
+    let s = &mut *sensors;
+    s.world_from_probe = c.kin.world_from_probe(&s.q_rad);
+    s.contact_wrench_probe = payload
+        .0
+        .as_ref()
+        .map(|p| contact_wrench_probe(&c.kin, p, &s.q_rad, &s.ft_raw_sensor));
+    let contact = s.contact_wrench_probe.unwrap_or_default();
+    sense.contact_point = (c.normal_alignment && s.contact_wrench_probe.is_some())
+        .then(|| estimate_contact_point(&c.facets, &contact, 1.0))
+        .flatten();
+    let dt_s = c.dt_s;
+    let world_from_probe = s.world_from_probe;
+    sense.inspiration_detected = c
+        .breathing
+        .as_mut()
+        .and_then(|b| b.update(&world_from_probe, pressing_force_n(&contact), dt_s));
 }
 
 /// `Decide`: advance the scripted routine.
@@ -227,7 +240,6 @@ pub fn run_routine(
     c: Res<Controllers>,
     mut r: ResMut<ActiveRoutine>,
     sensors: Res<Sensors>,
-    estimate: Res<ContactEstimate>,
     mut payload: ResMut<PayloadCompensation>,
 ) {
     if r.error.is_some() || r.paused {
@@ -238,7 +250,7 @@ pub fn run_routine(
         c.dt_s,
         &sensors.q_rad,
         &sensors.ft_raw_sensor,
-        estimate.0.as_ref(),
+        sensors.contact_wrench_probe.as_ref(),
     );
     match result {
         Ok(cmd) => {
@@ -299,7 +311,7 @@ pub fn run_controllers(
     routine: Res<ActiveRoutine>,
     operator: Res<OperatorCommand>,
     sensors: Res<Sensors>,
-    estimate: Res<ContactEstimate>,
+    sense: Res<ContactSense>,
     mut status: ResMut<ControlStatus>,
     mut torque: ResMut<JointTorqueCommand>,
 ) {
@@ -315,16 +327,8 @@ pub fn run_controllers(
         c.gains_mode = operator.mode;
     }
     let (q, qd) = (&sensors.q_rad, &sensors.qd_rad_per_s);
-    let contact = estimate.0.unwrap_or_default();
-    let world_from_probe = c.kin.world_from_probe(q);
-    status.contact_point = (c.normal_alignment && estimate.0.is_some())
-        .then(|| estimate_contact_point(&c.facets, &contact, 1.0))
-        .flatten();
-    let dt_s = c.dt_s;
-    status.inspiration_detected = c
-        .breathing
-        .as_mut()
-        .and_then(|b| b.update(&world_from_probe, pressing_force_n(&contact), dt_s));
+    let contact = sensors.contact_wrench_probe.unwrap_or_default();
+    let world_from_probe = sensors.world_from_probe;
     let command = routine.command;
     torque.0 = match command {
         Some(ControlCommand::Joint(q_target)) => {
@@ -341,7 +345,7 @@ pub fn run_controllers(
                 if operator.mode == DriveMode::Assist && operator.input.force_target_n.is_finite() {
                     *f = operator.input.force_target_n;
                 }
-                if status.inspiration_detected == Some(true) {
+                if sense.inspiration_detected == Some(true) {
                     *f += c.breathing.as_ref().map_or(0.0, |b| b.config.force_boost_n);
                 }
                 *f = bounded_force_target_n(*f);
@@ -349,7 +353,7 @@ pub fn run_controllers(
             } else {
                 status.force_target_n = 0.0;
             }
-            if let Some(cp) = status.contact_point {
+            if let Some(cp) = sense.contact_point {
                 let normal_world = world_from_probe.rotation * cp.normal_probe;
                 target.world_from_probe.rotation =
                     aligned_to_normal(&target.world_from_probe.rotation, &normal_world);
@@ -378,23 +382,18 @@ pub fn run_controllers(
 }
 
 /// `Safety`: check this step and override the command when the supervisor is not in normal operation.
-#[expect(
-    clippy::too_many_arguments,
-    reason = "a Bevy system takes each resource it reads as a parameter"
-)]
 pub fn supervise(
     c: Res<Controllers>,
     mut safety: ResMut<Safety>,
     routine: Res<ActiveRoutine>,
     operator: Res<OperatorCommand>,
     sensors: Res<Sensors>,
-    estimate: Res<ContactEstimate>,
     mut torque: ResMut<JointTorqueCommand>,
     mut messages: MessageWriter<SafetyMessage>,
 ) {
     let (q, qd) = (&sensors.q_rad, &sensors.qd_rad_per_s);
     let (q_min, q_max) = c.kin.model.position_limits();
-    let world_from_probe = c.kin.world_from_probe(q);
+    let world_from_probe = sensors.world_from_probe;
     let speed = (c.kin.probe_jacobian(q) * qd).fixed_rows::<3>(0).norm();
     let target = match routine.command {
         Some(ControlCommand::Cartesian(t)) => Some(TargetSeen {
@@ -405,7 +404,7 @@ pub fn supervise(
         _ => None,
     };
     // Before calibration the probe file's payload stands in, as the mass set in Franka's Desk does.
-    let contact_ft = estimate.0.unwrap_or_else(|| {
+    let contact_ft = sensors.contact_wrench_probe.unwrap_or_else(|| {
         contact_wrench_probe(&c.kin, &safety.nominal_payload, q, &sensors.ft_raw_sensor)
     });
     // With a hand on the probe, the joint torques feel the push as well as the contact.
@@ -430,7 +429,7 @@ pub fn supervise(
         messages.write(SafetyMessage(event.clone()));
         safety.log.push(event);
     }
-    let contact = estimate.0.unwrap_or_default();
+    let contact = sensors.contact_wrench_probe.unwrap_or_default();
     let mut hold_at = |pose: Isometry3<f64>| {
         let target = ImpedanceTarget {
             world_from_probe: pose,

@@ -8,12 +8,12 @@ use std::path::PathBuf;
 use bevy::app::{App, FixedUpdate, Plugin};
 use bevy::ecs::prelude::*;
 use nalgebra::Isometry3;
-use sono_control::plugin::{ContactEstimate, ControlStatus, OperatorCommand, Safety};
+use sono_control::plugin::{ControlStatus, OperatorCommand, Safety};
 use sono_control::safety::SafetyKind;
 use sono_control::target::{Action, DriveMode};
 use sono_imaging::plugin::{LatestUltrasound, LatestWristCamera};
 use sono_sim::ft_sensor::Wrench;
-use sono_sim::plugin::{JointTorqueCommand, Sim, SimSystems, require};
+use sono_sim::plugin::{JointTorqueCommand, Sensors, Sim, SimSystems, require};
 
 use crate::messages::{
     ControllerMode, FrameTransform, Image, JointState, LogLevel, LogLine, Pixels, Sample,
@@ -133,7 +133,7 @@ pub fn record_samples(
     mut rec: ResMut<Recording>,
     sim: Res<Sim>,
     operator: Res<OperatorCommand>,
-    estimate: Res<ContactEstimate>,
+    sensors: Res<Sensors>,
     torque: Res<JointTorqueCommand>,
     status: Res<ControlStatus>,
     safety: Res<Safety>,
@@ -179,7 +179,10 @@ pub fn record_samples(
         );
     }
     r.record(t_input, Sample::Operator(operator.input));
-    r.record(t_now, Sample::Wrench(estimate.0.unwrap_or_default()));
+    r.record(
+        t_now,
+        Sample::Wrench(sensors.contact_wrench_probe.unwrap_or_default()),
+    );
     r.record(
         t_now,
         Sample::Joints(JointState {

@@ -20,7 +20,7 @@ use bevy::app::{App, FixedUpdate};
 use bevy::ecs::prelude::*;
 use serde::Serialize;
 use sono_control::force_impedance::{AxisMode, ImpedanceTarget};
-use sono_control::plugin::{ActiveRoutine, ContactEstimate, ControlStatus, Controllers};
+use sono_control::plugin::{ActiveRoutine, ContactSense, Controllers};
 use sono_control::routine::{ControlCommand, Phase};
 use sono_control::target::ProbeTarget;
 use sono_decide::{
@@ -141,23 +141,21 @@ impl std::fmt::Debug for ActivePolicy {
 /// observations (converted once per frame).
 fn observe(
     sensors: &Sensors,
-    controllers: &Controllers,
-    estimate: &ContactEstimate,
-    status: &ControlStatus,
+    sense: &ContactSense,
     ultrasound: Option<Arc<UltrasoundImage>>,
     wrist: Option<Arc<RgbdImage>>,
 ) -> Observation {
     Observation {
         time_s: sensors.time_s,
         q_rad: sensors.q_rad,
-        world_from_probe: controllers.kin.world_from_probe(&sensors.q_rad),
+        world_from_probe: sensors.world_from_probe,
         ft_raw_sensor: sensors.ft_raw_sensor,
-        wrench_probe: estimate.0,
-        contact: status.contact_point.map(|c| ContactGuess {
+        wrench_probe: sensors.contact_wrench_probe,
+        contact: sense.contact_point.map(|c| ContactGuess {
             point_probe: c.point_probe,
             normal_probe: c.normal_probe,
         }),
-        inspiration: status.inspiration_detected,
+        inspiration: sense.inspiration_detected,
         ultrasound,
         wrist,
     }
@@ -176,8 +174,7 @@ fn drive_policy(
     sim: Res<Sim>,
     sensors: Res<Sensors>,
     controllers: Res<Controllers>,
-    estimate: Res<ContactEstimate>,
-    status: Res<ControlStatus>,
+    sense: Res<ContactSense>,
     latest: Res<LatestUltrasound>,
     wrist: Res<LatestWristCamera>,
 ) {
@@ -238,14 +235,7 @@ fn drive_policy(
     let Some(mut target) = a.target else { return };
     if a.stage == Stage::Driving && now + 1e-9 >= a.next_action_s {
         if a.queue.is_empty() {
-            let obs = observe(
-                &sensors,
-                &controllers,
-                &estimate,
-                &status,
-                a.ultrasound.clone(),
-                a.wrist.clone(),
-            );
+            let obs = observe(&sensors, &sense, a.ultrasound.clone(), a.wrist.clone());
             let Decision {
                 actions,
                 action_period_s,

@@ -20,8 +20,7 @@ use sono_control::joint::JointImpedanceGains;
 use sono_control::kinematics::ArmKinematics;
 use sono_control::normal::probe_facets;
 use sono_control::plugin::{
-    ActiveRoutine, ContactEstimate, ControlPlugin, ControlStatus, ControlSystems, Controllers,
-    Safety,
+    ActiveRoutine, ContactSense, ControlPlugin, ControlStatus, ControlSystems, Controllers, Safety,
 };
 use sono_control::routine::{ContactRoutine, Phase};
 use sono_control::safety::{SafetyEvent, SafetyKind, SafetyState, SafetySupervisor};
@@ -30,7 +29,7 @@ use sono_imaging::plugin::ImagingHealth;
 use sono_record::plugin::{RecordSystems, Recording};
 use sono_record::writer::RecorderStatus;
 use sono_sim::ft_sensor::PayloadEstimate;
-use sono_sim::plugin::{Sim, SimPlugin, SimSystems};
+use sono_sim::plugin::{Sensors, Sim, SimPlugin, SimSystems};
 use sono_sim::probe::ProbeSpec;
 use sono_sim::robot::config::RobotConfig;
 use sono_sim::subject::Subject;
@@ -174,14 +173,15 @@ max_penetration_m,contact_fraction,force_target_n,safety_state";
 fn record(
     sim: Res<Sim>,
     routine: Res<ActiveRoutine>,
-    estimate: Res<ContactEstimate>,
+    sensors: Res<Sensors>,
+    sense: Res<ContactSense>,
     status: Res<ControlStatus>,
     safety: Res<Safety>,
     mut rec: ResMut<Recorder>,
 ) {
     let s = sim.0.state();
     let phase = routine.routine.phase();
-    let sensed = estimate.0.unwrap_or_default();
+    let sensed = sensors.contact_wrench_probe.unwrap_or_default();
     let true_force = s.true_pressing_force_n();
     let sensed_force = -sensed.force_n.z;
     if phase == Phase::Hold {
@@ -197,7 +197,7 @@ fn record(
         rec.tracking_n += 1;
         let dt = rec.dt_s;
         rec.smoothness.push(sensed_force, dt);
-        if let Some(detected) = status.inspiration_detected {
+        if let Some(detected) = sense.inspiration_detected {
             // Truth: the skin under the probe has risen at least epsilon above end-exhale (t = 0).
             let p = s.world_from_probe.translation.vector;
             let body = &sim.0.body;
@@ -561,7 +561,7 @@ impl ScanApp {
 
     /// The compensated contact wrench the controller sees (probe frame), once calibrated.
     pub fn sensed_contact(&self) -> Option<sono_sim::ft_sensor::Wrench> {
-        self.app.world().resource::<ContactEstimate>().0
+        self.app.world().resource::<Sensors>().contact_wrench_probe
     }
 
     /// Advances 10 ms (ten 1 kHz steps) and checks for failure.

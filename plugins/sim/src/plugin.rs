@@ -6,6 +6,8 @@ use bevy::ecs::prelude::*;
 use bevy::ecs::schedule::{LogLevel, ScheduleBuildSettings, SingleThreadedExecutor};
 use bevy::time::{Fixed, Time};
 
+use nalgebra::Isometry3;
+
 use crate::ft_sensor::Wrench;
 use crate::robot::model::JointVector;
 use crate::world::SimWorld;
@@ -69,6 +71,12 @@ pub struct Sensors {
     pub ft_raw_sensor: Wrench,
     /// The arm's joint-torque estimate of the external wrench (probe frame, about the face centre).
     pub external_wrench_probe: Wrench,
+    /// The probe pose from the arm's kinematics at `q_rad` (world frame), set later in `Sense` by the
+    /// controllers' estimation (identity before it runs).
+    pub world_from_probe: Isometry3<f64>,
+    /// The compensated contact wrench (probe frame, patient on probe, about the face centre), set later
+    /// in `Sense` once the F/T payload is calibrated.
+    pub contact_wrench_probe: Option<Wrench>,
 }
 
 /// The gravity-free joint torque for this step (N m), written in `Control`, possibly changed in `Safety`,
@@ -151,6 +159,8 @@ pub fn publish_sensors(sim: Res<Sim>, mut sensors: ResMut<Sensors>) {
         qd_rad_per_s: s.qd_rad_per_s,
         ft_raw_sensor: s.ft_raw_sensor,
         external_wrench_probe: s.external_wrench_probe,
+        world_from_probe: Isometry3::identity(),
+        contact_wrench_probe: None,
     };
 }
 
