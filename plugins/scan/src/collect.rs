@@ -5,21 +5,21 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use bevy::app::{App, FixedUpdate};
-use bevy::ecs::prelude::*;
+use bevy::app::App;
 use serde::Serialize;
 use sono_imaging::plugin::ImagingPlugin;
 use sono_record::plugin::{RecordPlugin, Recording, Sink};
 use sono_record::prelude::*;
 use sono_sim::subject::{Split, Subject};
 
-use crate::demo::{Demo, Demonstrator, drive_sonographer};
-use crate::liver::{LiverConfig, LiverSonographer, PlaneVisit};
-use crate::scan::{RunLimits, ScanApp, ScanSystems};
+use crate::decide::{ActiveDecider, add_decider};
+use crate::demo::scripted_sonographer;
+use crate::liver::{LiverConfig, PlaneVisit};
+use crate::scan::{RunLimits, ScanApp};
 use crate::scenario::Landmark;
-use crate::sonographer::{ScriptedSonographer, SonographerConfig};
+use crate::sonographer::SonographerConfig;
 use crate::status::Ending;
-use crate::task::{Task, demo_scenario, liver_goals};
+use crate::task::{Task, demo_scenario};
 
 /// The outcome of one demonstration.
 #[derive(Clone, Debug, Serialize)]
@@ -74,17 +74,8 @@ pub fn collect_episode(
         controller: scenario.controller.as_str().into(),
         extra,
     };
-    let sonographer = match task {
-        Task::Carotid => Demonstrator::Carotid(Box::new(ScriptedSonographer::new(
-            SonographerConfig::default(),
-            seed,
-        ))),
-        Task::Liver => Demonstrator::Liver(Box::new(LiverSonographer::new(
-            liver_goals(&subject)?,
-            LiverConfig::default(),
-            seed,
-        ))),
-    };
+    let sonographer = scripted_sonographer(task, &subject, seed)?;
+    let active = ActiveDecider::demonstrator(sonographer, subject.id.clone(), seed);
     let max_demo_s = match task {
         Task::Carotid => SonographerConfig::default().max_duration_s,
         Task::Liver => 8.0 * LiverConfig::default().plane_timeout_s,
@@ -93,9 +84,8 @@ pub fn collect_episode(
     let controller = scenario.controller.as_str().to_string();
     let mut scan = ScanApp::with_extras(&scenario, subject, None, |app: &mut App| {
         app.add_plugins((ImagingPlugin::default(), RecordPlugin))
-            .insert_resource(Demo::new(sonographer, seed))
-            .insert_resource(Recording::new(Sink::Episode(Some(recorder)), controller))
-            .add_systems(FixedUpdate, drive_sonographer.in_set(ScanSystems::Deciders));
+            .insert_resource(Recording::new(Sink::Episode(Some(recorder)), controller));
+        add_decider(app, active);
     })?;
     let limits = RunLimits {
         max_sim_s: Some(scan.expected_duration_s() + max_demo_s + 10.0),
@@ -105,15 +95,15 @@ pub fn collect_episode(
     scan.run_until(
         &limits,
         |scan| {
-            let e = scan.app.world().resource::<Demo>().ended.clone()?;
-            let ending = if e.0 {
+            let (ok, reason, at_s) = scan.app.world().resource::<ActiveDecider>().finished()?;
+            let ending = if ok {
                 Ending::Completed
             } else {
                 Ending::GaveUp {
-                    reason: e.1.clone(),
+                    reason: reason.to_string(),
                 }
             };
-            demo_end = Some(e);
+            demo_end = Some((ok, reason.to_string(), at_s));
             Some(ending)
         },
         |_| {},
@@ -130,15 +120,12 @@ pub fn collect_episode(
     let safety_events = scan.safety().log.len();
     let dt_s = scan.sim().config.dt_s;
     let world = scan.app.world_mut();
-    let demo = world.resource::<Demo>();
+    let demo = world.resource::<ActiveDecider>();
     let start_s = demo.started_step.map_or(0.0, |n| n as f64 * dt_s);
     let score = demo.score.clone();
     let centring = score.centring;
-    let delay_s = demo.sonographer.reaction_delay_s();
-    let (scanned_m, planes) = match &demo.sonographer {
-        Demonstrator::Carotid(s) => (s.scanned_m(), Vec::new()),
-        Demonstrator::Liver(s) => (0.0, s.visits().to_vec()),
-    };
+    let report = demo.demo_report().unwrap_or_default();
+    let (delay_s, scanned_m, planes) = (report.reaction_delay_s, report.scanned_m, report.planes);
     let recorder = match &mut world.resource_mut::<Recording>().sink {
         Sink::Episode(r) => r.take(),
         Sink::Session(_) => None,

@@ -1,167 +1,181 @@
-//! The scripted sonographers in a running scan: at the first hold step the force-impedance controller
-//! switches to assist mode (zero stiffness and damping, force loop along the probe axis), imaging
-//! starts, and the sonographer pushes on the probe until it ends the episode.
+//! The scripted sonographers behind the decision door: a [`Demonstrator`] is a hand on the probe in
+//! assist mode that sees privileged truth ([`Privileged`], a typed input of its own that no [`Policy`]
+//! ever gets). It acts every controller step, as a hand does, and makes the demonstrations; the
+//! decision plugin ([`crate::decide`]) hands over to it at the first hold step, switches to assist mode
+//! (Control then zeroes every stiffness and damping but the force loop) and starts imaging.
+//!
+//! [`Policy`]: sono_decide::Policy
 
-use bevy::ecs::prelude::*;
-use sono_control::plugin::{ActiveRoutine, OperatorCommand};
-use sono_control::routine::Phase;
-use sono_control::target::DriveMode;
+use nalgebra::Isometry3;
+use sono_control::plugin::OperatorCommand;
+use sono_control::target::{DriveMode, OperatorInput};
 use sono_imaging::anatomy::PatientAnatomy;
 use sono_imaging::bmode::{BmodeRenderer, ImagingConfig};
-use sono_imaging::plugin::{LatestUltrasound, UltrasoundImager};
+use sono_imaging::plugin::UltrasoundImager;
 use sono_imaging::speckle::ScatterField;
-use sono_record::plugin::Marks;
-use sono_sim::plugin::Sim;
+use sono_imaging::truth::FrameTruth;
 
-use crate::liver::{LiverPerception, LiverSonographer};
-use crate::metrics::TaskScore;
+use crate::liver::{LiverConfig, LiverPerception, LiverSonographer, PlaneVisit};
 use crate::sonographer::{
-    ArteryInView, Perception, ProbeState, ScriptedSonographer, SonographerPhase,
+    ArteryInView, Perception, ProbeState, ScriptedSonographer, SonographerConfig, SonographerPhase,
 };
-use crate::task::Task;
+use crate::task::{Task, liver_goals};
 
-/// The scripted sonographer of a task.
-pub(crate) enum Demonstrator {
-    Carotid(Box<ScriptedSonographer>),
-    Liver(Box<LiverSonographer>),
+/// What a demonstrator may know that a robot cannot: the simulation's truth, this step.
+#[derive(Clone, Copy, Debug)]
+pub struct Privileged<'a> {
+    /// Simulated time (s).
+    pub time_s: f64,
+    /// The probe pose as the simulation has it (a hand feels where the probe is).
+    pub world_from_probe: Isometry3<f64>,
+    /// The ground truth of an ultrasound frame formed since the last step, with its time (s) and width
+    /// (px).
+    pub new_frame: Option<(f64, &'a FrameTruth, usize)>,
 }
 
-impl Demonstrator {
-    pub(crate) fn task(&self) -> Task {
-        match self {
-            Demonstrator::Carotid(_) => Task::Carotid,
-            Demonstrator::Liver(_) => Task::Liver,
-        }
-    }
-
-    pub(crate) fn take_marks(&mut self) -> Vec<(f64, String)> {
-        match self {
-            Demonstrator::Carotid(s) => s.take_marks(),
-            Demonstrator::Liver(s) => s.take_marks(),
-        }
-    }
-
-    pub(crate) fn reaction_delay_s(&self) -> f64 {
-        match self {
-            Demonstrator::Carotid(s) => s.reaction_delay_s(),
-            Demonstrator::Liver(s) => s.reaction_delay_s(),
-        }
-    }
+/// What a demonstration reports beyond the task's score.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct DemoReport {
+    /// The demonstrator's reaction delay (s).
+    pub reaction_delay_s: f64,
+    /// Carotid: how far it scanned up the neck (m).
+    pub scanned_m: f64,
+    /// Liver: each plane, found or not, and how long its search took.
+    pub planes: Vec<PlaneVisit>,
 }
 
-/// The demonstrator in the app: the sonographer, when it started and how it scores.
-#[derive(Resource)]
-pub(crate) struct Demo {
-    pub(crate) sonographer: Demonstrator,
-    /// Step at which assist mode began.
-    pub(crate) started_step: Option<u64>,
-    pub(crate) frames_seen: u64,
-    /// The task's score over the frames since the hand-over.
-    pub(crate) score: TaskScore,
-    pub(crate) seed: u64,
-    /// Set when the sonographer ends the episode: (success, reason, sim time s).
-    pub(crate) ended: Option<(bool, String, f64)>,
+/// A scripted demonstrator: a hand on the probe in assist mode, on privileged truth.
+pub trait Demonstrator: Send + Sync {
+    fn name(&self) -> &str;
+
+    fn task(&self) -> Task;
+
+    /// One controller step: the hand's wrench on the probe and the force the loop holds.
+    fn act(&mut self, truth: &Privileged<'_>, dt_s: f64) -> OperatorInput;
+
+    /// Set once the demonstration has ended: whether it reached its goal, and why it ended.
+    fn finished(&self) -> Option<(bool, String)>;
+
+    /// Events to mark in the recording since the last call (simulated time s, label).
+    fn take_marks(&mut self) -> Vec<(f64, String)>;
+
+    fn report(&self) -> DemoReport;
 }
 
-impl Demo {
-    pub(crate) fn new(sonographer: Demonstrator, seed: u64) -> Self {
-        Self {
-            score: TaskScore::new(sonographer.task()),
-            sonographer,
-            started_step: None,
-            frames_seen: 0,
-            seed,
-            ended: None,
-        }
+impl Demonstrator for ScriptedSonographer {
+    fn name(&self) -> &str {
+        "scripted-sonographer"
     }
-}
 
-/// `Decide` (after the routine): at the first hold step switch to assist, then let the sonographer act.
-#[allow(
-    clippy::too_many_arguments,
-    reason = "a Bevy system's parameters are its data access"
-)]
-pub(crate) fn drive_sonographer(
-    mut commands: Commands,
-    mut demo: ResMut<Demo>,
-    sim: Res<Sim>,
-    routine: Res<ActiveRoutine>,
-    latest: Option<Res<LatestUltrasound>>,
-    mut operator: ResMut<OperatorCommand>,
-    mut marks: ResMut<Marks>,
-) {
-    if demo.ended.is_some() {
-        return;
+    fn task(&self) -> Task {
+        Task::Carotid
     }
-    let s = sim.0.state();
-    if demo.started_step.is_none() {
-        if routine.routine.phase() != Phase::Hold {
-            return;
-        }
-        demo.started_step = Some(s.step);
-        start_assist(&mut operator);
-        commands.insert_resource(imager_for(&sim.0, demo.seed));
-    }
-    if let Some(latest) = latest
-        && latest.frames_rendered > demo.frames_seen
-        && let Some(frame) = &latest.frame
-    {
-        demo.frames_seen = latest.frames_rendered;
-        let t = &frame.truth;
-        let demo = &mut *demo;
-        demo.score.push(t, frame.width, latest.time_s);
-        match &mut demo.sonographer {
-            Demonstrator::Carotid(sonographer) => {
-                let offset = t.artery_offset(frame.width);
-                let artery = offset.map(|a| ArteryInView {
-                    lateral_offset_m: a.lateral_m,
-                    depth_m: a.depth_m,
-                });
-                sonographer.perceive(Perception {
-                    time_s: latest.time_s,
-                    artery,
-                    bifurcation_visible: t.bifurcation_visible,
-                    coupled_fraction: t.coupled_fraction,
-                });
-            }
-            Demonstrator::Liver(sonographer) => {
-                sonographer.perceive(LiverPerception {
-                    time_s: latest.time_s,
-                    liver_plane: t.liver_plane,
-                    coupled_fraction: t.coupled_fraction,
-                });
-            }
-        }
-    }
-    let probe = ProbeState {
-        time_s: s.time_s,
-        world_from_probe: s.world_from_probe,
-    };
-    let dt_s = sim.0.config.dt_s;
-    let (input, ended) = match &mut demo.sonographer {
-        Demonstrator::Carotid(sonographer) => {
-            let input = sonographer.act(&probe, dt_s);
-            let ended = match sonographer.phase() {
-                SonographerPhase::Done { success, reason } => Some((success, reason.to_string())),
-                _ => None,
-            };
-            (input, ended)
-        }
-        Demonstrator::Liver(sonographer) => {
-            let input = sonographer.act(&probe, dt_s);
-            let ended = sonographer.done().then(|| {
-                let found = sonographer.visits().iter().filter(|v| v.found).count();
-                let total = sonographer.visits().len();
-                (found == total, format!("{found} of {total} planes found"))
+
+    fn act(&mut self, truth: &Privileged<'_>, dt_s: f64) -> OperatorInput {
+        if let Some((time_s, t, width)) = truth.new_frame {
+            let artery = t.artery_offset(width).map(|a| ArteryInView {
+                lateral_offset_m: a.lateral_m,
+                depth_m: a.depth_m,
             });
-            (input, ended)
+            self.perceive(Perception {
+                time_s,
+                artery,
+                bifurcation_visible: t.bifurcation_visible,
+                coupled_fraction: t.coupled_fraction,
+            });
         }
-    };
-    operator.input = input;
-    marks.0.extend(demo.sonographer.take_marks());
-    if let Some((success, reason)) = ended {
-        demo.ended = Some((success, reason, s.time_s));
+        ScriptedSonographer::act(
+            self,
+            &ProbeState {
+                time_s: truth.time_s,
+                world_from_probe: truth.world_from_probe,
+            },
+            dt_s,
+        )
     }
+
+    fn finished(&self) -> Option<(bool, String)> {
+        match self.phase() {
+            SonographerPhase::Done { success, reason } => Some((success, reason.to_string())),
+            _ => None,
+        }
+    }
+
+    fn take_marks(&mut self) -> Vec<(f64, String)> {
+        ScriptedSonographer::take_marks(self)
+    }
+
+    fn report(&self) -> DemoReport {
+        DemoReport {
+            reaction_delay_s: self.reaction_delay_s(),
+            scanned_m: self.scanned_m(),
+            planes: Vec::new(),
+        }
+    }
+}
+
+impl Demonstrator for LiverSonographer {
+    fn name(&self) -> &str {
+        "scripted-sonographer"
+    }
+
+    fn task(&self) -> Task {
+        Task::Liver
+    }
+
+    fn act(&mut self, truth: &Privileged<'_>, dt_s: f64) -> OperatorInput {
+        if let Some((time_s, t, _)) = truth.new_frame {
+            self.perceive(LiverPerception {
+                time_s,
+                liver_plane: t.liver_plane,
+                coupled_fraction: t.coupled_fraction,
+            });
+        }
+        LiverSonographer::act(
+            self,
+            &ProbeState {
+                time_s: truth.time_s,
+                world_from_probe: truth.world_from_probe,
+            },
+            dt_s,
+        )
+    }
+
+    fn finished(&self) -> Option<(bool, String)> {
+        self.done().then(|| {
+            let found = self.visits().iter().filter(|v| v.found).count();
+            let total = self.visits().len();
+            (found == total, format!("{found} of {total} planes found"))
+        })
+    }
+
+    fn take_marks(&mut self) -> Vec<(f64, String)> {
+        LiverSonographer::take_marks(self)
+    }
+
+    fn report(&self) -> DemoReport {
+        DemoReport {
+            reaction_delay_s: self.reaction_delay_s(),
+            scanned_m: 0.0,
+            planes: self.visits().to_vec(),
+        }
+    }
+}
+
+/// The task's scripted sonographer for `subject`, with episode `seed`.
+pub fn scripted_sonographer(
+    task: Task,
+    subject: &sono_sim::subject::Subject,
+    seed: u64,
+) -> anyhow::Result<Box<dyn Demonstrator>> {
+    Ok(match task {
+        Task::Carotid => Box::new(ScriptedSonographer::new(SonographerConfig::default(), seed)),
+        Task::Liver => Box::new(LiverSonographer::new(
+            liver_goals(subject)?,
+            LiverConfig::default(),
+            seed,
+        )),
+    })
 }
 
 /// The ultrasound imager of the sim's probe and subject (imaging starts when it is inserted).

@@ -4,8 +4,6 @@
 
 use std::path::PathBuf;
 
-use crate::liver::{LiverConfig, LiverSonographer};
-use crate::sonographer::{ScriptedSonographer, SonographerConfig};
 use anyhow::Result;
 use bevy::app::{App, FixedUpdate, Update};
 use bevy::ecs::message::MessageReader;
@@ -23,10 +21,11 @@ use sono_teleop::plugin::{DeviceActionMessage, Teleop, TeleopPlugin};
 
 use sono_record::plugin::{RecordPlugin, Recording, Sink};
 
-use crate::demo::{Demo, Demonstrator, drive_sonographer, imager_for, start_assist};
+use crate::decide::{ActiveDecider, DecisionSystems, add_decider};
+use crate::demo::{imager_for, scripted_sonographer, start_assist};
 use crate::scan::{ScanApp, ScanSystems};
 use crate::scenario::Scenario;
-use crate::task::{Task, demo_scenario, liver_goals, routine_scenario};
+use crate::task::{Task, demo_scenario, routine_scenario};
 
 /// Who drives the probe.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -228,18 +227,9 @@ pub fn live_app(o: &LiveOptions) -> Result<ScanApp> {
     let controller = scenario.controller.as_str().to_string();
     let devices = o.devices.clone();
     let demo = match o.decider {
-        Decider::ScriptedSonographer => Some(Demo::new(
-            match o.task {
-                Task::Carotid => Demonstrator::Carotid(Box::new(ScriptedSonographer::new(
-                    SonographerConfig::default(),
-                    o.seed,
-                ))),
-                Task::Liver => Demonstrator::Liver(Box::new(LiverSonographer::new(
-                    liver_goals(&o.subject)?,
-                    LiverConfig::default(),
-                    o.seed,
-                ))),
-            },
+        Decider::ScriptedSonographer => Some(ActiveDecider::demonstrator(
+            scripted_sonographer(o.task, &o.subject, o.seed)?,
+            o.subject.id.clone(),
             o.seed,
         )),
         _ => None,
@@ -260,13 +250,13 @@ pub fn live_app(o: &LiveOptions) -> Result<ScanApp> {
             }
             Decider::ScriptedSonographer => {
                 if let Some(demo) = demo {
-                    app.insert_resource(demo);
+                    add_decider(app, demo);
                 }
                 app.add_systems(
                     FixedUpdate,
-                    (drive_sonographer, note_contact)
-                        .chain()
-                        .in_set(ScanSystems::Deciders),
+                    note_contact
+                        .in_set(ScanSystems::Deciders)
+                        .after(DecisionSystems::Drive),
                 );
             }
             Decider::Routine => {

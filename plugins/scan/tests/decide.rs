@@ -111,13 +111,13 @@ fn chunks_run_one_action_per_period_and_the_clock_asks_again_when_they_ran() {
 
 #[test]
 fn a_policy_sees_the_robots_own_observations_and_its_actions_move_the_target() {
-    use sono_scan::decide::{ActivePolicy, add_policy};
+    use sono_scan::decide::{ActiveDecider, add_decider};
     use sono_scan::scan::ScanApp;
     use sono_scan::task::demo_scenario;
 
     let subject = subject();
     let scenario = demo_scenario(Task::Carotid, &subject, 0).unwrap();
-    let active = ActivePolicy::new(
+    let active = ActiveDecider::policy(
         Box::new(Slide::new(0.001, 1, None)),
         Task::Carotid,
         subject.id.clone(),
@@ -125,11 +125,11 @@ fn a_policy_sees_the_robots_own_observations_and_its_actions_move_the_target() {
         DECISION_PERIOD_S,
     );
     let mut scan =
-        ScanApp::with_extras(&scenario, subject, None, |app| add_policy(app, active)).unwrap();
+        ScanApp::with_extras(&scenario, subject, None, |app| add_decider(app, active)).unwrap();
     let mut start = None;
     while scan.sim().state().time_s < 40.0 {
         scan.update().unwrap();
-        let a = scan.app.world().resource::<ActivePolicy>();
+        let a = scan.app.world().resource::<ActiveDecider>();
         if let Some(t0) = a.started_s {
             let t0 = *start.get_or_insert(t0);
             if scan.sim().state().time_s > t0 + 1.55 {
@@ -138,7 +138,7 @@ fn a_policy_sees_the_robots_own_observations_and_its_actions_move_the_target() {
         }
     }
     let t0 = start.expect("the policy took over");
-    let a = scan.app.world().resource::<ActivePolicy>();
+    let a = scan.app.world().resource::<ActiveDecider>();
     let target = *a.target().unwrap();
     // 16 decisions of 1 mm along probe x (decisions at t0, t0 + 0.1, ..., t0 + 1.5).
     assert_eq!(a.decisions, 16);
