@@ -33,6 +33,16 @@ pub struct Privileged<'a> {
     pub new_frame: Option<(f64, &'a FrameTruth, usize)>,
 }
 
+impl Privileged<'_> {
+    /// The probe as the hand feels it.
+    pub fn probe(&self) -> ProbeState {
+        ProbeState {
+            time_s: self.time_s,
+            world_from_probe: self.world_from_probe,
+        }
+    }
+}
+
 /// What a demonstration reports beyond the task's score.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct DemoReport {
@@ -84,14 +94,7 @@ impl Demonstrator for ScriptedSonographer {
                 coupled_fraction: t.coupled_fraction,
             });
         }
-        ScriptedSonographer::act(
-            self,
-            &ProbeState {
-                time_s: truth.time_s,
-                world_from_probe: truth.world_from_probe,
-            },
-            dt_s,
-        )
+        ScriptedSonographer::act(self, &truth.probe(), dt_s)
     }
 
     fn finished(&self) -> Option<(bool, String)> {
@@ -131,14 +134,7 @@ impl Demonstrator for LiverSonographer {
                 coupled_fraction: t.coupled_fraction,
             });
         }
-        LiverSonographer::act(
-            self,
-            &ProbeState {
-                time_s: truth.time_s,
-                world_from_probe: truth.world_from_probe,
-            },
-            dt_s,
-        )
+        LiverSonographer::act(self, &truth.probe(), dt_s)
     }
 
     fn finished(&self) -> Option<(bool, String)> {
