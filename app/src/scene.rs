@@ -1,5 +1,6 @@
-//! The 3-D scene: bed, patient surfaces (breathing), the arm and probe as primitives from the URDF's
-//! kinematic chain, the probe marker, the contact force as an arrow, and an orbit camera with presets.
+//! The 3-D scene: bed, the patient as one closed body whose skin is the contact surface and breathes
+//! with it ([`sono_sim::patient::mesh`]), the arm and probe as primitives from the URDF's kinematic
+//! chain, the probe marker, the contact force as an arrow, and an orbit camera with presets.
 //! World frame z-up (the simulation's) is drawn in Bevy's y-up by one fixed rotation.
 
 use std::sync::Arc;
@@ -9,7 +10,8 @@ use bevy::mesh::{Indices, PrimitiveTopology};
 use bevy::prelude::*;
 use nalgebra::{Isometry3, Point3, Vector3};
 use sono_imaging::raster::Solid;
-use sono_sim::patient::body::PatientBody;
+use sono_sim::patient::body::{PatientBody, RegionOffsets};
+use sono_sim::patient::mesh::PatientMesh;
 use sono_sim::world::{BED_CENTRE_X_M, BED_HALF_EXTENTS_M};
 
 use crate::view::View;
@@ -187,8 +189,9 @@ pub struct RenderScale(pub Option<f32>);
 #[derive(Component)]
 struct RobotPart(usize);
 
+/// The patient's body mesh.
 #[derive(Component)]
-struct PatientRegion(usize);
+struct PatientSkin;
 
 #[derive(Component)]
 struct ProbeMarker;
@@ -197,7 +200,15 @@ struct ProbeMarker;
 #[derive(Resource, Default)]
 struct SceneState {
     body: Option<Arc<PatientBody>>,
+    patient: Option<ScenePatient>,
     solid_dims: Vec<(u8, [f32; 3])>,
+}
+
+/// The patient's mesh at rest, its render mesh and the breathing offsets that mesh shows.
+struct ScenePatient {
+    mesh: PatientMesh,
+    handle: Handle<Mesh>,
+    shown: Option<RegionOffsets>,
 }
 
 #[derive(Resource)]
@@ -223,7 +234,7 @@ impl Plugin for ScenePlugin {
             .init_resource::<RenderScale>()
             .add_systems(
                 Update,
-                (sync_patient, sync_robot, draw_force, orbit, throttle_scene).chain(),
+                (throttle_scene, sync_patient, sync_robot, draw_force, orbit).chain(),
             );
     }
 }
@@ -301,78 +312,101 @@ fn setup(
     ));
 }
 
-/// A triangle mesh of a height map (every `stride`-th sample), in its region frame.
-fn height_map_mesh(map: &sono_sim::patient::surface::HeightMap, stride: usize) -> Mesh {
-    let xs: Vec<usize> = (0..map.nx).step_by(stride).collect();
-    let ys: Vec<usize> = (0..map.ny).step_by(stride).collect();
-    let (nx, ny) = (xs.len(), ys.len());
-    let mut pos = Vec::with_capacity(nx * ny);
-    let mut normals = Vec::with_capacity(nx * ny);
-    for &ix in &xs {
-        for &iy in &ys {
-            let x = map.origin_m[0] + ix as f64 * map.spacing_m;
-            let y = map.origin_m[1] + iy as f64 * map.spacing_m;
-            let s = map.sample(x, y);
-            let h = s.map_or(0.0, |s| s.height_m);
-            let n = s.map_or(Vector3::z(), |s| s.normal);
-            pos.push(to_bevy(&Vector3::new(x, y, h)).to_array());
-            normals.push(to_bevy(&n).to_array());
-        }
-    }
-    let mut idx = Vec::new();
-    for i in 0..nx.saturating_sub(1) {
-        for j in 0..ny.saturating_sub(1) {
-            let a = (i * ny + j) as u32;
-            let (b, c, d) = (a + ny as u32, a + 1, a + ny as u32 + 1);
-            // Skip cells off the body (height 0 is the bed).
-            let on = [a, b, c, d].iter().any(|&k| pos[k as usize][1] > 1e-4);
-            if on {
-                idx.extend_from_slice(&[a, c, b, b, c, d]);
-            }
-        }
-    }
+/// The render mesh of the patient at rest, in Bevy's frame (one mesh: trunk, head and limbs).
+pub fn patient_render_mesh(patient: &PatientMesh) -> Mesh {
+    let bevy = |p: &[f32; 3]| [p[0], p[2], -p[1]];
     Mesh::new(
         PrimitiveTopology::TriangleList,
+        // Kept in the main world too: breathing rewrites the skin's positions.
         RenderAssetUsages::default(),
     )
-    .with_inserted_attribute(Mesh::ATTRIBUTE_POSITION, pos)
-    .with_inserted_attribute(Mesh::ATTRIBUTE_NORMAL, normals)
-    .with_inserted_indices(Indices::U32(idx))
+    .with_inserted_attribute(
+        Mesh::ATTRIBUTE_POSITION,
+        patient.positions.iter().map(bevy).collect::<Vec<_>>(),
+    )
+    .with_inserted_attribute(
+        Mesh::ATTRIBUTE_NORMAL,
+        patient.normals.iter().map(bevy).collect::<Vec<_>>(),
+    )
+    .with_inserted_indices(Indices::U32(patient.indices.clone()))
 }
 
-/// Patient surfaces: built when the subject changes; each region moves with its breathing offset.
+/// Moves the skin of `mesh` (made by [`patient_render_mesh`]) to the regions breathed by `offsets`, as
+/// the physics moves the contact surfaces. False when the mesh has no positions to move.
+pub fn breathe_render_mesh(
+    mesh: &mut Mesh,
+    patient: &PatientMesh,
+    offsets: &RegionOffsets,
+) -> bool {
+    let Ok(bevy::mesh::VertexAttributeValues::Float32x3(pos)) =
+        mesh.try_attribute_mut(Mesh::ATTRIBUTE_POSITION)
+    else {
+        return false;
+    };
+    if pos.len() != patient.positions.len() {
+        return false;
+    }
+    // Breathing moves along the world z, which is Bevy's y.
+    for (v, z) in patient.breathing_heights(offsets) {
+        pos[v][1] = z;
+    }
+    true
+}
+
+/// The patient: built when the subject changes; its skin moves with the breathing offsets whenever the
+/// 3-D view renders.
 fn sync_patient(
     mut commands: Commands,
     view: Res<CurrentView>,
     mut state: ResMut<SceneState>,
     palette: Res<Palette>,
     mut meshes: ResMut<Assets<Mesh>>,
-    mut regions: Query<(Entity, &PatientRegion, &mut Transform)>,
+    patients: Query<Entity, With<PatientSkin>>,
+    cams: Query<&Camera, With<WorldCamera>>,
 ) {
-    let Some(body) = &view.0.body else { return };
+    let Some(body) = view.0.body.clone() else {
+        return;
+    };
     let same = state
         .body
         .as_ref()
-        .is_some_and(|b| Arc::ptr_eq(b, body) || **b == **body);
+        .is_some_and(|b| Arc::ptr_eq(b, &body) || **b == *body);
     if !same {
-        for (e, _, _) in &regions {
+        for e in &patients {
             commands.entity(e).despawn();
         }
-        for (i, r) in body.regions.iter().enumerate() {
-            commands.spawn((
-                Mesh3d(meshes.add(height_map_mesh(&r.map, 2))),
-                MeshMaterial3d(palette.skin.clone()),
-                Transform::default(),
-                PatientRegion(i),
-            ));
-        }
+        let mesh = PatientMesh::new(&body);
+        let handle = meshes.add(patient_render_mesh(&mesh));
+        commands.spawn((
+            Mesh3d(handle.clone()),
+            MeshMaterial3d(palette.skin.clone()),
+            Transform::default(),
+            // Breathing moves the vertices, which the bounds computed at spawn do not follow.
+            bevy::camera::visibility::NoFrustumCulling,
+            PatientSkin,
+        ));
+        state.patient = Some(ScenePatient {
+            mesh,
+            handle,
+            shown: None,
+        });
         state.body = Some(body.clone());
+    }
+    // Rewriting the mesh uploads it again: only for a frame the view renders, and on change.
+    if !cams.iter().any(|c| c.is_active) {
         return;
     }
+    let Some(patient) = state.patient.as_mut() else {
+        return;
+    };
     let offsets = body.offsets_at(view.0.time_s);
-    for (_, r, mut t) in &mut regions {
-        let (d, _) = offsets.0[r.0.min(offsets.0.len() - 1)];
-        t.translation = to_bevy(&d);
+    if patient.shown == Some(offsets) {
+        return;
+    }
+    if let Some(mut mesh) = meshes.get_mut(&patient.handle)
+        && breathe_render_mesh(&mut mesh, &patient.mesh, &offsets)
+    {
+        patient.shown = Some(offsets);
     }
 }
 
@@ -561,20 +595,50 @@ mod tests {
     fn patient_mesh_covers_the_body_and_skips_the_bed() {
         let subject = sono_sim::subject::Subject::generate(sono_sim::subject::Split::Train, 3);
         let body = PatientBody::from_subject(&subject);
-        for r in &body.regions {
-            let mesh = height_map_mesh(&r.map, 2);
-            let Some(Indices::U32(idx)) = mesh.indices() else {
-                panic!("no indices")
-            };
-            assert!(idx.len() > 300, "{:?}: {} indices", r.region, idx.len());
-            let pos = mesh
-                .attribute(Mesh::ATTRIBUTE_POSITION)
-                .and_then(|a| a.as_float3())
-                .unwrap();
-            // Every triangle touches the skin (above the bed, y > 0 in Bevy).
-            for tri in idx.chunks(3) {
-                assert!(tri.iter().any(|&k| pos[k as usize][1] > 1e-4));
+        let patient = PatientMesh::new(&body);
+        let mut mesh = patient_render_mesh(&patient);
+        let Some(Indices::U32(idx)) = mesh.indices() else {
+            panic!("no indices")
+        };
+        assert_eq!(idx, &patient.indices, "one mesh: the whole closed body");
+        let pos = mesh
+            .attribute(Mesh::ATTRIBUTE_POSITION)
+            .and_then(|a| a.as_float3())
+            .unwrap();
+        // The simulation's vertices in Bevy's frame, from the feet to the head, none under the bed top
+        // (the back of the head rests a few millimetres into it).
+        for (p, q) in pos.iter().zip(&patient.positions) {
+            let q = Vector3::new(q[0].into(), q[1].into(), q[2].into());
+            assert!((Vec3::from_array(*p) - to_bevy(&q)).length() < 1e-6);
+        }
+        let (lo, hi) = pos.iter().fold((f32::MAX, f32::MIN), |(lo, hi), p| {
+            (lo.min(p[0]), hi.max(p[0]))
+        });
+        assert!(hi - lo > 1.4, "feet to head: {lo}..{hi}");
+        assert!(pos.iter().all(|p| p[1] > -0.006), "under the bed");
+        // Breathing moves the skin onto the breathed contact surface (mid-inspiration).
+        let t_s = 0.25 * 60.0 / body.breathing.rate_per_min;
+        assert!(breathe_render_mesh(
+            &mut mesh,
+            &patient,
+            &body.offsets_at(t_s)
+        ));
+        let pos = mesh
+            .attribute(Mesh::ATTRIBUTE_POSITION)
+            .and_then(|a| a.as_float3())
+            .unwrap();
+        let mut checked = 0;
+        for s in &patient.skin {
+            let p = pos[s.vertex as usize];
+            let (x, y) = (f64::from(p[0]), -f64::from(p[2]));
+            if let Some(h) = body.surface_height_m(x, y, t_s) {
+                assert!(
+                    (f64::from(p[1]) - h).abs() < 1e-6,
+                    "skin at {p:?}, surface {h}"
+                );
+                checked += 1;
             }
         }
+        assert!(checked > 1000, "{checked} skin vertices");
     }
 }

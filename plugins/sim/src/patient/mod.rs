@@ -4,4 +4,5 @@
 pub mod body;
 pub mod breathing;
 pub mod landmarks;
+pub mod mesh;
 pub mod surface;
