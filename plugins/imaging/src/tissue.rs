@@ -26,6 +26,18 @@ pub enum Tissue {
     Bile,
     /// Abdominal soft tissue the model does not resolve (bowel wall, mesentery, retroperitoneum).
     Viscera,
+    /// Dense collagenous tissue: the portal tracts' fibrous (Glisson) sheath, the diaphragm.
+    Fibrous,
+    /// Echogenic fat with fibrous septa and small vessels: the renal sinus and the perirenal fat.
+    RenalFat,
+    /// The renal medullary pyramids: hypoechoic against the cortex.
+    RenalMedulla,
+    /// Fascia around the neck's muscles, the fibrous septa between their fascicles, the arterial
+    /// adventitia and the thyroid's capsule: thin echogenic layers of dense connective tissue.
+    Fascia,
+    /// The media of the arterial wall (smooth muscle): the hypoechoic band of the intima-media double
+    /// line, between the intima's ([`Tissue::VesselWall`]) and the adventitia's echoes.
+    ArterialMedia,
 }
 
 /// Acoustic properties of one tissue.
@@ -59,8 +71,9 @@ impl Tissue {
             Tissue::Muscle => a(0.96, 1.68, 0.5, 0.55, 0.2),
             Tissue::VesselWall => a(1.09, 1.99, 0.2, 0.1, 0.2),
             Tissue::Blood => a(0.15, 1.61, 0.001, 0.0, 0.01),
-            // Unverified: a fine, bright parenchyma like liver.
-            Tissue::Thyroid => a(0.8, 1.65, 0.6, 0.8, 0.2),
+            // Unverified: homogeneous fine parenchyma (dense scatterers of little spread), about 6 dB over
+            // muscle: the normal thyroid is hyperechoic to the strap muscles in front of it.
+            Tissue::Thyroid => a(0.8, 1.65, 0.9, 0.85, 0.1),
             Tissue::Cartilage => a(1.5, 2.0, 0.3, 0.3, 0.1),
             Tissue::Bone => a(10.0, 7.8, 0.78, 0.56, 0.1),
             Tissue::Liver => a(0.5, 1.65, 0.19, 1.0, 0.24),
@@ -69,6 +82,18 @@ impl Tissue {
             Tissue::Bile => a(0.05, 1.61, 0.0, 0.0, 0.0),
             // Unverified: a mix of fat and parenchyma, coarser than liver.
             Tissue::Viscera => a(0.6, 1.6, 0.35, 0.6, 0.4),
+            // Unverified: impedance of the vessel-wall row (collagen); dense strong scatterers, about
+            // 12 dB over liver, for the "bright echogenic walls" of portal veins and the diaphragm.
+            Tissue::Fibrous => a(1.5, 1.99, 0.8, 2.0, 0.3),
+            // Unverified: fat's impedance, scattering about 10 dB over liver (an echogenic sinus).
+            Tissue::RenalFat => a(0.8, 1.45, 0.7, 1.6, 0.4),
+            // Unverified: kidney's attenuation and impedance, about 10 dB under the cortex.
+            Tissue::RenalMedulla => a(1.0, 1.62, 0.15, 0.35, 0.2),
+            // Unverified: collagen's impedance (the skin and vessel-wall rows), scattering about 17 dB
+            // over muscle: thin echogenic layers.
+            Tissue::Fascia => a(1.0, 1.99, 0.9, 3.0, 0.2),
+            // Unverified: muscle's impedance, the vessel-wall row's weak scatter (hypoechoic).
+            Tissue::ArterialMedia => a(1.09, 1.68, 0.2, 0.1, 0.2),
         }
     }
 }

@@ -175,10 +175,150 @@ fn the_true_artery_centre_is_where_the_image_shows_the_dark_lumen() {
     }
 }
 
+/// Lumens by plain analysis of the grey image (not the label map): pixels darker than half the median
+/// grey of the image below the skin (the lumen is anechoic; speckle falls that low in a few per cent of
+/// pixels, in specks of a few pixels), a morphological opening of that dark mask by a disc of
+/// `OPENING_RADIUS_PX` (erosion, then dilation: it removes the dark specks of speckle and cuts dark
+/// bridges narrower than the disc), then 4-connected regions of a lumen's size, 2 to 10 mm across (as
+/// circles of the same area). Returns each region's centroid (px) and area (px).
+fn lumens_by_threshold(f: &UltrasoundFrame) -> Vec<([f64; 2], usize)> {
+    const OPENING_RADIUS_PX: i64 = 2;
+    let (w, h) = (f.width, f.height);
+    let mut sorted: Vec<u8> = f.pixels[20 * w..].to_vec();
+    sorted.sort_unstable();
+    let threshold = sorted[sorted.len() / 2] / 2;
+    let dark: Vec<bool> = f.pixels.iter().map(|p| *p < threshold).collect();
+    let disc: Vec<(i64, i64)> = (-OPENING_RADIUS_PX..=OPENING_RADIUS_PX)
+        .flat_map(|dv| (-OPENING_RADIUS_PX..=OPENING_RADIUS_PX).map(move |du| (du, dv)))
+        .filter(|(du, dv)| du * du + dv * dv <= OPENING_RADIUS_PX * OPENING_RADIUS_PX)
+        .collect();
+    // Outside the image counts as not dark for the erosion.
+    let at = |m: &[bool], u: i64, v: i64| {
+        u >= 0 && v >= 0 && u < w as i64 && v < h as i64 && m[v as usize * w + u as usize]
+    };
+    let morph = |m: &[bool], all: bool| -> Vec<bool> {
+        (0..w * h)
+            .map(|i| {
+                let (u, v) = ((i % w) as i64, (i / w) as i64);
+                let mut hits = disc.iter().map(|(du, dv)| at(m, u + du, v + dv));
+                if all {
+                    hits.all(|b| b)
+                } else {
+                    hits.any(|b| b)
+                }
+            })
+            .collect()
+    };
+    let opened = morph(&morph(&dark, true), false);
+    let px_mm2 = f.truth.px_per_mm[0] * f.truth.px_per_mm[1];
+    let area_px = |d_mm: f64| std::f64::consts::PI * (0.5 * d_mm).powi(2) * px_mm2;
+    let (min_area, max_area) = (area_px(2.0), area_px(10.0));
+    let mut seen = vec![false; w * h];
+    let mut regions = Vec::new();
+    for start in 0..w * h {
+        if seen[start] || !opened[start] {
+            continue;
+        }
+        let (mut stack, mut su, mut sv, mut n) = (vec![start], 0.0, 0.0, 0usize);
+        seen[start] = true;
+        while let Some(i) = stack.pop() {
+            let (u, v) = (i % w, i / w);
+            su += u as f64;
+            sv += v as f64;
+            n += 1;
+            let neighbours = [
+                (u > 0).then(|| i - 1),
+                (u + 1 < w).then(|| i + 1),
+                (v > 0).then(|| i - w),
+                (v + 1 < h).then(|| i + w),
+            ];
+            for j in neighbours.into_iter().flatten() {
+                if !seen[j] && opened[j] {
+                    seen[j] = true;
+                    stack.push(j);
+                }
+            }
+        }
+        if (min_area..=max_area).contains(&(n as f64)) {
+            regions.push(([su / n as f64, sv / n as f64], n));
+        }
+    }
+    regions
+}
+
 #[test]
 fn bifurcation_views_show_two_lumens() {
+    // Just above the flow divider the internal and external carotid are two lumens with their walls
+    // and tissue between them: a threshold, an opening and connected regions of the grey image find
+    // one lumen-sized dark region at each, each centred on its vessel and about its size.
+    bifurcation_shows_two_lumens(&default_subject());
+}
+
+fn bifurcation_shows_two_lumens(subject: &Subject) {
+    let v = place(subject, "carotid-bifurcation");
+    let f = render(
+        subject,
+        &v.world_from_probe,
+        &v.contact,
+        v.pressing_force_n,
+        1,
+    );
+    assert!(f.truth.bifurcation_visible, "{}", subject.id);
+    let regions = lumens_by_threshold(&f);
+    eprintln!(
+        "{}: lumen-sized dark regions (centroid px, area px): {regions:?}",
+        subject.id
+    );
+    let [mu, mv] = f.truth.px_per_mm;
+    let mut matched = Vec::new();
+    for lumen in &f.truth.lumens {
+        let (i, d_mm) = regions
+            .iter()
+            .enumerate()
+            .map(|(i, (c, _))| {
+                let d = ((c[0] - lumen.centre_px[0]) / mu).hypot((c[1] - lumen.centre_px[1]) / mv);
+                (i, d)
+            })
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .unwrap_or_else(|| panic!("{}: no lumen-sized dark region", subject.id));
+        let found_mm = 2.0 * (regions[i].1 as f64 / (std::f64::consts::PI * mu * mv)).sqrt();
+        let true_mm = 2.0 * lumen.radius_px[1] / mv;
+        eprintln!(
+            "{}: {:?}: region {i} at {d_mm:.2} mm, {found_mm:.1} mm across (lumen {true_mm:.1} mm)",
+            subject.id, lumen.label
+        );
+        assert!(
+            d_mm < 1.5,
+            "{}: {:?}: nearest lumen-sized dark region {d_mm:.2} mm away",
+            subject.id,
+            lumen.label
+        );
+        // The bright wall's echo, blurred by the PSF (up to about 1 mm into the lumen where the beam is
+        // 0.5 mm wide), and the opening eat into the lumen's edge; two lumens merged into one region
+        // would be far larger than either.
+        assert!(
+            (0.45 * true_mm..1.15 * true_mm).contains(&found_mm),
+            "{}: {:?}: dark region {found_mm:.1} mm across for a {true_mm:.1} mm lumen",
+            subject.id,
+            lumen.label
+        );
+        matched.push(i);
+    }
+    assert_eq!(matched.len(), 2, "{}", subject.id);
+    assert_ne!(
+        matched[0], matched[1],
+        "{}: internal and external carotid should be two separate lumens",
+        subject.id
+    );
+}
+
+#[test]
+fn the_carotid_wall_is_echogenic_with_posterior_enhancement_below_the_lumen() {
+    // The wall (intima-media and adventitia) is a bright ring: its mean grey, over the wall band of the
+    // label map, is well over the lumen's and over the image's median; and the tissue below the lumen
+    // is brighter than the same depth beside it, as blood attenuates less than tissue.
     let subject = default_subject();
-    let v = place(&subject, "carotid-bifurcation");
+    let v = place(&subject, "carotid-low");
     let f = render(
         &subject,
         &v.world_from_probe,
@@ -186,23 +326,101 @@ fn bifurcation_views_show_two_lumens() {
         v.pressing_force_n,
         1,
     );
-    assert!(f.truth.bifurcation_visible);
-    let blobs = dark_blobs(&f);
-    let mut matched = Vec::new();
-    for lumen in &f.truth.lumens {
-        let (i, d_mm, _) = nearest_blob(&blobs, lumen.centre_px, f.truth.px_per_mm);
-        eprintln!("{:?}: dark blob {i} at {d_mm:.2} mm", lumen.label);
-        assert!(
-            d_mm < 1.5,
-            "{:?}: nearest dark blob {d_mm:.2} mm away",
-            lumen.label
-        );
-        matched.push(i);
+    let artery = *f.truth.artery().expect("the artery is in view");
+    let (w, h) = (f.width, f.height);
+    let mv = f.truth.px_per_mm[1];
+    let grey = |u: usize, v: usize| f64::from(f.pixels[v * w + u]);
+    let label = |u: usize, v: usize| Label::from_code(f.labels[v * w + u]);
+    // Distance from the artery's centre, in lumen radii.
+    let rel = |u: usize, v: usize| {
+        ((u as f64 + 0.5 - artery.centre_px[0]) / artery.radius_px[0])
+            .hypot((v as f64 + 0.5 - artery.centre_px[1]) / artery.radius_px[1])
+    };
+    let mean = |xs: &[f64]| xs.iter().sum::<f64>() / xs.len().max(1) as f64;
+    let (mut near, mut far, mut lumen) = (Vec::new(), Vec::new(), Vec::new());
+    for v in 0..h {
+        for u in 0..w {
+            let r = rel(u, v);
+            match label(u, v) {
+                // The carotid's wall, not the jugular's.
+                Label::VesselWall if r < 1.6 => {
+                    if (v as f64) < artery.centre_px[1] {
+                        near.push(grey(u, v));
+                    } else {
+                        far.push(grey(u, v));
+                    }
+                }
+                Label::CommonCarotid if r < 0.7 => lumen.push(grey(u, v)),
+                _ => {}
+            }
+        }
     }
-    assert_eq!(matched.len(), 2);
-    assert_ne!(
-        matched[0], matched[1],
-        "internal and external carotid should be two separate lumens"
+    let mut sorted: Vec<u8> = f.pixels[20 * w..].to_vec();
+    sorted.sort_unstable();
+    let median = f64::from(sorted[sorted.len() / 2]);
+    let (near_mean, far_mean, lumen_mean) = (mean(&near), mean(&far), mean(&lumen));
+    // Posterior enhancement: rows 1 to 4 mm below the far wall, under the middle half of the lumen,
+    // against the same rows in columns whose tissue above is skin, fat and muscle only.
+    let wall_bottom = (0..h)
+        .rev()
+        .find(|v| label(artery.centre_px[0] as usize, *v) == Label::VesselWall)
+        .unwrap();
+    let rows = (wall_bottom + mv as usize)..(wall_bottom + (4.0 * mv) as usize).min(h);
+    let plain = |u: usize| {
+        (0..rows.end).all(|v| {
+            matches!(
+                label(u, v),
+                Label::Skin | Label::Fat | Label::Muscle | Label::Background
+            )
+        })
+    };
+    let (mut below, mut beside) = (Vec::new(), Vec::new());
+    for u in 0..w {
+        let under = (u as f64 + 0.5 - artery.centre_px[0]).abs() < 0.5 * artery.radius_px[0];
+        if !under && !plain(u) {
+            continue;
+        }
+        for v in rows.clone() {
+            if label(u, v) == Label::Muscle {
+                if under {
+                    below.push(grey(u, v))
+                } else {
+                    beside.push(grey(u, v))
+                }
+            }
+        }
+    }
+    let (below_mean, beside_mean) = (mean(&below), mean(&beside));
+    eprintln!(
+        "carotid wall: near {near_mean:.1} ({} px), far {far_mean:.1} ({} px); lumen {lumen_mean:.1}; \
+         image median {median:.0}; below the lumen {below_mean:.1} ({} px) vs beside {beside_mean:.1} \
+         ({} px)",
+        near.len(),
+        far.len(),
+        below.len(),
+        beside.len()
+    );
+    // Grey levels in dB: 255 levels over the 55 dB dynamic range. A wall reads as echogenic when it
+    // is clearly brighter than the tissue around it: 6 dB (twice the echo amplitude, 28 grey levels)
+    // over the image's median, and far over the anechoic lumen.
+    let db = |a: f64, b: f64| (a - b) / (255.0 / 55.0);
+    for (which, wall) in [("near", near_mean), ("far", far_mean)] {
+        assert!(
+            db(wall, median) > 6.0,
+            "{which} wall {wall:.1} is not 6 dB over the median {median:.0}"
+        );
+        assert!(
+            db(wall, lumen_mean) > 20.0,
+            "{which} wall {wall:.1} is not 20 dB over the lumen {lumen_mean:.1}"
+        );
+    }
+    // Blood attenuates 0.15 dB/cm/MHz against muscle's 0.96: through a 6.5 mm lumen at 7.5 MHz the
+    // round trip saves about 8 dB, less what the wall takes; 3 dB (twice the power) is a visible
+    // brightening.
+    assert!(below.len() > 50 && beside.len() > 100);
+    assert!(
+        db(below_mean, beside_mean) > 3.0,
+        "no posterior enhancement: {below_mean:.1} below the lumen, {beside_mean:.1} beside"
     );
 }
 
