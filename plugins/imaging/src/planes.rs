@@ -134,9 +134,9 @@ impl LiverPlanes {
         let lobe = torso.left_lobe.centre;
         let aorta_y = torso.aorta.point(0.2).y;
         let f1 = organ(Vector3::new(lobe.x, aorta_y, 0.06));
-        let confluence = organ(torso.hepatic_veins[0].a);
-        let left_pv = organ(torso.portal_veins[2].point(0.5));
-        let porta = organ(torso.portal_veins[0].b);
+        let confluence = organ(torso.hepatic_confluence);
+        let left_pv = organ(torso.left_portal_vein);
+        let porta = organ(torso.porta_hepatis);
         let r = torso.right_lobe;
         let dome = organ(Vector3::new(
             r.centre.x + 0.7 * r.semi_axes.x,
