@@ -38,6 +38,20 @@ pub struct PatientAnatomy {
     pub torso: TorsoAnatomy,
     pub planes: LiverPlanes,
     clavicle_x_m: f64,
+    /// A tissue-mimicking phantom instead of the patient (for checks of the image formation, as a
+    /// scanner is checked on a phantom).
+    phantom: Option<Phantom>,
+}
+
+/// A phantom: two tissues either side of a plane (the same tissue twice for a uniform one).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Phantom {
+    /// Above the plane (toward `-normal`) and below it.
+    pub upper: Tissue,
+    pub lower: Tissue,
+    /// A point of the plane and its normal (world frame), pointing into `lower`.
+    pub point_m: Point3<f64>,
+    pub normal: nalgebra::Vector3<f64>,
 }
 
 impl PatientAnatomy {
@@ -49,7 +63,27 @@ impl PatientAnatomy {
             torso,
             planes,
             clavicle_x_m: subject.torso.clavicle_x_m,
+            phantom: None,
         }
+    }
+
+    /// A phantom placed where `subject` lies (its surfaces still set the contact).
+    pub fn phantom(subject: &Subject, phantom: Phantom) -> Self {
+        Self {
+            phantom: Some(phantom),
+            ..Self::new(subject)
+        }
+    }
+
+    /// A phantom of `tissue` alone.
+    pub fn uniform_phantom(subject: &Subject, tissue: Tissue) -> Self {
+        let phantom = Phantom {
+            upper: tissue,
+            lower: tissue,
+            point_m: Point3::origin(),
+            normal: nalgebra::Vector3::z(),
+        };
+        Self::phantom(subject, phantom)
     }
 
     pub fn frame(&self, state: &AnatomyState) -> AnatomyFrame {
@@ -68,6 +102,10 @@ impl PatientAnatomy {
         frame: &AnatomyFrame,
         cache: &mut AnatomyCache,
     ) -> (Tissue, Label) {
+        if let Some(p) = &self.phantom {
+            let below = (p_world - p.point_m).dot(&p.normal) > 0.0;
+            return (if below { p.lower } else { p.upper }, Label::SoftTissue);
+        }
         if p_world.x >= self.clavicle_x_m {
             self.neck
                 .tissue_at_cached(p_world, &frame.neck, &mut cache.sections)

@@ -18,7 +18,9 @@ use sono_sim::contact::ContactField;
 use sono_sim::probe::{FaceElement, ProbeFace, ProbeSpec};
 
 use crate::anatomy::{AnatomyCache, AnatomyState, PatientAnatomy};
+use crate::psf::{Beam, DepthKernels, MIN_LATERAL_SIGMA_LINES, gaussian_kernel};
 use crate::speckle::{EchoCache, ScatterField};
+use crate::specular::{Interface, add_interface_echoes};
 use crate::tissue::{Label, Tissue};
 use crate::truth::frame_truth;
 // The ground truth of a frame lives in `crate::truth`; re-exported here so that paths such as
@@ -95,9 +97,8 @@ pub struct ImagingConfig {
     pub scanlines: usize,
     pub samples_per_line: usize,
     pub dynamic_range_db: f64,
-    /// PSF standard deviations (m).
-    pub psf_axial_m: f64,
-    pub psf_lateral_m: f64,
+    /// The pulse, the receive aperture and the elevation lens: they set the PSF ([`crate::psf`]).
+    pub beam: Beam,
     /// Time-gain compensation: the attenuation it undoes (dB/cm/MHz, round trip).
     pub tgc_db_per_cm_mhz: f64,
     /// Depth over which the probe's press decays into the tissue (m).
@@ -130,8 +131,7 @@ impl ImagingConfig {
             scanlines: 128,
             samples_per_line: 192,
             dynamic_range_db: 55.0,
-            psf_axial_m: 0.0003,
-            psf_lateral_m: 0.0005,
+            beam: Beam::linear(),
             tgc_db_per_cm_mhz: 0.6,
             compression_decay_m: 0.015,
             reference_amplitude: 1.0,
@@ -141,7 +141,7 @@ impl ImagingConfig {
     }
 
     /// The curvilinear probe (C5-2-like): 75 degree sector from a 49.6 mm radius face, 15 cm depth, 3.5 MHz.
-    /// The PSF widens with the wavelength (axial 0.6 mm, lateral 1.5 mm).
+    /// The PSF widens with the wavelength and the depth.
     pub fn curvilinear() -> Self {
         Self {
             geometry: ArrayGeometry::Convex {
@@ -152,8 +152,7 @@ impl ImagingConfig {
             frequency_hz: 3.5e6,
             samples_per_line: 256,
             dynamic_range_db: 60.0,
-            psf_axial_m: 0.0006,
-            psf_lateral_m: 0.0015,
+            beam: Beam::convex(),
             tgc_db_per_cm_mhz: 0.6,
             compression_decay_m: 0.03,
             gel_gap_m: 0.003,
@@ -263,7 +262,12 @@ pub struct BmodeRenderer {
     tgc: Vec<f64>,
     decay: Vec<f64>,
     kernel_axial: Vec<f64>,
-    kernel_lateral: Vec<f64>,
+    /// Per sample: the lateral kernels (in scanlines), the beam's lateral width (m), the distance
+    /// between scanlines (m), and the elevation offsets (m) at which the slice is sampled.
+    lateral: DepthKernels,
+    lateral_sigma_m: Vec<f64>,
+    line_spacing_m: Vec<f64>,
+    elevation_m: Vec<f64>,
     grey: GreyMap,
     taps: Vec<Option<PixelTaps>>,
 }
@@ -290,7 +294,27 @@ impl BmodeRenderer {
         let decay = (0..ns)
             .map(|k| (-(k as f64 + 0.5) * dz / c.compression_decay_m).exp())
             .collect();
-        let pitch = c.geometry.line_spacing_m(nl, c.depth_m / 2.0);
+        let depth = |k: usize| (k as f64 + 0.5) * dz;
+        let line_spacing_m: Vec<f64> = (0..ns)
+            .map(|k| c.geometry.line_spacing_m(nl, depth(k)))
+            .collect();
+        // The beam's width as the scanlines can carry it (see `MIN_LATERAL_SIGMA_LINES`).
+        let lateral_sigma_m: Vec<f64> = (0..ns)
+            .map(|k| {
+                c.beam
+                    .lateral_sigma_m(c.frequency_hz, depth(k))
+                    .max(MIN_LATERAL_SIGMA_LINES * line_spacing_m[k])
+            })
+            .collect();
+        let lateral = DepthKernels::new(
+            &(0..ns)
+                .map(|k| lateral_sigma_m[k] / line_spacing_m[k])
+                .collect::<Vec<_>>(),
+        );
+        // Two points across the slice, at +-sigma: together they carry its second moment.
+        let elevation_m = (0..ns)
+            .map(|k| c.beam.elevation_sigma_m(c.frequency_hz, depth(k)))
+            .collect();
         let thresholds: Vec<f64> = (1..=255)
             .map(|q| {
                 c.reference_amplitude
@@ -334,8 +358,11 @@ impl BmodeRenderer {
             lines,
             tgc,
             decay,
-            kernel_axial: gaussian_kernel(c.psf_axial_m / dz),
-            kernel_lateral: gaussian_kernel(c.psf_lateral_m / pitch),
+            kernel_axial: gaussian_kernel(c.beam.axial_sigma_m(c.frequency_hz) / dz),
+            lateral,
+            lateral_sigma_m,
+            line_spacing_m,
+            elevation_m,
             grey: GreyMap::new(thresholds),
             taps,
             config,
@@ -372,86 +399,8 @@ impl BmodeRenderer {
             pressing_force_n: view.pressing_force_n,
         });
         let (couple, press) = &coupling(view, c.scanlines, c.gel_gap_m);
-        let (nl, ns) = (c.scanlines, c.samples_per_line);
-        let dz = c.depth_m / ns as f64;
-        let f_mhz = c.frequency_hz / 1e6;
-        let array_world = view.world_from_probe.rotation * Vector3::x();
-        let Scratch {
-            rf_i,
-            rf_q,
-            labels_raw,
-            tmp,
-        } = scratch;
-        // Every entry is written below.
-        rf_i.resize(nl * ns, 0.0);
-        rf_q.resize(nl * ns, 0.0);
-        labels_raw.resize(nl * ns, Label::Background as u8);
-        tmp.resize(nl * ns, 0.0);
-        let interface_gain = c.interface_gain * INTERFACE_REFERENCE_SAMPLE_M / dz;
-        for (i, (start, dir, _)) in self.lines.iter().enumerate() {
-            let origin = view.world_from_probe * start;
-            let beam = view.world_from_probe.rotation * dir;
-            let mut transmit = 1.0;
-            let mut prev = Tissue::Gel;
-            let mut acoustics = prev.acoustics();
-            let mut step_loss = 1.0;
-            let mut interface = 0.0;
-            let mut behind_rib = false;
-            let mut cache = EchoCache::default();
-            let mut lookups = AnatomyCache::default();
-            let press_decay = (-press[i] / c.compression_decay_m).exp();
-            // exp(-zeta / L) = e^(-z / L) e^(-press / L) e^(x) with x = press e^(-press / L) e^(-z / L) / L,
-            // and x <= 1/e: a short series instead of a library exp per sample.
-            let x_scale = press[i] * press_decay / c.compression_decay_m;
-            for k in 0..ns {
-                let z = (k as f64 + 0.5) * dz;
-                // Tissue at original depth zeta below the skin is pushed u = press e^(-zeta / L) deeper,
-                // and is seen at z = zeta + u - press; one fixed-point step from zeta = z + press inverts
-                // that (the map contracts while press < L). Layers near the face thin, deep structures
-                // come closer. zeta = z + press (1 - e^(-z / L) e^(-press / L)).
-                let shift =
-                    press[i] * self.decay[k] * press_decay * exp_series(x_scale * self.decay[k]);
-                let p_tissue = origin + beam * (z - shift);
-                let (tissue, mut label) = anatomy.tissue_at(&p_tissue, frame, &mut lookups);
-                if matches!(label, Label::RibTransverse) {
-                    label = anatomy.torso.rib_label(p_tissue.y, &array_world);
-                    behind_rib |= tissue == Tissue::Bone;
-                } else if behind_rib {
-                    label = Label::RibShadow;
-                }
-                labels_raw[i * ns + k] = label as u8;
-                if tissue != prev {
-                    let a = tissue.acoustics();
-                    let (z1, z2) = (acoustics.impedance_mrayl, a.impedance_mrayl);
-                    let r = ((z1 - z2) / (z1 + z2)).powi(2);
-                    interface = transmit * r * interface_gain;
-                    transmit *= 1.0 - r;
-                    prev = tissue;
-                    acoustics = a;
-                    // Round-trip attenuation over one sample in this tissue.
-                    step_loss =
-                        (-2.0 * a.attenuation_db_per_cm_mhz * NP_PER_DB * f_mhz * dz * 100.0).exp();
-                }
-                let (mut echo_i, mut echo_q) =
-                    scatter.echo_cached(&p_tissue, &acoustics, &mut cache);
-                echo_i = echo_i * transmit + interface;
-                echo_q *= transmit;
-                interface = 0.0;
-                transmit *= step_loss;
-                rf_i[i * ns + k] = echo_i * couple[i];
-                rf_q[i * ns + k] = echo_q * couple[i];
-            }
-        }
-        // PSF: separable Gaussian on the in-phase and quadrature fields, then the envelope, then TGC
-        // (into the in-phase buffer).
-        for field in [&mut *rf_i, &mut *rf_q] {
-            blur_axial(field, tmp, ns, &self.kernel_axial);
-            blur_lateral(tmp, field, nl, ns, &self.kernel_lateral);
-        }
-        for (idx, (i, q)) in rf_i.iter_mut().zip(rf_q.iter()).enumerate() {
-            *i = (*i * *i + q * q).sqrt() * self.tgc[idx % ns];
-        }
-        let env = &*rf_i;
+        self.form_envelope(anatomy, frame, scatter, view, couple, press, scratch);
+        let (env, labels_raw) = (&scratch.rf_i, &scratch.labels_raw);
         // Scan conversion and log compression.
         let (w, h) = (c.width_px, c.height_px);
         let mut pixels = vec![0u8; w * h];
@@ -485,9 +434,170 @@ impl BmodeRenderer {
             truth,
         }
     }
+
+    /// The envelope of one frame before log compression and scan conversion (TGC applied), scanline-major
+    /// (`scanlines x samples_per_line`), with the label of each sample: for checks of the image
+    /// formation (speckle statistics, the PSF).
+    pub fn envelope(
+        &self,
+        anatomy: &PatientAnatomy,
+        scatter: &ScatterField,
+        view: &ProbeView,
+    ) -> (Vec<f64>, Vec<u8>) {
+        let c = &self.config;
+        let frame = &anatomy.frame(&AnatomyState {
+            time_s: view.time_s,
+            pressing_force_n: view.pressing_force_n,
+        });
+        let (couple, press) = &coupling(view, c.scanlines, c.gel_gap_m);
+        SCRATCH.with_borrow_mut(|scratch| {
+            self.form_envelope(anatomy, frame, scatter, view, couple, press, scratch);
+            (scratch.rf_i.clone(), scratch.labels_raw.clone())
+        })
+    }
+
+    /// The envelope (TGC applied) into `scratch.rf_i` and the sample labels into `scratch.labels_raw`.
+    #[allow(
+        clippy::too_many_arguments,
+        reason = "the frame's inputs, computed once by the caller"
+    )]
+    fn form_envelope(
+        &self,
+        anatomy: &PatientAnatomy,
+        frame: &crate::anatomy::AnatomyFrame,
+        scatter: &ScatterField,
+        view: &ProbeView,
+        couple: &[f64],
+        press: &[f64],
+        scratch: &mut Scratch,
+    ) {
+        let c = &self.config;
+        let (nl, ns) = (c.scanlines, c.samples_per_line);
+        let dz = c.depth_m / ns as f64;
+        let f_mhz = c.frequency_hz / 1e6;
+        let array_world = view.world_from_probe.rotation * Vector3::x();
+        let elevation_world = view.world_from_probe.rotation * Vector3::y();
+        let Scratch {
+            rf_i,
+            rf_q,
+            labels_raw,
+            tmp,
+            interfaces,
+        } = scratch;
+        // Every entry is written below.
+        rf_i.resize(nl * ns, 0.0);
+        rf_q.resize(nl * ns, 0.0);
+        labels_raw.resize(nl * ns, Label::Background as u8);
+        tmp.resize(nl * ns, 0.0);
+        interfaces.resize_with(nl, Vec::new);
+        let interface_gain = c.interface_gain * INTERFACE_REFERENCE_SAMPLE_M / dz;
+        for (i, (start, dir, _)) in self.lines.iter().enumerate() {
+            let origin = view.world_from_probe * start;
+            let beam = view.world_from_probe.rotation * dir;
+            let line_interfaces = &mut interfaces[i];
+            line_interfaces.clear();
+            let mut transmit = 1.0;
+            let mut prev = Tissue::Gel;
+            let mut acoustics = prev.acoustics();
+            let mut step_loss = 1.0;
+            let mut behind_rib = false;
+            // One cache per point across the slice.
+            let mut caches = [EchoCache::default(); 2];
+            let mut last_point = origin;
+            let mut lookups = AnatomyCache::default();
+            let press_decay = (-press[i] / c.compression_decay_m).exp();
+            // exp(-zeta / L) = e^(-z / L) e^(-press / L) e^(x) with x = press e^(-press / L) e^(-z / L) / L,
+            // and x <= 1/e: a short series instead of a library exp per sample.
+            let x_scale = press[i] * press_decay / c.compression_decay_m;
+            for k in 0..ns {
+                let z = (k as f64 + 0.5) * dz;
+                // Tissue at original depth zeta below the skin is pushed u = press e^(-zeta / L) deeper,
+                // and is seen at z = zeta + u - press; one fixed-point step from zeta = z + press inverts
+                // that (the map contracts while press < L). Layers near the face thin, deep structures
+                // come closer. zeta = z + press (1 - e^(-z / L) e^(-press / L)).
+                let shift =
+                    press[i] * self.decay[k] * press_decay * exp_series(x_scale * self.decay[k]);
+                let p_tissue = origin + beam * (z - shift);
+                let (tissue, mut label) = anatomy.tissue_at(&p_tissue, frame, &mut lookups);
+                let p_last = std::mem::replace(&mut last_point, p_tissue);
+                if matches!(label, Label::RibTransverse) {
+                    label = anatomy.torso.rib_label(p_tissue.y, &array_world);
+                    behind_rib |= tissue == Tissue::Bone;
+                } else if behind_rib {
+                    label = Label::RibShadow;
+                }
+                labels_raw[i * ns + k] = label as u8;
+                if tissue != prev {
+                    let a = tissue.acoustics();
+                    let (z1, z2) = (acoustics.impedance_mrayl, a.impedance_mrayl);
+                    let r = ((z1 - z2) / (z1 + z2)).powi(2);
+                    // Where between the last sample and this one the tissue changes (bisection to an
+                    // eighth of a sample), so that an oblique interface moves smoothly across the lines.
+                    let mut at = k as f64;
+                    if k > 0 {
+                        let (mut lo, mut hi) = (0.0, 1.0);
+                        for _ in 0..INTERFACE_BISECTIONS {
+                            let mid = 0.5 * (lo + hi);
+                            let q = p_last + (p_tissue - p_last) * mid;
+                            if anatomy.tissue_at(&q, frame, &mut lookups).0 == tissue {
+                                hi = mid;
+                            } else {
+                                lo = mid;
+                            }
+                        }
+                        at = (k - 1) as f64 + 0.5 * (lo + hi);
+                    }
+                    line_interfaces.push(Interface {
+                        at,
+                        amplitude: transmit * r * interface_gain * couple[i],
+                        from: prev,
+                        to: tissue,
+                    });
+                    transmit *= 1.0 - r;
+                    prev = tissue;
+                    acoustics = a;
+                    // Round-trip attenuation over one sample in this tissue.
+                    step_loss =
+                        (-2.0 * a.attenuation_db_per_cm_mhz * NP_PER_DB * f_mhz * dz * 100.0).exp();
+                }
+                // The scatterers across the slice: two points at +-sigma of the elevation beam (tissue
+                // of the same class assumed across the thin slice).
+                let across = elevation_world * self.elevation_m[k];
+                let (i1, q1) =
+                    scatter.echo_cached(&(p_tissue + across), &acoustics, &mut caches[0]);
+                let (i2, q2) =
+                    scatter.echo_cached(&(p_tissue - across), &acoustics, &mut caches[1]);
+                let gain = transmit * couple[i] * std::f64::consts::FRAC_1_SQRT_2;
+                rf_i[i * ns + k] = (i1 + i2) * gain;
+                rf_q[i * ns + k] = (q1 + q2) * gain;
+                transmit *= step_loss;
+            }
+        }
+        // Interfaces: specular echoes weighed by their incidence angle and spread by the beam's width.
+        add_interface_echoes(
+            interfaces,
+            ns,
+            dz,
+            |k| self.line_spacing_m[k],
+            |k| self.lateral_sigma_m[k],
+            rf_i,
+        );
+        // PSF: the pulse along each scanline, the depth-dependent beam across them, on the in-phase and
+        // quadrature fields; then the envelope and TGC (into the in-phase buffer).
+        for field in [&mut *rf_i, &mut *rf_q] {
+            blur_axial(field, tmp, ns, &self.kernel_axial);
+            blur_lateral(tmp, field, nl, ns, &self.lateral);
+        }
+        for (idx, (i, q)) in rf_i.iter_mut().zip(rf_q.iter()).enumerate() {
+            *i = (*i * *i + q * q).sqrt() * self.tgc[idx % ns];
+        }
+    }
 }
 
 const NP_PER_DB: f64 = 1.0 / 8.686;
+
+/// Bisection steps that place an interface between two samples (to 1/8 of a sample).
+const INTERFACE_BISECTIONS: usize = 3;
 
 /// Sample spacing at which `interface_gain` applies as it stands (m): 40 mm over 256 samples.
 pub const INTERFACE_REFERENCE_SAMPLE_M: f64 = 0.040 / 256.0;
@@ -552,16 +662,6 @@ impl GreyMap {
     }
 }
 
-fn gaussian_kernel(sigma_samples: f64) -> Vec<f64> {
-    let radius = (2.5 * sigma_samples).ceil().max(1.0) as i64;
-    let mut k: Vec<f64> = (-radius..=radius)
-        .map(|i| (-0.5 * (i as f64 / sigma_samples.max(1e-6)).powi(2)).exp())
-        .collect();
-    let sum: f64 = k.iter().sum();
-    k.iter_mut().for_each(|v| *v /= sum);
-    k
-}
-
 /// Per-scanline coupling (0..1) and press depth (m), from the face elements in contact.
 fn coupling(view: &ProbeView, scanlines: usize, gel_gap_m: f64) -> (Vec<f64>, Vec<f64>) {
     let lanes = view
@@ -608,6 +708,7 @@ struct Scratch {
     rf_q: Vec<f64>,
     labels_raw: Vec<u8>,
     tmp: Vec<f64>,
+    interfaces: Vec<Vec<Interface>>,
 }
 
 thread_local! {
@@ -640,19 +741,19 @@ fn blur_axial(field: &[f64], out: &mut [f64], ns: usize, k: &[f64]) {
     }
 }
 
-/// Convolves `field` across its `nl` scanlines with `k` into `out`.
-fn blur_lateral(field: &[f64], out: &mut [f64], nl: usize, ns: usize, k: &[f64]) {
-    let h = (k.len() / 2) as i64;
+/// Convolves `field` across its `nl` scanlines with the depth-dependent kernels `k` into `out`.
+fn blur_lateral(field: &[f64], out: &mut [f64], nl: usize, ns: usize, k: &DepthKernels) {
+    let h = k.radius as i64;
     out.fill(0.0);
     for i in 0..nl {
-        for (j, w) in k.iter().enumerate() {
+        let dst = &mut out[i * ns..(i + 1) * ns];
+        for j in 0..=2 * k.radius {
             let ii = i as i64 + j as i64 - h;
             if !(0..nl as i64).contains(&ii) {
                 continue;
             }
             let src = &field[ii as usize * ns..(ii as usize + 1) * ns];
-            let dst = &mut out[i * ns..(i + 1) * ns];
-            for (d, s) in dst.iter_mut().zip(src) {
+            for ((d, s), w) in dst.iter_mut().zip(src).zip(k.tap(j)) {
                 *d += w * s;
             }
         }
@@ -698,6 +799,269 @@ mod tests {
             let expected =
                 (255.0 * ((db + c.dynamic_range_db) / c.dynamic_range_db).clamp(0.0, 1.0)) as i32;
             assert!((i32::from(r.grey(a)) - expected).abs() <= 1, "{a}");
+        }
+    }
+
+    /// The linear probe's envelope of a uniform phantom of `tissue` at the carotid-low pose, with the
+    /// renderer, normalised by each depth's mean over the scanlines (the depth trend of attenuation and
+    /// TGC removed).
+    fn phantom_envelope(tissue: Tissue, seed: u64) -> (BmodeRenderer, Vec<f64>) {
+        let (r, env) = phantom_scan(
+            |subject| PatientAnatomy::uniform_phantom(subject, tissue),
+            seed,
+        );
+        let (nl, ns) = (r.config.scanlines, r.config.samples_per_line);
+        let mut out = env.clone();
+        for k in 0..ns {
+            let mean = (0..nl).map(|i| env[i * ns + k]).sum::<f64>() / nl as f64;
+            for i in 0..nl {
+                out[i * ns + k] = env[i * ns + k] / mean;
+            }
+        }
+        (r, out)
+    }
+
+    /// The linear probe's envelope of the anatomy `make` builds, at the carotid-low pose.
+    fn phantom_scan(
+        make: impl Fn(&sono_sim::subject::Subject) -> PatientAnatomy,
+        seed: u64,
+    ) -> (BmodeRenderer, Vec<f64>) {
+        use sono_sim::patient::body::PatientBody;
+        let subject =
+            sono_sim::subject::Subject::load(&sono_sim::assets::subject("default")).unwrap();
+        let body = PatientBody::from_subject(&subject);
+        let probe = ProbeSpec::load(&sono_sim::assets::probe("linear_l11_5")).unwrap();
+        let face = probe.face_elements();
+        let v = crate::views::named_view(&subject, &body, "carotid-low")
+            .unwrap()
+            .place(&face, &body);
+        let r = BmodeRenderer::new(ImagingConfig::for_probe(&probe));
+        let (env, _) = r.envelope(
+            &make(&subject),
+            &ScatterField { seed },
+            &ProbeView {
+                world_from_probe: &v.world_from_probe,
+                face: &face,
+                contact: &v.contact,
+                time_s: 0.0,
+                pressing_force_n: v.pressing_force_n,
+            },
+        );
+        (r, env)
+    }
+
+    /// Lag (fractional, in steps) at which the normalised autocovariance of `x` first falls to 1/2.
+    fn half_lag(pairs: &dyn Fn(usize) -> Vec<(f64, f64)>) -> f64 {
+        let cov = |lag: usize| {
+            let p = pairs(lag);
+            let n = p.len() as f64;
+            let (ma, mb) = (
+                p.iter().map(|x| x.0).sum::<f64>() / n,
+                p.iter().map(|x| x.1).sum::<f64>() / n,
+            );
+            p.iter().map(|(a, b)| (a - ma) * (b - mb)).sum::<f64>() / n
+        };
+        let c0 = cov(0);
+        let mut prev = 1.0;
+        for lag in 1..20 {
+            let c = cov(lag) / c0;
+            if c <= 0.5 {
+                return (lag - 1) as f64 + (prev - 0.5) / (prev - c);
+            }
+            prev = c;
+        }
+        f64::INFINITY
+    }
+
+    #[test]
+    fn phantom_speckle_is_rayleigh_with_the_grain_of_the_psf() {
+        // Two depth bands of the 40 mm linear image: near (6-12 mm) and deep (26-34 mm).
+        let (r, env) = phantom_envelope(Tissue::Muscle, 5);
+        let c = &r.config;
+        let (nl, ns) = (c.scanlines, c.samples_per_line);
+        let dz = c.depth_m / ns as f64;
+        let lines = 8..nl - 8;
+        for (lo_m, hi_m) in [(0.006, 0.012), (0.026, 0.034)] {
+            let ks = ((lo_m / dz) as usize)..((hi_m / dz) as usize);
+            let values: Vec<f64> = lines
+                .clone()
+                .flat_map(|i| ks.clone().map(move |k| (i, k)))
+                .map(|(i, k)| env[i * ns + k])
+                .collect();
+            let n = values.len() as f64;
+            let mean = values.iter().sum::<f64>() / n;
+            let sd = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+            let snr = mean / sd;
+            // Intensity autocovariance widths, along the beam and across the lines.
+            let intensity = |i: usize, k: usize| env[i * ns + k].powi(2);
+            let axial = half_lag(&|lag| {
+                lines
+                    .clone()
+                    .flat_map(|i| ks.clone().map(move |k| (i, k)))
+                    .map(|(i, k)| (intensity(i, k), intensity(i, k + lag)))
+                    .collect()
+            });
+            let lateral = half_lag(&|lag| {
+                lines
+                    .clone()
+                    .filter(|i| i + lag < nl)
+                    .flat_map(|i| ks.clone().map(move |k| (i, k)))
+                    .map(|(i, k)| (intensity(i, k), intensity(i + lag, k)))
+                    .collect()
+            });
+            // For speckle through a Gaussian PSF of standard deviation sigma, the intensity's
+            // autocovariance is exp(-d^2 / 2 sigma^2): it halves at d = sigma sqrt(2 ln 2). The system's
+            // PSF is the pulse and the beam (as the grid carries them) on the scatterer lattice's
+            // interpolation: a hat of one lattice spacing h each side, of standard deviation h / sqrt(6).
+            let k_mid = (ks.start + ks.end) / 2;
+            let half = (2.0 * std::f64::consts::LN_2).sqrt();
+            let hat_m = crate::speckle::SCATTER_VOXEL_M / 6f64.sqrt();
+            let sigma_ax = (c.beam.axial_sigma_m(c.frequency_hz) / dz)
+                .max(crate::psf::MIN_SIGMA_SAMPLES)
+                .hypot(hat_m / dz);
+            let sigma_lat = r.lateral_sigma_m[k_mid].hypot(hat_m) / r.line_spacing_m[k_mid];
+            let (want_ax, want_lat) = (sigma_ax * half, sigma_lat * half);
+            eprintln!(
+                "{:.0}-{:.0} mm: envelope SNR {snr:.2}; intensity autocovariance halves at {axial:.2} samples axially (PSF {want_ax:.2}), {lateral:.2} lines laterally (PSF {want_lat:.2})",
+                lo_m * 1e3,
+                hi_m * 1e3
+            );
+            // Rayleigh: mean / sd = sqrt(pi / (4 - pi)) = 1.91.
+            assert!((snr - 1.91).abs() < 0.15, "envelope SNR {snr:.3}");
+            assert!(
+                (axial / want_ax - 1.0).abs() < 0.25,
+                "axial {axial:.2} vs {want_ax:.2}"
+            );
+            assert!(
+                (lateral / want_lat - 1.0).abs() < 0.25,
+                "lateral {lateral:.2} vs {want_lat:.2}"
+            );
+        }
+    }
+
+    #[test]
+    fn an_oblique_interface_is_a_continuous_echo_not_a_comb() {
+        // Blood (no speckle) over air (a mirror, nothing behind it), the plane inclined 25 degrees to the array, 15 mm deep under
+        // the probe's centre.
+        let subject =
+            sono_sim::subject::Subject::load(&sono_sim::assets::subject("default")).unwrap();
+        let body = sono_sim::patient::body::PatientBody::from_subject(&subject);
+        let probe = ProbeSpec::load(&sono_sim::assets::probe("linear_l11_5")).unwrap();
+        let v = crate::views::named_view(&subject, &body, "carotid-low")
+            .unwrap()
+            .place(&probe.face_elements(), &body);
+        let tilt = 25f64.to_radians();
+        let normal_probe = Vector3::new(-tilt.sin(), 0.0, tilt.cos());
+        let phantom = crate::anatomy::Phantom {
+            upper: Tissue::Blood,
+            lower: Tissue::Air,
+            point_m: v.world_from_probe * Point3::new(0.0, 0.0, 0.015),
+            normal: v.world_from_probe.rotation * normal_probe,
+        };
+        let (r, env) = phantom_scan(|s| PatientAnatomy::phantom(s, phantom), 2);
+        let c = &r.config;
+        let (nl, ns) = (c.scanlines, c.samples_per_line);
+        // Each scanline's profile over the interface's depth range against its neighbour's, and the
+        // depth of its echo (the profile's centroid: nothing but the echo lies in the window).
+        let lines = 32..nl - 32;
+        let profile = |l: usize| &env[l * ns + ns / 4..l * ns + 3 * ns / 4];
+        let correlations: Vec<f64> = lines
+            .clone()
+            .map(|i| pearson(profile(i), profile(i + 1)))
+            .collect();
+        let centroids: Vec<f64> = lines
+            .clone()
+            .map(|i| {
+                let p = profile(i);
+                let w: f64 = p.iter().sum();
+                p.iter().enumerate().map(|(k, v)| k as f64 * v).sum::<f64>() / w
+            })
+            .collect();
+        // Residual of the echo's depth from a straight line across the scanlines (samples).
+        let n = centroids.len() as f64;
+        let xs: Vec<f64> = (0..centroids.len()).map(|x| x as f64).collect();
+        let (mx, my) = (
+            xs.iter().sum::<f64>() / n,
+            centroids.iter().sum::<f64>() / n,
+        );
+        let sxy: f64 = xs
+            .iter()
+            .zip(&centroids)
+            .map(|(x, y)| (x - mx) * (y - my))
+            .sum();
+        let sxx: f64 = xs.iter().map(|x| (x - mx).powi(2)).sum();
+        let slope = sxy / sxx;
+        let rms = (xs
+            .iter()
+            .zip(&centroids)
+            .map(|(x, y)| (y - my - slope * (x - mx)).powi(2))
+            .sum::<f64>()
+            / n)
+            .sqrt();
+        let mean = correlations.iter().sum::<f64>() / n;
+        let worst = correlations.iter().copied().fold(1.0, f64::min);
+        // A continuous interface through this PSF: neighbouring profiles offset by p tan(theta), each
+        // sigma_z = sqrt(sigma_ax^2 + (sigma_lat tan(theta))^2) wide, correlate
+        // exp(-(p tan(theta))^2 / 4 sigma_z^2).
+        let k_mid = ns / 2;
+        let dz = c.depth_m / ns as f64;
+        let p_m = r.line_spacing_m[k_mid];
+        let sigma_ax =
+            (c.beam.axial_sigma_m(c.frequency_hz)).max(crate::psf::MIN_SIGMA_SAMPLES * dz);
+        let sigma_z = (sigma_ax.powi(2) + (r.lateral_sigma_m[k_mid] * tilt.tan()).powi(2)).sqrt();
+        let ideal = (-(p_m * tilt.tan()).powi(2) / (4.0 * sigma_z.powi(2))).exp();
+        eprintln!(
+            "oblique interface (25 deg): neighbouring scanlines correlate {mean:.3} on average, {worst:.3} at worst (a continuous interface through the PSF: {ideal:.3}); the echo's depth leaves a straight line by {rms:.3} samples rms at {slope:.3} samples per line"
+        );
+        // A staircase of whole-sample steps leaves the line by about 0.29 samples rms (uniform rounding)
+        // and makes every other pair of neighbours correlate far less than the PSF allows.
+        assert!(rms < 0.12, "the echo's depth steps: {rms:.3} samples rms");
+        assert!(
+            mean > 0.9 * ideal && worst > 0.75 * ideal,
+            "{mean:.3} / {worst:.3} vs {ideal:.3}"
+        );
+    }
+
+    fn pearson(a: &[f64], b: &[f64]) -> f64 {
+        let n = a.len() as f64;
+        let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+        let (mut ab, mut aa, mut bb) = (0.0, 0.0, 0.0);
+        for (x, y) in a.iter().zip(b) {
+            ab += (x - ma) * (y - mb);
+            aa += (x - ma).powi(2);
+            bb += (y - mb).powi(2);
+        }
+        ab / (aa * bb).sqrt()
+    }
+
+    #[test]
+    #[ignore = "a measurement, not a check"]
+    fn speckle_statistics_by_tissue() {
+        for t in [
+            Tissue::Muscle,
+            Tissue::Fat,
+            Tissue::Liver,
+            Tissue::Thyroid,
+            Tissue::Skin,
+        ] {
+            for seed in [5, 6] {
+                let (r, env) = phantom_envelope(t, seed);
+                let c = &r.config;
+                let (nl, ns) = (c.scanlines, c.samples_per_line);
+                let dz = c.depth_m / ns as f64;
+                let mut out = String::new();
+                for (lo, hi) in [(0.006, 0.012), (0.026, 0.034)] {
+                    let v: Vec<f64> = (8..nl - 8)
+                        .flat_map(|i| ((lo / dz) as usize..(hi / dz) as usize).map(move |k| (i, k)))
+                        .map(|(i, k)| env[i * ns + k])
+                        .collect();
+                    let n = v.len() as f64;
+                    let m = v.iter().sum::<f64>() / n;
+                    let sd = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt();
+                    out += &format!(" {:.2}", m / sd);
+                }
+                eprintln!("{t:?} seed {seed}: SNR{out}");
+            }
         }
     }
 }

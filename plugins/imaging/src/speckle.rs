@@ -8,7 +8,12 @@ use nalgebra::Point3;
 
 use crate::tissue::Acoustics;
 
-/// Lattice spacing of the scatterer field (m): finer than the PSF (0.3 mm axial, 0.5 mm lateral).
+/// Lattice spacing of the scatterer field (m). The PSF is applied on the sampled scanlines, so the
+/// field must be smooth at the scanline spacing (0.3 mm for the linear probe) or the lines alias it and
+/// a probe moved by a fraction of a spacing sees new speckle: the trilinear interpolation between nodes
+/// (a hat of this spacing each side, standard deviation spacing / sqrt(6) = 0.12 mm) is part of the
+/// system's PSF, beside the pulse and the beam. A finer lattice (0.2 mm) dropped the correlation of
+/// re-aligned speckle after a 1 mm move from 0.96 to 0.70.
 pub const SCATTER_VOXEL_M: f64 = 0.0003;
 
 /// A deterministic scatterer field for one seed.
@@ -32,26 +37,28 @@ pub(crate) fn unit(bits: u64) -> f64 {
 }
 
 impl ScatterField {
-    /// The complex scatterer value of one lattice node (zero where the node holds no scatterer): an
-    /// amplitude `mu1 (1 + sigma s)` (s uniform with unit variance) along a random direction of the
-    /// complex plane. No transcendental functions: this runs eight times per image sample.
+    /// The complex scatterer value of one lattice node: an amplitude `sqrt(mu0) mu1 (1 + sigma s)` (s
+    /// uniform with unit variance) along a random direction of the complex plane. Every node scatters:
+    /// soft tissue holds many scatterers per resolution cell, so its speckle is fully developed
+    /// (Rayleigh: Wagner et al., IEEE Trans. Sonics Ultrason. 30 (1983)); Burger's density `mu0` sets
+    /// the mean backscattered power (as the share of occupied nodes did), not a sparseness. One hash per
+    /// node, its bits split between the draws (no transcendental functions: this runs eight times per
+    /// image sample and elevation point).
     #[inline]
     fn node(&self, ix: i64, iy: i64, iz: i64, a: &Acoustics) -> (f64, f64) {
         let key = (ix as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15)
             ^ (iy as u64).wrapping_mul(0xc2b2_ae3d_27d4_eb4f)
             ^ (iz as u64).wrapping_mul(0x1656_67b1_9e37_79f9);
         let h = mix(self.seed ^ key);
-        if unit(h) >= a.scatter_density {
-            return (0.0, 0.0);
-        }
-        let h2 = mix(h);
-        let spread = (2.0 * unit(h2) - 1.0) * 3f64.sqrt();
-        let amp = a.scatter_mean.max(0.05) * (1.0 + a.scatter_std * spread).abs();
+        // 16 bits for the amplitude spread, 16 each for the two components.
+        let spread = (2.0 * ((h & 0xffff) as f64 + 0.5) / 65_536.0 - 1.0) * 3f64.sqrt();
+        let amp = a.scatter_mean.max(0.05)
+            * a.scatter_density.sqrt()
+            * (1.0 + a.scatter_std * spread).abs();
         // A random point of the unit disc's bounding square: enough for a circular Gaussian sum.
-        let h3 = mix(h2);
         let (re, im) = (
-            2.0 * ((h3 >> 32) as f64 / 4_294_967_296.0) - 1.0,
-            2.0 * ((h3 & 0xffff_ffff) as f64 / 4_294_967_296.0) - 1.0,
+            2.0 * (((h >> 32) & 0xffff) as f64 + 0.5) / 65_536.0 - 1.0,
+            2.0 * ((h >> 48) as f64 + 0.5) / 65_536.0 - 1.0,
         );
         (amp * re, amp * im)
     }

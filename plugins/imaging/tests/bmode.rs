@@ -470,22 +470,32 @@ fn speckle_moves_with_the_tissue() {
         4,
     );
     let du = (shift_m * 1e3 * a.truth.px_per_mm[0]).round() as usize;
-    // A patch of muscle below the artery, re-aligned by the shift.
+    // A patch of muscle below the artery, re-aligned by the shift; the skin under the moved probe
+    // curves, so its press (and the tissue's compression) differs a little: the best of a few pixels of
+    // vertical re-alignment counts (the speckle is as fine as the PSF: 0.3 mm along the beam).
     // Each row's mean removed, so the depth-dependent brightness shared by any two images does not count.
-    let (mut pa, mut pb, mut pf) = (Vec::new(), Vec::new(), Vec::new());
-    for v in 150..230 {
-        let row = |f: &UltrasoundFrame, u0: usize| -> Vec<f64> {
+    let patch = |f: &UltrasoundFrame, u0: usize, dv: i64| -> Vec<f64> {
+        let mut out = Vec::new();
+        for v in 150..230i64 {
+            let v = (v + dv) as usize;
             let r: Vec<f64> = (u0..u0 + 80)
                 .map(|u| f64::from(f.pixels[v * f.width + u]))
                 .collect();
             let m = r.iter().sum::<f64>() / r.len() as f64;
-            r.into_iter().map(|x| x - m).collect()
-        };
-        pa.extend(row(&a, 90));
-        pb.extend(row(&b, 90 - du));
-        pf.extend(row(&fresh, 90));
-    }
-    let (same, other) = (correlation(&pa, &pb), correlation(&pa, &pf));
+            out.extend(r.into_iter().map(|x| x - m));
+        }
+        out
+    };
+    let pa = patch(&a, 90, 0);
+    let (dv, same) = (-3..=3)
+        .map(|dv| (dv, correlation(&pa, &patch(&b, 90 - du, dv))))
+        .max_by(|x, y| x.1.total_cmp(&y.1))
+        .unwrap();
+    let other = (-3..=3)
+        .map(|dv| correlation(&pa, &patch(&fresh, 90, dv)))
+        .max_by(f64::total_cmp)
+        .unwrap();
+    eprintln!("speckle: best vertical re-alignment {dv} px");
     eprintln!("speckle: re-aligned after 1 mm r = {same:.3}; new scatterer field r = {other:.3}");
     assert!(same > 0.8, "re-aligned speckle correlates only {same:.3}");
     assert!(
