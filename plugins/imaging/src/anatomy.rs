@@ -5,10 +5,10 @@ use nalgebra::Point3;
 use sono_sim::patient::body::PatientBody;
 use sono_sim::subject::Subject;
 
-use crate::neck::{NeckAnatomy, NeckFrame, SectionCache};
+use crate::neck::{NeckAnatomy, NeckCache, NeckFrame};
 use crate::planes::LiverPlanes;
 use crate::tissue::{Label, Tissue};
-use crate::torso::{TorsoAnatomy, TorsoFrame};
+use crate::torso::{TorsoAnatomy, TorsoCache, TorsoFrame};
 
 /// The state the anatomy depends on at one instant.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -28,7 +28,8 @@ pub struct AnatomyFrame {
 /// Lookups reused between consecutive samples of a scanline.
 #[derive(Clone, Copy, Debug, Default)]
 pub struct AnatomyCache {
-    sections: SectionCache,
+    neck: NeckCache,
+    torso: TorsoCache,
 }
 
 /// One subject's anatomy.
@@ -108,9 +109,10 @@ impl PatientAnatomy {
         }
         if p_world.x >= self.clavicle_x_m {
             self.neck
-                .tissue_at_cached(p_world, &frame.neck, &mut cache.sections)
+                .tissue_at_cached(p_world, &frame.neck, &mut cache.neck)
         } else {
-            self.torso.tissue_at(p_world, &frame.torso)
+            self.torso
+                .tissue_at_cached(p_world, &frame.torso, &mut cache.torso)
         }
     }
 }

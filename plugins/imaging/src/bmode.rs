@@ -19,7 +19,7 @@ use sono_sim::probe::{FaceElement, ProbeFace, ProbeSpec};
 
 use crate::anatomy::{AnatomyCache, AnatomyState, PatientAnatomy};
 use crate::psf::{Beam, DepthKernels, MIN_LATERAL_SIGMA_LINES, gaussian_kernel};
-use crate::speckle::{EchoCache, ScatterField};
+use crate::speckle::{EchoCache, ScatterField, Scattering, lattice_spacing_m};
 use crate::specular::{Interface, add_interface_echoes};
 use crate::tissue::{Label, Tissue};
 use crate::truth::frame_truth;
@@ -262,12 +262,13 @@ pub struct BmodeRenderer {
     tgc: Vec<f64>,
     decay: Vec<f64>,
     kernel_axial: Vec<f64>,
-    /// Per sample: the lateral kernels (in scanlines), the beam's lateral width (m), the distance
-    /// between scanlines (m), and the elevation offsets (m) at which the slice is sampled.
+    /// Per sample: the lateral kernels (in scanlines), the beam's lateral width (m), and the distance
+    /// between scanlines (m).
     lateral: DepthKernels,
     lateral_sigma_m: Vec<f64>,
     line_spacing_m: Vec<f64>,
-    elevation_m: Vec<f64>,
+    /// The scatterer lattice's spacing ([`lattice_spacing_m`]).
+    lattice_m: f64,
     grey: GreyMap,
     taps: Vec<Option<PixelTaps>>,
 }
@@ -311,10 +312,6 @@ impl BmodeRenderer {
                 .map(|k| lateral_sigma_m[k] / line_spacing_m[k])
                 .collect::<Vec<_>>(),
         );
-        // Two points across the slice, at +-sigma: together they carry its second moment.
-        let elevation_m = (0..ns)
-            .map(|k| c.beam.elevation_sigma_m(c.frequency_hz, depth(k)))
-            .collect();
         let thresholds: Vec<f64> = (1..=255)
             .map(|q| {
                 c.reference_amplitude
@@ -362,7 +359,7 @@ impl BmodeRenderer {
             lateral,
             lateral_sigma_m,
             line_spacing_m,
-            elevation_m,
+            lattice_m: lattice_spacing_m(dz, c.geometry.line_spacing_m(nl, 0.0)),
             grey: GreyMap::new(thresholds),
             taps,
             config,
@@ -476,7 +473,7 @@ impl BmodeRenderer {
         let dz = c.depth_m / ns as f64;
         let f_mhz = c.frequency_hz / 1e6;
         let array_world = view.world_from_probe.rotation * Vector3::x();
-        let elevation_world = view.world_from_probe.rotation * Vector3::y();
+        let lattice_per_m = 1.0 / self.lattice_m;
         let Scratch {
             rf_i,
             rf_q,
@@ -499,15 +496,16 @@ impl BmodeRenderer {
             let mut transmit = 1.0;
             let mut prev = Tissue::Gel;
             let mut acoustics = prev.acoustics();
+            let mut scattering = Scattering::of(&acoustics);
             let mut step_loss = 1.0;
             let mut behind_rib = false;
-            // One cache per point across the slice.
-            let mut caches = [EchoCache::default(); 2];
+            let mut echo_cache = EchoCache::default();
             let mut last_point = origin;
             let mut lookups = AnatomyCache::default();
             let press_decay = (-press[i] / c.compression_decay_m).exp();
-            // exp(-zeta / L) = e^(-z / L) e^(-press / L) e^(x) with x = press e^(-press / L) e^(-z / L) / L,
-            // and x <= 1/e: a short series instead of a library exp per sample.
+            // exp(-zeta / L) = e^(-z / L) e^(-press / L) e^(x) with x = press e^(-press / L) e^(-z / L) / L:
+            // the first two factors from tables, one exp per sample (a 13-term series was slower: its
+            // chain of dependent multiplications stalls the loop).
             let x_scale = press[i] * press_decay / c.compression_decay_m;
             for k in 0..ns {
                 let z = (k as f64 + 0.5) * dz;
@@ -516,7 +514,7 @@ impl BmodeRenderer {
                 // that (the map contracts while press < L). Layers near the face thin, deep structures
                 // come closer. zeta = z + press (1 - e^(-z / L) e^(-press / L)).
                 let shift =
-                    press[i] * self.decay[k] * press_decay * exp_series(x_scale * self.decay[k]);
+                    press[i] * self.decay[k] * press_decay * (x_scale * self.decay[k]).exp();
                 let p_tissue = origin + beam * (z - shift);
                 let (tissue, mut label) = anatomy.tissue_at(&p_tissue, frame, &mut lookups);
                 let p_last = std::mem::replace(&mut last_point, p_tissue);
@@ -556,20 +554,17 @@ impl BmodeRenderer {
                     transmit *= 1.0 - r;
                     prev = tissue;
                     acoustics = a;
+                    scattering = Scattering::of(&a);
                     // Round-trip attenuation over one sample in this tissue.
                     step_loss =
                         (-2.0 * a.attenuation_db_per_cm_mhz * NP_PER_DB * f_mhz * dz * 100.0).exp();
                 }
-                // The scatterers across the slice: two points at +-sigma of the elevation beam (tissue
-                // of the same class assumed across the thin slice).
-                let across = elevation_world * self.elevation_m[k];
-                let (i1, q1) =
-                    scatter.echo_cached(&(p_tissue + across), &acoustics, &mut caches[0]);
-                let (i2, q2) =
-                    scatter.echo_cached(&(p_tissue - across), &acoustics, &mut caches[1]);
-                let gain = transmit * couple[i] * std::f64::consts::FRAC_1_SQRT_2;
-                rf_i[i * ns + k] = (i1 + i2) * gain;
-                rf_q[i * ns + k] = (q1 + q2) * gain;
+                // The scatterers of the slice's centre plane (see `crate::psf` on the elevation).
+                let (echo_i, echo_q) =
+                    scatter.echo(&(p_tissue * lattice_per_m), &scattering, &mut echo_cache);
+                let gain = transmit * couple[i];
+                rf_i[i * ns + k] = echo_i * gain;
+                rf_q[i * ns + k] = echo_q * gain;
                 transmit *= step_loss;
             }
         }
@@ -601,18 +596,6 @@ const INTERFACE_BISECTIONS: usize = 3;
 
 /// Sample spacing at which `interface_gain` applies as it stands (m): 40 mm over 256 samples.
 pub const INTERFACE_REFERENCE_SAMPLE_M: f64 = 0.040 / 256.0;
-
-/// `e^x` for 0 <= x <= 1/e by its Taylor series to the 13th term (error below 1e-16 relative).
-#[inline]
-fn exp_series(x: f64) -> f64 {
-    let mut term = 1.0;
-    let mut sum = 1.0;
-    for n in 1..=13 {
-        term *= x / f64::from(n);
-        sum += term;
-    }
-    sum
-}
 
 /// Top mantissa bits of an amplitude that pick its bucket in [`GreyMap`].
 const GREY_MANTISSA_BITS: u32 = 7;
@@ -778,14 +761,6 @@ mod tests {
     }
 
     #[test]
-    fn the_exp_series_matches_exp_where_it_is_used() {
-        for i in 0..=100 {
-            let x = f64::from(i) / 100.0 / std::f64::consts::E;
-            assert!((exp_series(x) / x.exp() - 1.0).abs() < 1e-15, "{x}");
-        }
-    }
-
-    #[test]
     fn grey_levels_follow_the_log_compression() {
         let r = BmodeRenderer::new(ImagingConfig::linear());
         let c = &r.config;
@@ -915,7 +890,7 @@ mod tests {
             // interpolation: a hat of one lattice spacing h each side, of standard deviation h / sqrt(6).
             let k_mid = (ks.start + ks.end) / 2;
             let half = (2.0 * std::f64::consts::LN_2).sqrt();
-            let hat_m = crate::speckle::SCATTER_VOXEL_M / 6f64.sqrt();
+            let hat_m = r.lattice_m / 6f64.sqrt();
             let sigma_ax = (c.beam.axial_sigma_m(c.frequency_hz) / dz)
                 .max(crate::psf::MIN_SIGMA_SAMPLES)
                 .hypot(hat_m / dz);

@@ -52,6 +52,7 @@
 
 use nalgebra::{Point3, Vector3};
 use sono_sim::patient::body::{PatientBody, Region};
+use sono_sim::patient::surface::HeightCell;
 use sono_sim::subject::Subject;
 
 use crate::anatomy::AnatomyState;
@@ -141,9 +142,13 @@ impl Vessel {
 /// Body-axis distance over which vessel sections are reused (m): vessels change little over 0.05 mm.
 pub const SECTION_CACHE_M: f64 = 5e-5;
 
-/// The carotid section at the last body-axis position looked up.
+/// Lookups reused between consecutive samples of a scanline: the carotid section at the last
+/// body-axis position, and the skin's height-map cell.
 #[derive(Clone, Copy, Debug, Default)]
-pub struct SectionCache(Option<(f64, Option<CarotidSection>)>);
+pub struct NeckCache {
+    section: Option<(f64, Option<CarotidSection>)>,
+    skin: HeightCell,
+}
 
 /// What the anatomy needs of one instant, computed once per frame.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -151,7 +156,8 @@ pub struct NeckFrame {
     pub time_s: f64,
     offset: Vector3<f64>,
     pulse: f64,
-    jugular_squash: f64,
+    /// The internal jugular vein's half-width and half-height (m): it flattens under the probe.
+    jugular_half_m: [f64; 2],
 }
 
 /// The neck of one subject.
@@ -302,8 +308,15 @@ impl NeckAnatomy {
             time_s: state.time_s,
             offset: self.offset(state.time_s),
             pulse: self.pulse_scale(state.time_s),
-            jugular_squash: (1.0 - state.pressing_force_n / JUGULAR_COLLAPSE_FORCE_N)
-                .clamp(0.08, 1.0),
+            jugular_half_m: {
+                let squash =
+                    (1.0 - state.pressing_force_n / JUGULAR_COLLAPSE_FORCE_N).clamp(0.08, 1.0);
+                let half_width = self.subject.carotid.ijv_width_mm * 0.5e-3;
+                [
+                    half_width,
+                    1.4e-4 / (std::f64::consts::PI * half_width) * squash,
+                ]
+            },
         }
     }
 
@@ -409,7 +422,7 @@ impl NeckAnatomy {
 
     /// Tissue and label at a world point in the undeformed tissue.
     pub fn tissue_at(&self, p_world: &Point3<f64>, frame: &NeckFrame) -> (Tissue, Label) {
-        self.tissue_at_cached(p_world, frame, &mut SectionCache::default())
+        self.tissue_at_cached(p_world, frame, &mut NeckCache::default())
     }
 
     /// [`NeckAnatomy::tissue_at`] reusing the carotid section while the body-axis position stays within
@@ -418,10 +431,14 @@ impl NeckAnatomy {
         &self,
         p_world: &Point3<f64>,
         frame: &NeckFrame,
-        cache: &mut SectionCache,
+        cache: &mut NeckCache,
     ) -> (Tissue, Label) {
         let p = p_world - frame.offset;
-        let Some(skin) = self.skin_height_m(p.x, p.y) else {
+        let Some(skin) = self.neck_region.and_then(|r| {
+            self.body.regions[r]
+                .map
+                .height_cached(p.x, p.y, &mut cache.skin)
+        }) else {
             return (Tissue::Air, Label::Background);
         };
         let depth = skin - p.z;
@@ -435,11 +452,11 @@ impl NeckAnatomy {
         if depth < muscle_top {
             return (Tissue::Fat, Label::Fat);
         }
-        let section = match cache.0 {
+        let section = match cache.section {
             Some((x, s)) if (x - p.x).abs() < SECTION_CACHE_M => s,
             _ => {
                 let s = self.carotid(p.x, frame);
-                cache.0 = Some((p.x, s));
+                cache.section = Some((p.x, s));
                 s
             }
         };
@@ -473,13 +490,13 @@ impl NeckAnatomy {
             ),
         };
         // Internal jugular vein: lateral and superficial, flattened by the probe's force.
-        let half_width = c.ijv_width_mm * 0.5e-3;
-        let half_height = 1.4e-4 / (std::f64::consts::PI * half_width) * frame.jugular_squash;
+        let [half_width, half_height] = frame.jugular_half_m;
         let (jy, jz) = (
             p.y - (axis.y + reach + half_width * 0.8),
             p.z - (axis.z + r_cca * 0.8),
         );
-        let ellipse = |a: f64, b: f64| (jy / a).powi(2) + (jz / b).powi(2) < 1.0;
+        // (jy / a)^2 + (jz / b)^2 < 1, without the divisions.
+        let ellipse = |a: f64, b: f64| (jy * b).powi(2) + (jz * a).powi(2) < (a * b).powi(2);
         if ellipse(half_width + VEIN_WALL_M, half_height + VEIN_WALL_M) {
             return if ellipse(half_width, half_height) {
                 (Tissue::Blood, Label::JugularVein)
@@ -516,12 +533,15 @@ impl NeckAnatomy {
         let upper = (self.bifurcation_x_m() - THYROID_BELOW_BIFURCATION_M).max(lower + 0.03);
         let t = (p.x - 0.5 * (lower + upper)) / (0.5 * (upper - lower));
         if t.abs() < 1.0 {
-            let k = (1.0 - t.powi(4)).sqrt();
-            let (ay, az) = (THYROID_HALF_WIDTH_M * k, THYROID_HALF_DEPTH_M * k);
+            // The section is an ellipse of half-axes k (width, depth), k^2 = 1 - t^4: compared
+            // squared, without the root, since most points lie outside.
+            let k2 = 1.0 - t.powi(4);
             let ty = p.y - (axis.y - r_cca - ARTERY_WALL_M - THYROID_GAP_M - THYROID_HALF_WIDTH_M);
             let tz = p.z - (axis.z + 0.003);
             let level = |a: f64, b: f64| (ty / a).powi(2) + (tz / b).powi(2);
-            if level(ay, az) < 1.0 {
+            if level(THYROID_HALF_WIDTH_M, THYROID_HALF_DEPTH_M) < k2 {
+                let k = k2.sqrt();
+                let (ay, az) = (THYROID_HALF_WIDTH_M * k, THYROID_HALF_DEPTH_M * k);
                 let inner = ay.min(az) > FASCIA_M && level(ay - FASCIA_M, az - FASCIA_M) < 1.0;
                 let tissue = if inner {
                     Tissue::Thyroid
@@ -533,7 +553,7 @@ impl NeckAnatomy {
         }
         // Trachea at the midline: air inside a cartilage ring.
         let axis_h = self.subject.neck.axis_height_m;
-        let r_neck = self.subject.neck.circumference_m / (2.0 * std::f64::consts::PI);
+        let r_neck = self.subject.neck.circumference_m * (0.5 * std::f64::consts::FRAC_1_PI);
         let trachea = Point3::new(p.x, 0.0, axis_h + r_neck - 0.025);
         let rt2 = (p.y - trachea.y).powi(2) + (p.z - trachea.z).powi(2);
         if rt2 < 0.008f64.powi(2) {

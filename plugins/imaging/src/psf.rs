@@ -11,7 +11,13 @@
 //!   grains are therefore elongated laterally and grow with depth beyond the full-aperture depth.
 //! - **Elevation**: the slice thickness of the probe's elevation lens, `lambda F_elevation` at its focus,
 //!   growing away from it like a Gaussian beam (waist at the lens focus, Rayleigh range
-//!   `pi w0^2 / lambda`): the scatterers across the slice add up in each sample.
+//!   `pi w0^2 / lambda`): [`Beam::elevation_sigma_m`]. The speckle samples the slice's centre plane
+//!   only. Summing the scatterers across the slice would need a lattice node every 0.3 mm over its
+//!   0.4-1 mm (linear probe), three to seven times the speckle's cost, and it changes the speckle's
+//!   statistics in the plane not at all (a sum of Gaussian phasors is one); what it would change is
+//!   how fast speckle decorrelates when the probe moves out of plane, here over the lattice spacing
+//!   rather than the slice thickness. Two points at +-sigma were tried: as independent as any two
+//!   nodes, so they gave neither, at a quarter more time per frame.
 //!
 //! The renderer samples the beam more coarsely than a scanner does (a frame must take a few
 //! milliseconds on one core), so each width is never below what its sampling can carry

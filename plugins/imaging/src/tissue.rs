@@ -54,6 +54,29 @@ pub struct Acoustics {
 }
 
 impl Tissue {
+    /// Every tissue class.
+    pub const ALL: [Tissue; 19] = [
+        Tissue::Gel,
+        Tissue::Air,
+        Tissue::Skin,
+        Tissue::Fat,
+        Tissue::Muscle,
+        Tissue::VesselWall,
+        Tissue::Blood,
+        Tissue::Thyroid,
+        Tissue::Cartilage,
+        Tissue::Bone,
+        Tissue::Liver,
+        Tissue::Kidney,
+        Tissue::Bile,
+        Tissue::Viscera,
+        Tissue::Fibrous,
+        Tissue::RenalFat,
+        Tissue::RenalMedulla,
+        Tissue::Fascia,
+        Tissue::ArterialMedia,
+    ];
+
     pub fn acoustics(self) -> Acoustics {
         let a = |att, z, mu0, mu1, sigma| Acoustics {
             attenuation_db_per_cm_mhz: att,

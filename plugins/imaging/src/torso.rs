@@ -53,8 +53,9 @@
 //! the organ depths leave too little room in front of the spine, and the vessels displace it.
 
 use nalgebra::{Isometry3, Point3, Vector2, Vector3};
-use sono_sim::patient::body::{PatientBody, RegionOffsets};
+use sono_sim::patient::body::{MAX_REGIONS, PatientBody, Region, RegionOffsets};
 use sono_sim::patient::breathing::breathing_level;
+use sono_sim::patient::surface::HeightCell;
 use sono_sim::subject::Subject;
 
 use crate::tissue::{Label, Tissue};
@@ -339,6 +340,12 @@ pub struct TorsoAnatomy {
     pub left_portal_vein: Vector3<f64>,
 }
 
+/// Lookups reused between consecutive samples of a scanline: each body region's height-map cell.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct TorsoCache {
+    skin: [HeightCell; MAX_REGIONS],
+}
+
 impl TorsoAnatomy {
     pub fn new(subject: &Subject) -> Self {
         let t = &subject.torso;
@@ -439,14 +446,27 @@ impl TorsoAnatomy {
 
     /// The skin height (world z) above world (x, y) at this frame: the highest torso region there.
     fn skin_height_m(&self, x: f64, y: f64, frame: &TorsoFrame) -> Option<f64> {
+        self.skin_height_cached(x, y, frame, &mut TorsoCache::default())
+    }
+
+    /// [`TorsoAnatomy::skin_height_m`] reusing each region's height-map cell.
+    #[inline]
+    fn skin_height_cached(
+        &self,
+        x: f64,
+        y: f64,
+        frame: &TorsoFrame,
+        cache: &mut TorsoCache,
+    ) -> Option<f64> {
         self.body
             .regions
             .iter()
             .zip(frame.offsets.0.iter())
-            .filter(|(r, _)| r.region != sono_sim::patient::body::Region::Neck)
-            .filter_map(|(r, (offset, _))| {
+            .zip(cache.skin.iter_mut())
+            .filter(|((r, _), _)| r.region != Region::Neck)
+            .filter_map(|((r, (offset, _)), cell)| {
                 r.map
-                    .height(x - offset.x, y - offset.y)
+                    .height_cached(x - offset.x, y - offset.y, cell)
                     .map(|h| h + offset.z)
             })
             .reduce(f64::max)
@@ -541,7 +561,18 @@ impl TorsoAnatomy {
 
     /// Tissue and label at a world point in the undeformed tissue.
     pub fn tissue_at(&self, p: &Point3<f64>, frame: &TorsoFrame) -> (Tissue, Label) {
-        let Some(skin) = self.skin_height_m(p.x, p.y, frame) else {
+        self.tissue_at_cached(p, frame, &mut TorsoCache::default())
+    }
+
+    /// [`TorsoAnatomy::tissue_at`] reusing the lookups of the last point (consecutive samples of a
+    /// scanline).
+    pub fn tissue_at_cached(
+        &self,
+        p: &Point3<f64>,
+        frame: &TorsoFrame,
+        cache: &mut TorsoCache,
+    ) -> (Tissue, Label) {
+        let Some(skin) = self.skin_height_cached(p.x, p.y, frame, cache) else {
             return (Tissue::Air, Label::Background);
         };
         let depth = skin - p.z;

@@ -15,6 +15,16 @@ pub struct HeightMap {
     pub heights_m: Vec<f64>,
 }
 
+/// The grid cell of a [`HeightMap`]'s last lookup: its indices and corner heights.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct HeightCell {
+    valid: bool,
+    per_m: f64,
+    ix: f64,
+    iy: f64,
+    heights_m: [f64; 4],
+}
+
 /// The surface under a point: height, outward unit normal.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SurfaceSample {
@@ -94,6 +104,35 @@ impl HeightMap {
         ))
     }
 
+    /// [`HeightMap::height`] reusing the grid cell of the last lookup while the point stays in it
+    /// (consecutive samples along a ray): the same height, without the division and the four loads.
+    #[inline]
+    pub fn height_cached(&self, x: f64, y: f64, cell: &mut HeightCell) -> Option<f64> {
+        if !cell.valid {
+            cell.per_m = 1.0 / self.spacing_m;
+        }
+        let fx = (x - self.origin_m[0]) * cell.per_m;
+        let fy = (y - self.origin_m[1]) * cell.per_m;
+        let inside = |f: f64, i: f64| f >= i && f < i + 1.0;
+        if !(cell.valid && inside(fx, cell.ix) && inside(fy, cell.iy)) {
+            let (ix, iy, _, _) = self.cell(x, y)?;
+            *cell = HeightCell {
+                valid: true,
+                per_m: cell.per_m,
+                ix: ix as f64,
+                iy: iy as f64,
+                heights_m: [
+                    self.at(ix, iy),
+                    self.at(ix + 1, iy),
+                    self.at(ix, iy + 1),
+                    self.at(ix + 1, iy + 1),
+                ],
+            };
+        }
+        let [h00, h10, h01, h11] = cell.heights_m;
+        Some(bilinear(h00, h10, h01, h11, fx - cell.ix, fy - cell.iy))
+    }
+
     /// Signed distance of a local point to the surface's tangent plane below/above it (negative inside).
     #[inline]
     pub fn signed_distance(&self, p: &Point3<f64>) -> Option<(f64, SurfaceSample)> {
@@ -130,5 +169,23 @@ mod tests {
         assert_eq!(map.height(0.0371, 0.0123), Some(s.height_m));
         assert!(map.sample(-0.001, 0.0).is_none());
         assert!(map.sample(0.0, 0.06).is_none());
+    }
+
+    #[test]
+    fn a_cached_lookup_is_the_lookup() {
+        let map = HeightMap::from_fn([0.0, 0.1], [-0.05, 0.05], 0.002, |x, y| {
+            0.1 + (40.0 * x).sin() * (30.0 * y).cos() * 0.01
+        });
+        let mut cell = HeightCell::default();
+        // A ray that leaves the grid and comes back, in small and large steps.
+        for i in 0..4000 {
+            let t = f64::from(i) * 3.1e-5 + if i % 97 == 0 { 0.01 } else { 0.0 };
+            let (x, y) = (-0.005 + t, 0.06 - 0.9 * t);
+            assert_eq!(
+                map.height_cached(x, y, &mut cell),
+                map.height(x, y),
+                "{x} {y}"
+            );
+        }
     }
 }
