@@ -31,6 +31,17 @@ fn place(subject: &Subject, view: &str) -> StaticView {
         .place(&face(), &body)
 }
 
+/// One linear frame of `subject` from a placed view.
+fn render_view(subject: &Subject, v: &StaticView, seed: u64) -> UltrasoundFrame {
+    render(
+        subject,
+        &v.world_from_probe,
+        &v.contact,
+        v.pressing_force_n,
+        seed,
+    )
+}
+
 fn render(
     subject: &Subject,
     pose: &Isometry3<f64>,
@@ -75,10 +86,16 @@ fn dark_blobs(f: &UltrasoundFrame) -> Vec<([f64; 2], usize)> {
     let mut sorted: Vec<f64> = smooth[20 * w..].to_vec();
     sorted.sort_by(f64::total_cmp);
     let threshold = 0.5 * sorted[sorted.len() / 2];
+    let dark: Vec<bool> = smooth.iter().map(|s| *s < threshold).collect();
+    connected_regions(&dark, w, h)
+}
+
+/// The 4-connected regions of `mask` (`w` x `h`, row-major): (centroid in px, area in px).
+fn connected_regions(mask: &[bool], w: usize, h: usize) -> Vec<([f64; 2], usize)> {
     let mut seen = vec![false; w * h];
-    let mut blobs = Vec::new();
+    let mut regions = Vec::new();
     for start in 0..w * h {
-        if seen[start] || smooth[start] >= threshold {
+        if seen[start] || !mask[start] {
             continue;
         }
         let (mut stack, mut su, mut sv, mut n) = (vec![start], 0.0, 0.0, 0usize);
@@ -88,28 +105,22 @@ fn dark_blobs(f: &UltrasoundFrame) -> Vec<([f64; 2], usize)> {
             su += u as f64;
             sv += v as f64;
             n += 1;
-            let mut push = |j: usize| {
-                if !seen[j] && smooth[j] < threshold {
+            let neighbours = [
+                (u > 0).then(|| i - 1),
+                (u + 1 < w).then(|| i + 1),
+                (v > 0).then(|| i - w),
+                (v + 1 < h).then(|| i + w),
+            ];
+            for j in neighbours.into_iter().flatten() {
+                if !seen[j] && mask[j] {
                     seen[j] = true;
                     stack.push(j);
                 }
-            };
-            if u > 0 {
-                push(i - 1)
-            }
-            if u + 1 < w {
-                push(i + 1)
-            }
-            if v > 0 {
-                push(i - w)
-            }
-            if v + 1 < h {
-                push(i + w)
             }
         }
-        blobs.push(([su / n as f64, sv / n as f64], n));
+        regions.push(([su / n as f64, sv / n as f64], n));
     }
-    blobs
+    regions
 }
 
 /// The dark blob nearest to `centre_px` and its distance in mm.
@@ -138,13 +149,7 @@ fn the_true_artery_centre_is_where_the_image_shows_the_dark_lumen() {
     subjects.extend((1..4).map(|s| Subject::generate(Split::Train, s)));
     for subject in &subjects {
         let v = place(subject, "carotid-low");
-        let f = render(
-            subject,
-            &v.world_from_probe,
-            &v.contact,
-            v.pressing_force_n,
-            1,
-        );
+        let f = render_view(subject, &v, 1);
         let artery = f
             .truth
             .artery()
@@ -213,37 +218,10 @@ fn lumens_by_threshold(f: &UltrasoundFrame) -> Vec<([f64; 2], usize)> {
     let px_mm2 = f.truth.px_per_mm[0] * f.truth.px_per_mm[1];
     let area_px = |d_mm: f64| std::f64::consts::PI * (0.5 * d_mm).powi(2) * px_mm2;
     let (min_area, max_area) = (area_px(2.0), area_px(10.0));
-    let mut seen = vec![false; w * h];
-    let mut regions = Vec::new();
-    for start in 0..w * h {
-        if seen[start] || !opened[start] {
-            continue;
-        }
-        let (mut stack, mut su, mut sv, mut n) = (vec![start], 0.0, 0.0, 0usize);
-        seen[start] = true;
-        while let Some(i) = stack.pop() {
-            let (u, v) = (i % w, i / w);
-            su += u as f64;
-            sv += v as f64;
-            n += 1;
-            let neighbours = [
-                (u > 0).then(|| i - 1),
-                (u + 1 < w).then(|| i + 1),
-                (v > 0).then(|| i - w),
-                (v + 1 < h).then(|| i + w),
-            ];
-            for j in neighbours.into_iter().flatten() {
-                if !seen[j] && opened[j] {
-                    seen[j] = true;
-                    stack.push(j);
-                }
-            }
-        }
-        if (min_area..=max_area).contains(&(n as f64)) {
-            regions.push(([su / n as f64, sv / n as f64], n));
-        }
-    }
-    regions
+    connected_regions(&opened, w, h)
+        .into_iter()
+        .filter(|(_, n)| (min_area..=max_area).contains(&(*n as f64)))
+        .collect()
 }
 
 #[test]
@@ -256,13 +234,7 @@ fn bifurcation_views_show_two_lumens() {
 
 fn bifurcation_shows_two_lumens(subject: &Subject) {
     let v = place(subject, "carotid-bifurcation");
-    let f = render(
-        subject,
-        &v.world_from_probe,
-        &v.contact,
-        v.pressing_force_n,
-        1,
-    );
+    let f = render_view(subject, &v, 1);
     assert!(f.truth.bifurcation_visible, "{}", subject.id);
     let regions = lumens_by_threshold(&f);
     eprintln!(
@@ -319,13 +291,7 @@ fn the_carotid_wall_is_echogenic_with_posterior_enhancement_below_the_lumen() {
     // is brighter than the same depth beside it, as blood attenuates less than tissue.
     let subject = default_subject();
     let v = place(&subject, "carotid-low");
-    let f = render(
-        &subject,
-        &v.world_from_probe,
-        &v.contact,
-        v.pressing_force_n,
-        1,
-    );
+    let f = render_view(&subject, &v, 1);
     let artery = *f.truth.artery().expect("the artery is in view");
     let (w, h) = (f.width, f.height);
     let mv = f.truth.px_per_mm[1];
@@ -454,21 +420,9 @@ fn speckle_moves_with_the_tissue() {
         0.0,
         &mut moved_contact,
     );
-    let a = render(
-        &subject,
-        &v.world_from_probe,
-        &v.contact,
-        v.pressing_force_n,
-        3,
-    );
+    let a = render_view(&subject, &v, 3);
     let b = render(&subject, &moved, &moved_contact, v.pressing_force_n, 3);
-    let fresh = render(
-        &subject,
-        &v.world_from_probe,
-        &v.contact,
-        v.pressing_force_n,
-        4,
-    );
+    let fresh = render_view(&subject, &v, 4);
     let du = (shift_m * 1e3 * a.truth.px_per_mm[0]).round() as usize;
     // A patch of muscle below the artery, re-aligned by the shift; the skin under the moved probe
     // curves, so its press (and the tissue's compression) differs a little: the best of a few pixels of
@@ -546,13 +500,7 @@ fn the_jugular_vein_flattens_with_force() {
     let mut areas = Vec::new();
     for force in [1.0, 3.0, 6.0] {
         let v = press_onto_skin(&face(), &body, &spec.skin, spec.rotation, force);
-        let f = render(
-            &subject,
-            &v.world_from_probe,
-            &v.contact,
-            v.pressing_force_n,
-            1,
-        );
+        let f = render_view(&subject, &v, 1);
         let area = f
             .labels
             .iter()
@@ -585,27 +533,9 @@ fn the_jugular_vein_flattens_with_force() {
 fn images_are_deterministic_per_seed() {
     let subject = default_subject();
     let v = place(&subject, "carotid-low");
-    let a = render(
-        &subject,
-        &v.world_from_probe,
-        &v.contact,
-        v.pressing_force_n,
-        9,
-    );
-    let b = render(
-        &subject,
-        &v.world_from_probe,
-        &v.contact,
-        v.pressing_force_n,
-        9,
-    );
-    let c = render(
-        &subject,
-        &v.world_from_probe,
-        &v.contact,
-        v.pressing_force_n,
-        10,
-    );
+    let a = render_view(&subject, &v, 9);
+    let b = render_view(&subject, &v, 9);
+    let c = render_view(&subject, &v, 10);
     assert_eq!(a, b, "same seed, same image");
     assert_ne!(a.pixels, c.pixels, "another seed, another speckle");
     let _ = Vector3::<f64>::zeros();

@@ -26,9 +26,11 @@ use crate::robot::model::{
 use crate::subject::Subject;
 use crate::validate::{Checker, Validate};
 
-/// Half extents of the bed (m) and its centre along the body axis; its top is z = 0.
-pub const BED_HALF_EXTENTS_M: (f64, f64, f64) = (1.0, 0.45, 0.3);
-pub const BED_CENTRE_X_M: f64 = 0.4;
+/// Half extents of the bed (m) and its centre along the body axis; its top is z = 0. A 2.2 m
+/// examination bed (the length of a hospital bed with its extension) under the patient from head to
+/// feet: the tallest generated subject (2.0 m) lies on it whole.
+pub const BED_HALF_EXTENTS_M: (f64, f64, f64) = (1.1, 0.45, 0.3);
+pub const BED_CENTRE_X_M: f64 = -0.05;
 
 /// What a ray met.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -312,6 +312,23 @@ enum Motion {
     Static,
 }
 
+impl Motion {
+    /// A point `height_m` above the bottom of a side whose skin edge, point `edge`, stands `span_m`
+    /// above it: rises with the edge by the share of the height, or stays where nothing is shared.
+    fn follow(edge: usize, height_m: f64, span_m: f64) -> Self {
+        let w = if span_m > 1e-9 {
+            (height_m / span_m).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        if w > 0.0 {
+            Motion::Follow(edge, w)
+        } else {
+            Motion::Static
+        }
+    }
+}
+
 /// One cross-section of the trunk at `x`: points (y, z) around it, the skin first (from -y to +y over
 /// the top), then down the +y side, along the bottom and up the -y side.
 #[derive(Clone, Debug)]
@@ -518,19 +535,7 @@ fn torso_sides(skin: &[[f64; 2]], settings: &MeshSettings) -> (Vec<[f64; 2]>, Ve
             .map(|i| {
                 let mut p = bezier(ctrl, i as f64 / k as f64);
                 p[1] = p[1].max(0.0);
-                let w = if e[1] > 1e-9 {
-                    (p[1] / e[1]).clamp(0.0, 1.0)
-                } else {
-                    0.0
-                };
-                (
-                    p,
-                    if w > 0.0 {
-                        Motion::Follow(edge, w)
-                    } else {
-                        Motion::Static
-                    },
-                )
+                (p, Motion::follow(edge, p[1], e[1]))
             })
             .collect::<Vec<_>>()
     };
@@ -569,20 +574,8 @@ fn neck_underside(
             let a = a0 + (a1 - a0) * i as f64 / (n + 1) as f64;
             let p = [c[0] + r * a.sin(), (c[1] + r * a.cos()).max(0.0)];
             let edge = if p[0] >= c[0] { m } else { 0 };
-            let span = skin[edge][1] - bottom_z;
-            let w = if span > 1e-9 {
-                ((p[1] - bottom_z) / span).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            (
-                p,
-                if w > 0.0 {
-                    Motion::Follow(edge, w)
-                } else {
-                    Motion::Static
-                },
-            )
+            let motion = Motion::follow(edge, p[1] - bottom_z, skin[edge][1] - bottom_z);
+            (p, motion)
         })
         .unzip()
 }
@@ -1242,6 +1235,50 @@ mod tests {
                     "{name}: follower rises {rise}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn the_whole_patient_lies_on_the_bed() {
+        // The tallest of 300 generated subjects as well as the usual ones.
+        let tallest = (0..300)
+            .map(|seed| Subject::generate(Split::Train, seed))
+            .max_by(|a, b| a.height_m.total_cmp(&b.height_m))
+            .unwrap();
+        let mut all = bodies();
+        all.push((
+            format!("{} ({:.2} m)", tallest.id, tallest.height_m),
+            PatientBody::from_subject(&tallest),
+        ));
+        let (hx, hy, _) = crate::world::BED_HALF_EXTENTS_M;
+        let (x0, x1) = (
+            crate::world::BED_CENTRE_X_M - hx,
+            crate::world::BED_CENTRE_X_M + hx,
+        );
+        for (name, body) in all {
+            let mesh = PatientMesh::new(&body);
+            let lo = mesh.positions.iter().fold([f32::MAX; 3], |a, p| {
+                [a[0].min(p[0]), a[1].min(p[1]), a[2].min(p[2])]
+            });
+            let hi = mesh.positions.iter().fold([f32::MIN; 3], |a, p| {
+                [a[0].max(p[0]), a[1].max(p[1]), a[2].max(p[2])]
+            });
+            eprintln!(
+                "{name}: x {:.3}..{:.3}, y {:.3}..{:.3} m; bed x {x0:.2}..{x1:.2}, y +-{hy:.2}",
+                lo[0], hi[0], lo[1], hi[1]
+            );
+            assert!(
+                f64::from(lo[0]) > x0 && f64::from(hi[0]) < x1,
+                "{name}: x {} .. {} off the bed {x0} .. {x1}",
+                lo[0],
+                hi[0]
+            );
+            assert!(
+                f64::from(lo[1]) > -hy && f64::from(hi[1]) < hy,
+                "{name}: y {} .. {} off the bed",
+                lo[1],
+                hi[1]
+            );
         }
     }
 
