@@ -5,7 +5,9 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod eval;
 mod image;
+mod train;
 use sono_scan::scan::{RunLimits, ScanOptions, run_scan};
 use sono_scan::scenario::{Scenario, SubjectChoice};
 use sono_sim::subject::Split;
@@ -170,6 +172,15 @@ enum Command {
     },
     /// List the teleoperation devices: which are connected, and why the others are not usable.
     Devices,
+    /// Train a model (`train encoder`): data from the simulation, checkpoints, loss.csv, the weights
+    /// and their manifest in --out; a run started again with the same arguments resumes.
+    Train {
+        #[command(subcommand)]
+        model: train::TrainModel,
+    },
+    /// Evaluate decision makers (`--task carotid --methods vs,hold`) or the landmark encoder
+    /// (`--task landmarks`) on a split's subjects; writes JSON and a markdown table to --out.
+    Eval(eval::EvalArgs),
     /// Print a generated subject as a preset TOML (save it under assets/subjects/ to reuse it).
     Subject {
         #[arg(long, value_parser = ["train", "val", "unseen"], default_value = "train")]
@@ -210,6 +221,11 @@ impl SubjectArgs {
             self.subject_seed,
         )
     }
+}
+
+/// The command as typed, for manifests and reports.
+fn command_line() -> String {
+    std::env::args().collect::<Vec<_>>().join(" ")
 }
 
 /// A command-line number: finite and in `[lo, hi]`, or a message naming the range and its unit.
@@ -482,6 +498,8 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             outln!("{} episodes saved", saved.len());
             Ok(())
         }
+        Command::Train { model } => train::run(model, &command_line()),
+        Command::Eval(args) => eval::run(&args, &command_line()),
         Command::Devices => {
             use sono_teleop::plugin::{TeleopDevices, TeleopPlugin};
             let (mut devices, mut teleop) = TeleopDevices::open(&TeleopPlugin::default());

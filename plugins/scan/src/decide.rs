@@ -396,6 +396,12 @@ fn drive_decider(
             score.push(&frame.truth, frame.width, time_s);
         }
     }
+    if a.stage == Stage::Driving
+        && let Some(score) = &mut a.score
+    {
+        let pressing_force_n = sensors.contact_wrench_probe.map_or(0.0, |w| -w.force_n.z);
+        score.push_force(pressing_force_n, sim.0.config.dt_s);
+    }
     let period_s = a.decision_period_s;
     if a.stage == Stage::Waiting {
         door.send_routine(sensors.time_s, period_s);
@@ -561,8 +567,9 @@ pub struct PolicyOutcome {
     pub seed: u64,
     /// The run ended without a safety stop, a ceiling or a routine failure, and the policy finished.
     pub status: RunStatus,
-    /// Why the policy finished, if it did.
+    /// Why the policy finished, if it did, and when (simulated s).
     pub finished: Option<String>,
+    pub finished_at_s: Option<f64>,
     pub score: TaskScore,
     pub decisions: u64,
     pub actions: usize,
@@ -613,6 +620,7 @@ pub fn run_policy(
         seed,
         status,
         finished: a.finished().map(|(_, why, _)| why.to_string()),
+        finished_at_s: a.finished().map(|(_, _, at_s)| at_s),
         score: a.score.clone().unwrap_or_else(|| TaskScore::new(task)),
         decisions: a.decisions,
         actions: a.taken.len(),

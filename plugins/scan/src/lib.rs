@@ -12,12 +12,15 @@
 //!   reaction delay) in a running scan ([`demo`]);
 //! - [`collect`]: demonstrations to MCAP; [`replay`]: a recording re-driving the simulation;
 //!   [`live`]: an operator's session with devices and recording; [`teleop`]: one in real time;
+//! - [`eval`]: decision makers over unseen subjects, scored by the truth, with Wilson intervals;
 //! - [`metrics`]: one definition of each score; [`views`]: still views for the `image` command.
 
 pub mod collect;
 pub mod decide;
 pub mod demo;
+pub mod eval;
 pub mod hand;
+pub mod landmark_frames;
 pub mod live;
 pub mod liver;
 pub mod metrics;

@@ -49,7 +49,7 @@ pub const DFDT_WINDOW_S: f64 = 0.1;
 
 /// Mean |dF/dt| of a force signal over consecutive window means (N/s), the UltraDP smoothness metric
 /// computed on 100 ms means so the sensor's noise does not dominate it.
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct SmoothnessMeter {
     window_sum: f64,
     window_n: u32,
@@ -124,6 +124,20 @@ impl DetectionScore {
     }
 }
 
+/// Wilson's 95 % score interval of a success rate (`successes` of `trials`): the interval evaluations
+/// report beside each rate (it stays inside [0, 1] and is honest at 0 and n successes).
+pub fn wilson_95(successes: u64, trials: u64) -> (f64, f64) {
+    if trials == 0 {
+        return (0.0, 1.0);
+    }
+    let z = 1.959_963_984_540_054_f64;
+    let n = trials as f64;
+    let p = successes as f64 / n;
+    let centre = (p + z * z / (2.0 * n)) / (1.0 + z * z / n);
+    let half = z / (1.0 + z * z / n) * (p * (1.0 - p) / n + z * z / (4.0 * n * n)).sqrt();
+    ((centre - half).max(0.0), (centre + half).min(1.0))
+}
+
 /// The artery counts as centred when its centre lies within this distance of the image's vertical
 /// centre line (m). UltraDP gives no figure; 2.5 mm is about a third of a common carotid's diameter, so
 /// a centred artery's lumen always covers the centre line.
@@ -190,12 +204,20 @@ pub struct TaskScore {
     /// Frames scored.
     pub frames: u64,
     pub centring: CentringScore,
-    /// Simulated time the bifurcation first showed (s).
+    /// Simulated time the bifurcation first and last showed (s).
     pub bifurcation_at_s: Option<f64>,
+    pub bifurcation_last_s: Option<f64>,
     /// Liver standard planes seen (1-8).
     pub planes_seen: BTreeSet<u8>,
     /// Frames with the probe off the skin (counted in `centring` as lost).
     pub uncoupled_frames: u64,
+    /// Contact losses: a coupled frame followed by one off the skin.
+    pub contact_losses: u64,
+    /// The sensed pressing force over the scan (UltraDP's smoothness: mean |dF/dt|).
+    #[serde(skip)]
+    pub force: SmoothnessMeter,
+    #[serde(skip)]
+    was_coupled: bool,
 }
 
 impl TaskScore {
@@ -205,9 +227,18 @@ impl TaskScore {
             frames: 0,
             centring: CentringScore::default(),
             bifurcation_at_s: None,
+            bifurcation_last_s: None,
             planes_seen: BTreeSet::new(),
             uncoupled_frames: 0,
+            contact_losses: 0,
+            force: SmoothnessMeter::default(),
+            was_coupled: false,
         }
+    }
+
+    /// One controller step's sensed pressing force (N) over `dt_s`.
+    pub fn push_force(&mut self, pressing_force_n: f64, dt_s: f64) {
+        self.force.push(pressing_force_n, dt_s);
     }
 
     /// One ultrasound frame's truth (`width_px` wide) at `time_s`.
@@ -216,7 +247,11 @@ impl TaskScore {
         let coupled = truth.coupled_fraction >= MIN_COUPLED_FRACTION;
         if !coupled {
             self.uncoupled_frames += 1;
+            if self.was_coupled {
+                self.contact_losses += 1;
+            }
         }
+        self.was_coupled = coupled;
         if self.task == Task::Carotid {
             let offset = truth
                 .artery_offset(width_px)
@@ -227,8 +262,9 @@ impl TaskScore {
         if !coupled {
             return;
         }
-        if truth.bifurcation_visible && self.bifurcation_at_s.is_none() {
-            self.bifurcation_at_s = Some(time_s);
+        if truth.bifurcation_visible {
+            self.bifurcation_at_s.get_or_insert(time_s);
+            self.bifurcation_last_s = Some(time_s);
         }
         if truth.liver_plane > 0 {
             self.planes_seen.insert(truth.liver_plane);
@@ -297,6 +333,20 @@ mod tests {
     }
 
     #[test]
+    fn wilson_intervals_match_published_values() {
+        // Newcombe (1998), table I: 81 of 263 gives 0.2553 to 0.3662; 0 of 10 gives 0 to 0.2775.
+        let (lo, hi) = wilson_95(81, 263);
+        assert!(
+            (lo - 0.2553).abs() < 5e-4 && (hi - 0.3662).abs() < 5e-4,
+            "{lo} {hi}"
+        );
+        let (lo, hi) = wilson_95(0, 10);
+        assert!(lo == 0.0 && (hi - 0.2775).abs() < 5e-4, "{lo} {hi}");
+        let (lo, hi) = wilson_95(10, 10);
+        assert!((lo - 0.7225).abs() < 5e-4 && hi == 1.0, "{lo} {hi}");
+    }
+
+    #[test]
     fn centring_counts_frames_inside_the_tolerance() {
         let mut s = CentringScore::default();
         s.push(Some((0.001, 6.7)));
@@ -344,8 +394,11 @@ mod tests {
         assert_eq!(s.centring.frames, 5);
         assert_eq!(s.centring.centred_frames, 2);
         assert_eq!(s.centring.lost_frames, 2);
-        assert_eq!(s.uncoupled_frames, 1);
-        assert_eq!(s.bifurcation_at_s, Some(0.4));
+        assert_eq!((s.uncoupled_frames, s.contact_losses), (1, 1));
+        assert_eq!(
+            (s.bifurcation_at_s, s.bifurcation_last_s),
+            (Some(0.4), Some(0.4))
+        );
         assert!(
             s.summary().starts_with("centred 40.0 % of 5 frames"),
             "{}",

@@ -2,14 +2,25 @@
 //!
 //! [`PolicyRegistry::builtin`] lists what ships; a caller (a test, an evaluation, a user's own crate)
 //! adds its own with [`PolicyRegistry::register`] and runs them through the same door.
+//!
+//! Shipped:
+//! - `hold`: keeps the hand-over's pose and force (the floor of every comparison);
+//! - `vs`: visual servoing on the shipped landmark encoder's detection (carotid;
+//!   `sono_policies::servo`).
 
 use std::collections::BTreeMap;
+use std::sync::{Arc, OnceLock};
 
-use anyhow::{Result, bail};
+use anyhow::{Context, Result, anyhow, bail};
 use sono_decide::{Action, Decision, EpisodeContext, Observation, Policy, Task};
+use sono_imaging::views::LINEAR_PROBE;
+use sono_policies::encoder::Detector;
+use sono_policies::servo::{ServoConfig, VisualServo};
+use sono_sim::probe::{ProbeFace, ProbeSpec};
 
-/// Makes a fresh policy for an episode of a task.
-pub type PolicyFactory = Box<dyn Fn(Task) -> Box<dyn Policy> + Send + Sync>;
+/// Makes a fresh policy for an episode of a task, or says why it cannot (weights that do not load, a
+/// task the policy does not do).
+pub type PolicyFactory = Box<dyn Fn(Task) -> Result<Box<dyn Policy>> + Send + Sync>;
 
 /// Decision makers by name.
 pub struct PolicyRegistry {
@@ -28,6 +39,16 @@ impl PolicyRegistry {
     pub fn builtin() -> Self {
         let mut r = Self::new();
         r.register("hold", |_| Box::new(HoldContact::default()));
+        r.register_fallible("vs", |task| {
+            if task != Task::Carotid {
+                bail!("`vs` scans the carotid only");
+            }
+            let servo = VisualServo::new(
+                ServoConfig::for_width(carotid_image_width_m()?),
+                shipped_detector()?,
+            );
+            Ok(Box::new(servo) as Box<dyn Policy>)
+        });
         r
     }
 
@@ -36,6 +57,15 @@ impl PolicyRegistry {
         &mut self,
         name: &str,
         factory: impl Fn(Task) -> Box<dyn Policy> + Send + Sync + 'static,
+    ) -> &mut Self {
+        self.register_fallible(name, move |task| Ok(factory(task)))
+    }
+
+    /// Adds (or replaces) `name`, made by a factory that can fail (it loads weights, say).
+    pub fn register_fallible(
+        &mut self,
+        name: &str,
+        factory: impl Fn(Task) -> Result<Box<dyn Policy>> + Send + Sync + 'static,
     ) -> &mut Self {
         self.factories.insert(name.to_string(), Box::new(factory));
         self
@@ -48,7 +78,7 @@ impl PolicyRegistry {
     /// A fresh `name` for `task`, or an error listing the known names.
     pub fn make(&self, name: &str, task: Task) -> Result<Box<dyn Policy>> {
         match self.factories.get(name) {
-            Some(f) => Ok(f(task)),
+            Some(f) => f(task).with_context(|| format!("policy `{name}`")),
             None => bail!(
                 "unknown policy `{name}` (known: {})",
                 self.names().join(", ")
@@ -68,6 +98,24 @@ impl std::fmt::Debug for PolicyRegistry {
         f.debug_struct("PolicyRegistry")
             .field("policies", &self.names())
             .finish()
+    }
+}
+
+/// The shipped landmark encoder, loaded once per process and shared by every episode.
+pub fn shipped_detector() -> Result<Arc<Detector>> {
+    static SHIPPED: OnceLock<Result<Arc<Detector>, String>> = OnceLock::new();
+    SHIPPED
+        .get_or_init(|| Detector::shipped().map(Arc::new).map_err(|e| e.to_string()))
+        .clone()
+        .map_err(|e| anyhow!(e))
+}
+
+/// Width of the carotid scans' image (m): the shipped linear probe's aperture.
+pub fn carotid_image_width_m() -> Result<f64> {
+    let path = sono_sim::assets::probe(LINEAR_PROBE);
+    match ProbeSpec::load(&path)?.face {
+        ProbeFace::Linear { aperture_m, .. } => Ok(aperture_m),
+        ProbeFace::Curvilinear { .. } => bail!("{}: not a linear probe", path.display()),
     }
 }
 

@@ -1,0 +1,262 @@
+//! Evaluations of decision makers on subjects they have never seen: every method runs the same trials
+//! (trial `i` scans subject `first_subject_seed + i` of the split, episode seed `i`), scored by the
+//! simulation's truth with [`TaskScore`], and summarised per method with Wilson intervals.
+//!
+//! Carotid success is UltraDP's: the artery centred ([`crate::metrics::CENTRED_TOLERANCE_M`]) in more
+//! than [`CENTRED_SHARE_FOR_SUCCESS`] of the scan's frames, and a stop on the bifurcation: the policy
+//! ended the scan itself, with the bifurcation in view (by the frames' truth) within
+//! [`STOP_AT_BIFURCATION_S`] before the stop. A stop on a false detection, a scan that runs out of time,
+//! and any safety stop are failures.
+
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
+
+use anyhow::Result;
+use serde::Serialize;
+use sono_decide::Task;
+use sono_sim::subject::{Split, Subject};
+
+use crate::decide::{PolicyOutcome, run_policy};
+use crate::metrics::wilson_95;
+use crate::policies::PolicyRegistry;
+
+/// UltraDP's success threshold on the share of centred frames.
+pub const CENTRED_SHARE_FOR_SUCCESS: f64 = 0.6;
+
+/// The bifurcation must have shown this recently (s) when the policy stops.
+pub const STOP_AT_BIFURCATION_S: f64 = 1.0;
+
+/// What to evaluate.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct EvalPlan {
+    pub task: Task,
+    pub methods: Vec<String>,
+    pub split: Split,
+    pub trials: u64,
+    pub first_subject_seed: u64,
+    /// Longest a method drives before its episode ends unfinished (simulated s).
+    pub max_driven_s: f64,
+}
+
+/// One trial of one method.
+#[derive(Clone, Debug, Serialize)]
+pub struct Trial {
+    pub method: String,
+    pub trial: u64,
+    pub subject: String,
+    pub success: bool,
+    /// Why it failed, in one line (`None` on success).
+    pub failure: Option<String>,
+    pub centred_share: f64,
+    pub mean_offset_px: f64,
+    pub mean_offset_mm: f64,
+    pub mean_abs_dfdt_n_per_s: f64,
+    pub contact_losses: u64,
+    pub scan_s: f64,
+    pub finished: Option<String>,
+}
+
+impl Trial {
+    /// The carotid verdict of one outcome.
+    pub fn carotid(method: &str, trial: u64, o: &PolicyOutcome) -> Self {
+        let s = &o.score;
+        let centred_share = s.centring.centred_share();
+        let stop_at_bifurcation = o.finished_at_s.is_some_and(|stop_s| {
+            s.bifurcation_last_s
+                .is_some_and(|seen_s| stop_s - seen_s <= STOP_AT_BIFURCATION_S)
+        });
+        let failure = if let Some(why) = &o.status.failure {
+            Some(why.clone())
+        } else if o.finished.is_none() {
+            Some("did not stop".into())
+        } else if !stop_at_bifurcation {
+            Some(format!(
+                "stopped away from the bifurcation ({})",
+                o.finished.as_deref().unwrap_or("")
+            ))
+        } else if centred_share <= CENTRED_SHARE_FOR_SUCCESS {
+            Some(format!(
+                "centred in {:.0} % of the frames",
+                100.0 * centred_share
+            ))
+        } else {
+            None
+        };
+        Self {
+            method: method.to_string(),
+            trial,
+            subject: o.subject.clone(),
+            success: failure.is_none(),
+            failure,
+            centred_share,
+            mean_offset_px: s.centring.mean_offset_px(),
+            mean_offset_mm: s.centring.mean_offset_mm(),
+            mean_abs_dfdt_n_per_s: s.force.mean_abs_dfdt_n_per_s(),
+            contact_losses: s.contact_losses,
+            scan_s: o.driven_s,
+            finished: o.finished.clone(),
+        }
+    }
+}
+
+/// A method's figures over its trials (means over trials).
+#[derive(Clone, Debug, Serialize)]
+pub struct MethodSummary {
+    pub method: String,
+    pub trials: u64,
+    pub successes: u64,
+    pub success_rate: f64,
+    /// Wilson 95 % interval of the success rate.
+    pub success_interval: (f64, f64),
+    pub centred_share: f64,
+    pub mean_offset_px: f64,
+    pub mean_offset_mm: f64,
+    pub mean_abs_dfdt_n_per_s: f64,
+    pub contact_losses: f64,
+    pub scan_s: f64,
+    /// Failure reasons with how often each came (the reason's text up to its first parenthesis or
+    /// figure).
+    pub failures: Vec<(String, u64)>,
+}
+
+impl MethodSummary {
+    pub fn of(method: &str, trials: &[Trial]) -> Self {
+        let n = trials.len() as u64;
+        let successes = trials.iter().filter(|t| t.success).count() as u64;
+        let mean = |f: &dyn Fn(&Trial) -> f64| {
+            trials.iter().map(f).sum::<f64>() / trials.len().max(1) as f64
+        };
+        let mut failures: Vec<(String, u64)> = Vec::new();
+        for why in trials.iter().filter_map(|t| t.failure.as_deref()) {
+            let kind = why
+                .split(['(', '0', '1', '2', '3', '4', '5', '6', '7', '8', '9'])
+                .next()
+                .unwrap_or(why)
+                .trim()
+                .to_string();
+            match failures.iter_mut().find(|(k, _)| *k == kind) {
+                Some((_, count)) => *count += 1,
+                None => failures.push((kind, 1)),
+            }
+        }
+        failures.sort_by(|a, b| b.1.cmp(&a.1).then_with(|| a.0.cmp(&b.0)));
+        Self {
+            method: method.to_string(),
+            trials: n,
+            successes,
+            success_rate: successes as f64 / n.max(1) as f64,
+            success_interval: wilson_95(successes, n),
+            centred_share: mean(&|t| t.centred_share),
+            mean_offset_px: mean(&|t| t.mean_offset_px),
+            mean_offset_mm: mean(&|t| t.mean_offset_mm),
+            mean_abs_dfdt_n_per_s: mean(&|t| t.mean_abs_dfdt_n_per_s),
+            contact_losses: mean(&|t| t.contact_losses as f64),
+            scan_s: mean(&|t| t.scan_s),
+            failures,
+        }
+    }
+}
+
+/// The evaluation's result: the plan, each method's summary and every trial.
+#[derive(Clone, Debug, Serialize)]
+pub struct Evaluation {
+    pub plan: EvalPlan,
+    pub methods: Vec<MethodSummary>,
+    pub trials: Vec<Trial>,
+}
+
+impl Evaluation {
+    /// The summary as a markdown table.
+    pub fn table(&self) -> String {
+        let mut t = String::from(
+            "| method | success (Wilson 95 %) | centred | offset px / mm | mean abs dF/dt (N/s) | contact losses | scan (s) |\n\
+             |---|---|---|---|---|---|---|\n",
+        );
+        for m in &self.methods {
+            t += &format!(
+                "| {} | {:.0} % ({}/{}; {:.0}-{:.0} %) | {:.0} % | {:.1} / {:.2} | {:.2} | {:.2} | {:.1} |\n",
+                m.method,
+                100.0 * m.success_rate,
+                m.successes,
+                m.trials,
+                100.0 * m.success_interval.0,
+                100.0 * m.success_interval.1,
+                100.0 * m.centred_share,
+                m.mean_offset_px,
+                m.mean_offset_mm,
+                m.mean_abs_dfdt_n_per_s,
+                m.contact_losses,
+                m.scan_s
+            );
+        }
+        t
+    }
+}
+
+/// Runs `plan` with the policies of `registry` on `jobs` threads; `progress` hears each trial done
+/// (with the number done so far). The result does not depend on `jobs`.
+pub fn evaluate(
+    plan: &EvalPlan,
+    registry: &PolicyRegistry,
+    jobs: usize,
+    progress: impl Fn(usize) + Sync,
+) -> Result<Evaluation> {
+    anyhow::ensure!(
+        plan.task == Task::Carotid,
+        "the {} evaluation comes with its own issue; this one scores the carotid task",
+        plan.task.as_str()
+    );
+    // Every method is made once up front, so a missing weights file stops the run before it starts.
+    for m in &plan.methods {
+        registry.make(m, plan.task)?;
+    }
+    let work: Vec<(usize, u64)> = (0..plan.methods.len())
+        .flat_map(|m| (0..plan.trials).map(move |t| (m, t)))
+        .collect();
+    let next = AtomicUsize::new(0);
+    let done = AtomicUsize::new(0);
+    let results: Mutex<Vec<Option<Result<Trial>>>> =
+        Mutex::new((0..work.len()).map(|_| None).collect());
+    std::thread::scope(|scope| {
+        for _ in 0..jobs.clamp(1, work.len().max(1)) {
+            scope.spawn(|| {
+                loop {
+                    let k = next.fetch_add(1, Ordering::Relaxed);
+                    let Some(&(m, trial)) = work.get(k) else {
+                        break;
+                    };
+                    let method = &plan.methods[m];
+                    let result = (|| {
+                        let subject =
+                            Subject::generate(plan.split, plan.first_subject_seed + trial);
+                        let policy = registry.make(method, plan.task)?;
+                        let outcome =
+                            run_policy(plan.task, subject, trial, policy, plan.max_driven_s)?;
+                        Ok(Trial::carotid(method, trial, &outcome))
+                    })();
+                    results.lock().unwrap_or_else(|e| e.into_inner())[k] = Some(result);
+                    progress(done.fetch_add(1, Ordering::Relaxed) + 1);
+                }
+            });
+        }
+    });
+    let trials = results
+        .into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .into_iter()
+        .map(|r| r.expect("every trial ran"))
+        .collect::<Result<Vec<_>>>()?;
+    let methods = plan
+        .methods
+        .iter()
+        .map(|m| {
+            let mine: Vec<Trial> = trials.iter().filter(|t| &t.method == m).cloned().collect();
+            MethodSummary::of(m, &mine)
+        })
+        .collect();
+    Ok(Evaluation {
+        plan: plan.clone(),
+        methods,
+        trials,
+    })
+}

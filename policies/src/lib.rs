@@ -1,0 +1,43 @@
+//! Learned decision makers and their perception, in burn 0.22 on its pure-Rust CPU backend (Flex).
+//!
+//! - [`encoder`]: the landmark encoder (UltraDP's pretraining): a small CNN on the ultrasound frame with
+//!   heads for artery present, its normalised lateral and depth position, and bifurcation visible.
+//! - [`diffusion`]: UltraDP's denoiser (a FiLM-conditioned 1-D temporal U-Net), its squared-cosine
+//!   schedule and DDIM sampling with guidance.
+//! - [`train`]: the encoder's training loop: seeded, resumable from its last epoch, with a loss log.
+//! - [`servo`]: the visual-servoing baseline: a rule on the encoder's detection, under force control.
+//! - [`weights`]: where the shipped weights are.
+//! - [`manifest`]: what every shipped weights file carries beside it (the command that trained it, the
+//!   data set's hash, the commit, the seed, the validation figures), and loading with clear errors.
+//!
+//! Models run on [`cpu`]: Flex, one thread by default (batch-1 inference gains nothing from a second
+//! one and the simulation needs it), seeded for determinism.
+
+pub mod diffusion;
+pub mod encoder;
+pub mod error;
+pub mod manifest;
+pub mod servo;
+pub mod train;
+pub mod weights;
+
+pub use error::PolicyError;
+
+use burn::prelude::Device;
+
+/// The CPU device every model of this crate runs on, its random stream seeded with `seed` (parameter
+/// initialisation draws from it in the order parameters are first used).
+pub fn cpu(seed: u64) -> Device {
+    let device = Device::flex();
+    device.seed(seed);
+    device
+}
+
+/// Sets the number of threads Flex may use (rayon's global pool); only the first call in a process
+/// takes effect, later ones return `false`.
+pub fn set_threads(threads: usize) -> bool {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build_global()
+        .is_ok()
+}
