@@ -19,7 +19,8 @@ use sono_sim::plugin::{JointTorqueCommand, Sim};
 
 fn scan_in_contact() -> ScanApp {
     let mut scenario = Scenario::find("default").expect("default scenario");
-    scenario.routine.hold_s = 1.0e6;
+    // The longest hold a scenario may ask for (an hour): far more than a benchmark run simulates.
+    scenario.routine.hold_s = 3600.0;
     let mut scan = ScanApp::new(&scenario, None).expect("scan builds");
     while scan.routine().phase() != Phase::Hold {
         scan.update().expect("scan runs");
