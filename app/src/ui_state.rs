@@ -78,14 +78,9 @@ pub fn decider_entries() -> Vec<DeciderEntry> {
         })
         .collect();
     out.push(DeciderEntry {
-        label: "visual servoing".into(),
+        label: "UltraDP, behaviour cloning".into(),
         decider: None,
-        unavailable: Some("arrives with the UltraDP baselines".into()),
-    });
-    out.push(DeciderEntry {
-        label: "trained policies".into(),
-        decider: None,
-        unavailable: Some("none trained yet (policies/ lists them as they land)".into()),
+        unavailable: Some("not trained yet (policies/ lists them as they land)".into()),
     });
     out
 }
@@ -394,13 +389,16 @@ mod tests {
     #[test]
     fn the_picker_lists_what_is_not_built_yet() {
         let e = decider_entries();
-        // The routine, the scripted sonographer, the operator and the built-in `hold` policy.
-        assert_eq!(e.iter().filter(|d| d.decider.is_some()).count(), 4);
-        assert!(
-            e.iter()
-                .any(|d| d.decider == Some(Decider::Policy("hold".into())))
-        );
-        let vs = e.iter().find(|d| d.label == "visual servoing").unwrap();
-        assert!(vs.decider.is_none() && vs.unavailable.is_some());
+        // The routine, the scripted sonographer, the operator and the built-in `hold` and `vs`
+        // policies.
+        assert_eq!(e.iter().filter(|d| d.decider.is_some()).count(), 5);
+        for name in ["hold", "vs"] {
+            assert!(
+                e.iter()
+                    .any(|d| d.decider == Some(Decider::Policy(name.into())))
+            );
+        }
+        let later = e.iter().find(|d| d.label.starts_with("UltraDP")).unwrap();
+        assert!(later.decider.is_none() && later.unavailable.is_some());
     }
 }
