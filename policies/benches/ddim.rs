@@ -38,7 +38,13 @@ fn bench(c: &mut Criterion) {
     });
     group.bench_function("denoiser_forward", |b| {
         let noisy = gaussian(&mut rng, [1, ACTION_DIM, HORIZON], &device);
-        b.iter(|| black_box(model.forward(noisy.clone(), &[50], cond.clone()).into_data()))
+        b.iter(|| {
+            black_box(
+                model
+                    .forward(noisy.clone(), &[50], cond.clone())
+                    .into_data(),
+            )
+        })
     });
     group.finish();
     eprintln!("denoiser parameters: {}", model.params());
