@@ -131,7 +131,7 @@ enum Command {
     /// Run one episode of a registered decision maker (see README, "The decision door"): the routine
     /// makes contact, the policy drives; prints the outcome (status, the task's score) as JSON.
     Policy {
-        /// A registered policy's name (`hold` ships).
+        /// A registered policy's name (`hold` and `vs` ship).
         name: String,
         #[arg(long, value_parser = ["carotid", "liver"], default_value = "carotid")]
         task: String,

@@ -193,3 +193,25 @@ fn the_observation_carries_frames_wrench_and_pose_on_the_decision_clock() {
         assert!((2.0..8.0).contains(&f), "pressing {f} N");
     }
 }
+
+#[test]
+fn the_shipped_visual_servoing_scans_two_validation_subjects_to_the_bifurcation() {
+    use sono_scan::eval::Trial;
+    use sono_sim::subject::{Split, Subject};
+    let registry = PolicyRegistry::builtin();
+    for seed in 0..2 {
+        let policy = registry
+            .make("vs", Task::Carotid)
+            .expect("the shipped encoder loads");
+        let outcome = run_policy(
+            Task::Carotid,
+            Subject::generate(Split::Val, seed),
+            seed,
+            policy,
+            40.0,
+        )
+        .unwrap();
+        let trial = Trial::carotid("vs", seed, &outcome);
+        assert!(trial.success, "validation subject {seed}: {trial:?}");
+    }
+}
