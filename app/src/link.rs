@@ -13,6 +13,7 @@ use sono_control::plugin::ControllerKind;
 use sono_control::plugin::{ActiveRoutine, ControlStatus, Controllers, OperatorCommand};
 use sono_imaging::plugin::{LatestUltrasound, LatestWristCamera};
 use sono_imaging::raster::robot_solids;
+use sono_policies::encoder::Landmarks;
 use sono_record::plugin::{Recording, Sink};
 use sono_scan::live::{LiveOptions, SessionLog, Started, live_app};
 use sono_scan::scan::ScanApp;
@@ -166,6 +167,13 @@ impl SimThread {
             last_publish_s: f64::NEG_INFINITY,
             published: 0,
         }
+    }
+
+    /// Whether the episode scans the carotid (the encoder's task: the linear probe on the neck).
+    fn carotid(&self) -> bool {
+        self.options
+            .as_ref()
+            .is_some_and(|o| o.task == sono_scan::task::Task::Carotid)
     }
 
     fn wall_s(&self) -> f64 {
@@ -333,6 +341,7 @@ impl SimThread {
                     height: f.height,
                     pixels: f.pixels.clone(),
                     truth: Some(f.truth.clone()),
+                    detection: self.carotid().then(|| detect(&f.pixels, f.width, f.height)),
                     time_s: latest.time_s,
                 })),
             );
@@ -432,6 +441,13 @@ impl SimThread {
             error: self.error.clone(),
         }
     }
+}
+
+/// The shipped landmark encoder's reading of a frame (the image only, as a policy sees it), or why the
+/// encoder is not available.
+fn detect(pixels: &[u8], width: usize, height: usize) -> Result<Landmarks, String> {
+    let detector = sono_scan::policies::shipped_detector().map_err(|e| format!("{e:#}"))?;
+    Ok(detector.detect(pixels, width, height).0)
 }
 
 fn close_session(scan: &mut ScanApp) {

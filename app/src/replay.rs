@@ -116,6 +116,7 @@ impl Replay {
                                 height: img.height as usize,
                                 pixels: p.clone(),
                                 truth: None,
+                                detection: None,
                                 time_s: t,
                             }),
                         ));

@@ -7,6 +7,7 @@ use nalgebra::Isometry3;
 use sono_control::target::DriveMode;
 use sono_imaging::bmode::FrameTruth;
 use sono_imaging::raster::Solid;
+use sono_policies::encoder::Landmarks;
 use sono_sim::ft_sensor::Wrench;
 use sono_sim::patient::body::PatientBody;
 
@@ -17,6 +18,9 @@ pub struct UltrasoundImage {
     pub height: usize,
     pub pixels: Vec<u8>,
     pub truth: Option<FrameTruth>,
+    /// What the shipped landmark encoder sees in the frame (carotid scans; live only), or why it
+    /// cannot look.
+    pub detection: Option<Result<Landmarks, String>>,
     /// Simulated time of the frame (s).
     pub time_s: f64,
 }

@@ -1,5 +1,6 @@
 //! The ultrasound panel: the image with the trainee overlays (centre line, marker dot, artery outline,
-//! the slide that would centre it, labels), the frame's truth and the task's score.
+//! the slide that would centre it, labels), the frame's truth, the landmark encoder's detection with
+//! its confidence, and the task's score.
 
 use bevy_egui::egui::{self, Color32, FontId, Pos2, Rect, Stroke, Vec2};
 
@@ -96,6 +97,35 @@ pub(super) fn ultrasound_panel(
         if t.liver_plane > 0 {
             ui.label(format!("liver standard plane {}", t.liver_plane));
         }
+    }
+    // The shipped landmark encoder's reading of the image (what `vs` steers by), drawn in green beside
+    // the truth's red.
+    match &img.detection {
+        Some(Ok(d)) => {
+            if d.artery_probability > 0.5 {
+                let c = to(
+                    d.lateral_share * img.width as f64,
+                    d.depth_share * img.height as f64,
+                );
+                let green = Stroke::new(2.0, Color32::from_rgb(60, 230, 90));
+                p.line_segment([c - Vec2::X * 7.0, c + Vec2::X * 7.0], green);
+                p.line_segment([c - Vec2::Y * 7.0, c + Vec2::Y * 7.0], green);
+            }
+            ui.label(format!(
+                "encoder: artery p {:.2}{}, bifurcation p {:.2}",
+                d.artery_probability,
+                if d.artery_probability > 0.5 {
+                    format!(" at {:+.1} px", (d.lateral_share - 0.5) * img.width as f64)
+                } else {
+                    String::new()
+                },
+                d.bifurcation_probability
+            ));
+        }
+        Some(Err(why)) => {
+            ui.label(format!("encoder unavailable: {why}"));
+        }
+        None => {}
     }
     match &st.score {
         Some(s) if v.started || v.source != Source::Live => {

@@ -52,6 +52,16 @@ fn keys_record_pause_step_reset_and_replay() {
     });
     assert_eq!(v.drive_mode, sono_control::target::DriveMode::Assist);
     assert!(v.ultrasound.is_some() && v.wrist.is_some());
+    // The shipped encoder reads the live frames: in contact on the lower neck it finds the artery
+    // where the frame's truth has it.
+    wait_for(&link, "the encoder's detection", 60.0, |v| {
+        v.ultrasound.as_ref().is_some_and(|u| {
+            let truth = u.truth.as_ref().and_then(|t| t.artery());
+            matches!((&u.detection, truth), (Some(Ok(d)), Some(a))
+                if d.artery_probability > 0.5
+                    && (d.lateral_share * u.width as f64 - a.centre_px[0]).abs() < 16.0)
+        })
+    });
 
     link.send(SimCommand::Button(DeviceAction::RecordToggle));
     let v = wait_for(&link, "recording", 60.0, |v| v.session.recording.is_some());
