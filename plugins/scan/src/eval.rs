@@ -114,8 +114,7 @@ pub struct MethodSummary {
     pub mean_abs_dfdt_n_per_s: f64,
     pub contact_losses: f64,
     pub scan_s: f64,
-    /// Failure reasons with how often each came (the reason's text up to its first parenthesis or
-    /// figure).
+    /// Failure reasons with how often each came ([`failure_kind`]: the reason with its figures as `#`).
     pub failures: Vec<(String, u64)>,
 }
 
@@ -128,12 +127,7 @@ impl MethodSummary {
         };
         let mut failures: Vec<(String, u64)> = Vec::new();
         for why in trials.iter().filter_map(|t| t.failure.as_deref()) {
-            let kind = why
-                .split(['(', '0', '1', '2', '3', '4', '5', '6', '7', '8', '9'])
-                .next()
-                .unwrap_or(why)
-                .trim()
-                .to_string();
+            let kind = failure_kind(why);
             match failures.iter_mut().find(|(k, _)| *k == kind) {
                 Some((_, count)) => *count += 1,
                 None => failures.push((kind, 1)),
@@ -155,6 +149,29 @@ impl MethodSummary {
             failures,
         }
     }
+}
+
+/// A failure's kind: its reason with every figure written `#` and any parenthesis dropped, so that
+/// "stopped by safety at 24.45 s: SpeedLimit: probe speed 0.101 m/s ..." and the same stop at another
+/// instant count together, apart from other safety stops.
+pub fn failure_kind(why: &str) -> String {
+    let why = why.split('(').next().unwrap_or(why);
+    let mut kind = String::with_capacity(why.len());
+    let mut chars = why.chars().peekable();
+    while let Some(c) = chars.next() {
+        if c.is_ascii_digit() {
+            while chars
+                .peek()
+                .is_some_and(|d| d.is_ascii_digit() || *d == '.')
+            {
+                chars.next();
+            }
+            kind.push('#');
+        } else {
+            kind.push(c);
+        }
+    }
+    kind.trim().trim_end_matches([':', '.']).trim().to_string()
 }
 
 /// The evaluation's result: the plan, each method's summary and every trial.
@@ -259,4 +276,32 @@ pub fn evaluate(
         methods,
         trials,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn failures_of_one_kind_count_together_apart_from_other_kinds() {
+        let a = "stopped by safety at 24.45 s: SpeedLimit: probe speed 0.101 m/s in contact, above 0.100 m/s: holding";
+        let b = "stopped by safety at 24.90 s: SpeedLimit: probe speed 0.109 m/s in contact, above 0.100 m/s: holding";
+        assert_eq!(
+            failure_kind(a),
+            "stopped by safety at # s: SpeedLimit: probe speed # m/s in contact, above # m/s: holding"
+        );
+        assert_eq!(failure_kind(a), failure_kind(b));
+        assert_ne!(
+            failure_kind(a),
+            failure_kind("stopped by safety at 3.10 s: ForceLimit: pressing force 21.0 N")
+        );
+        assert_eq!(
+            failure_kind("stopped away from the bifurcation (artery not detected for 3.0 s)"),
+            "stopped away from the bifurcation"
+        );
+        assert_eq!(
+            failure_kind("centred in 45 % of the frames"),
+            "centred in # % of the frames"
+        );
+    }
 }
