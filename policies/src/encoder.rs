@@ -11,6 +11,7 @@ use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig2d
 use burn::prelude::*;
 use burn::tensor::activation::{log_sigmoid, sigmoid};
 use serde::{Deserialize, Serialize};
+use sono_decide::score::DetectionScore;
 
 /// Weight of the position heads' squared error (in shares of the image, about 0.4 mm a hundredth
 /// across the linear image) against the two classification losses: an error of 0.05 costs as much as
@@ -349,7 +350,7 @@ pub fn evaluate(
 ) -> EncoderMetrics {
     let (mut loss_sum, mut right) = (0.0, 0usize);
     let (mut lateral, mut depth) = (Vec::new(), Vec::new());
-    let (mut tp, mut fp, mut fn_) = (0usize, 0usize, 0usize);
+    let mut bifurcation = DetectionScore::default();
     let all: Vec<usize> = (0..set.len()).collect();
     for chunk in all.chunks(batch.max(1)) {
         let (_, heads) = model.forward(set.images(chunk, device));
@@ -362,12 +363,7 @@ pub fn evaluate(
                 lateral.push((lm.lateral_share - f64::from(t.lateral_share)).abs());
                 depth.push((lm.depth_share - f64::from(t.depth_share)).abs());
             }
-            match (lm.bifurcation_probability > 0.5, t.bifurcation_visible) {
-                (true, true) => tp += 1,
-                (true, false) => fp += 1,
-                (false, true) => fn_ += 1,
-                (false, false) => {}
-            }
+            bifurcation.push(lm.bifurcation_probability > 0.5, t.bifurcation_visible);
         }
     }
     let n = set.len().max(1) as f64;
@@ -384,11 +380,7 @@ pub fn evaluate(
         lateral_error_mean: mean(&lateral),
         lateral_error_p95: p95,
         depth_error_mean: mean(&depth),
-        bifurcation_f1: if tp == 0 {
-            0.0
-        } else {
-            2.0 * tp as f64 / (2 * tp + fp + fn_) as f64
-        },
+        bifurcation_f1: bifurcation.f1(),
     }
 }
 

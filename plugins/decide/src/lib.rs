@@ -13,6 +13,7 @@
 pub mod action;
 pub mod observation;
 pub mod policy;
+pub mod score;
 
 pub use action::Action;
 pub use observation::{ContactGuess, Observation, RgbdImage, Sensed, UltrasoundImage};

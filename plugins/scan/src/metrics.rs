@@ -86,43 +86,7 @@ impl SmoothnessMeter {
     }
 }
 
-/// Agreement of a binary detector with the truth, step by step.
-#[derive(Clone, Copy, Debug, Default, Serialize)]
-pub struct DetectionScore {
-    pub true_positive: u64,
-    pub false_positive: u64,
-    pub false_negative: u64,
-    pub true_negative: u64,
-}
-
-impl DetectionScore {
-    pub fn push(&mut self, detected: bool, truth: bool) {
-        match (detected, truth) {
-            (true, true) => self.true_positive += 1,
-            (true, false) => self.false_positive += 1,
-            (false, true) => self.false_negative += 1,
-            (false, false) => self.true_negative += 1,
-        }
-    }
-
-    pub fn precision(&self) -> f64 {
-        let d = self.true_positive + self.false_positive;
-        if d == 0 {
-            0.0
-        } else {
-            self.true_positive as f64 / d as f64
-        }
-    }
-
-    pub fn recall(&self) -> f64 {
-        let d = self.true_positive + self.false_negative;
-        if d == 0 {
-            0.0
-        } else {
-            self.true_positive as f64 / d as f64
-        }
-    }
-}
+pub use sono_decide::score::DetectionScore;
 
 /// Wilson's 95 % score interval of a success rate (`successes` of `trials`): the interval evaluations
 /// report beside each rate (it stays inside [0, 1] and is honest at 0 and n successes).
