@@ -1,6 +1,8 @@
-//! The two ROS 2 messages this recorder writes, in CDR (little endian, with the encapsulation header
-//! ROS 2 puts first): `geometry_msgs/msg/WrenchStamped` and `sensor_msgs/msg/JointState`. Alignment is
-//! counted from the end of the 4-byte header, as the XCDR1 rules say.
+//! The ROS 2 messages this recorder writes, in CDR (little endian, with the encapsulation header ROS 2
+//! puts first): `geometry_msgs/msg/WrenchStamped`, `sensor_msgs/msg/JointState`, and the images as
+//! `sensor_msgs/msg/CompressedImage` (PNG) and `sensor_msgs/msg/Image` (depth). Alignment is counted
+//! from the end of the 4-byte header, as the XCDR1 rules say. Byte sequences go in as they are (no
+//! base64, unlike JSON).
 
 /// Appends CDR primitives with their natural alignment.
 #[derive(Debug)]
@@ -37,6 +39,16 @@ impl CdrWriter {
     fn f64(&mut self, v: f64) {
         self.align(8);
         self.buf.extend_from_slice(&v.to_le_bytes());
+    }
+
+    fn u8(&mut self, v: u8) {
+        self.buf.push(v);
+    }
+
+    /// `uint8[]`: the length, then the bytes.
+    fn bytes(&mut self, v: &[u8]) {
+        self.u32(v.len() as u32);
+        self.buf.extend_from_slice(v);
     }
 
     /// Length including the terminating NUL, the bytes, the NUL.
@@ -102,6 +114,35 @@ pub fn joint_state(
     w.buf
 }
 
+/// `sensor_msgs/msg/CompressedImage`: `format` (`png`) and the encoded bytes.
+pub fn compressed_image(stamp_ns: u64, frame_id: &str, format: &str, data: &[u8]) -> Vec<u8> {
+    let mut w = CdrWriter::new();
+    w.header(stamp_ns, frame_id);
+    w.string(format);
+    w.bytes(data);
+    w.buf
+}
+
+/// `sensor_msgs/msg/Image` (little endian rows of `step` bytes).
+pub fn raw_image(
+    stamp_ns: u64,
+    frame_id: &str,
+    [width, height]: [u32; 2],
+    encoding: &str,
+    step: u32,
+    data: &[u8],
+) -> Vec<u8> {
+    let mut w = CdrWriter::new();
+    w.header(stamp_ns, frame_id);
+    w.u32(height);
+    w.u32(width);
+    w.string(encoding);
+    w.u8(0);
+    w.u32(step);
+    w.bytes(data);
+    w.buf
+}
+
 /// Reads back what [`CdrWriter`] wrote (for the recorder's own reader).
 #[derive(Debug)]
 pub struct CdrReader<'a> {
@@ -141,6 +182,16 @@ impl<'a> CdrReader<'a> {
         let bytes = self.take(n)?;
         let text = bytes.strip_suffix(&[0])?;
         String::from_utf8(text.to_vec()).ok()
+    }
+
+    pub fn u8(&mut self) -> Option<u8> {
+        Some(self.take(1)?[0])
+    }
+
+    /// A `uint8[]`, borrowed.
+    pub fn bytes(&mut self) -> Option<&'a [u8]> {
+        let n = self.u32()? as usize;
+        self.take(n)
     }
 
     pub fn f64_seq(&mut self) -> Option<Vec<f64>> {
@@ -204,6 +255,28 @@ float64[] effort
     header_definitions!()
 );
 
+/// `sensor_msgs/msg/CompressedImage`.
+pub const COMPRESSED_IMAGE_SCHEMA: &str = concat!(
+    "std_msgs/Header header
+string format
+uint8[] data
+",
+    header_definitions!()
+);
+
+/// `sensor_msgs/msg/Image`.
+pub const IMAGE_SCHEMA: &str = concat!(
+    "std_msgs/Header header
+uint32 height
+uint32 width
+string encoding
+uint8 is_bigendian
+uint32 step
+uint8[] data
+",
+    header_definitions!()
+);
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -217,6 +290,27 @@ mod tests {
         assert_eq!(r.header(), Some((1_500_000_000, "probe".into())));
         let v: Vec<f64> = (0..6).map(|_| r.f64().unwrap()).collect();
         assert_eq!(v, [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+    }
+
+    #[test]
+    fn images_read_back() {
+        let b = raw_image(3, "cam", [2, 1], "32FC1", 8, &[1, 2, 3, 4, 5, 6, 7, 8]);
+        let mut r = CdrReader::new(&b).unwrap();
+        assert_eq!(r.header(), Some((3, "cam".into())));
+        assert_eq!((r.u32(), r.u32()), (Some(1), Some(2)));
+        assert_eq!(r.string().as_deref(), Some("32FC1"));
+        assert_eq!((r.u8(), r.u32()), (Some(0), Some(8)));
+        assert_eq!(r.bytes(), Some(&[1, 2, 3, 4, 5, 6, 7, 8][..]));
+        let b = compressed_image(3, "probe", "png", &[9; 5]);
+        let mut r = CdrReader::new(&b).unwrap();
+        r.header().unwrap();
+        assert_eq!(r.string().as_deref(), Some("png"));
+        assert_eq!(r.bytes(), Some(&[9; 5][..]));
+        // A length past the end reads as none.
+        let mut r = CdrReader::new(&b[..b.len() - 1]).unwrap();
+        r.header().unwrap();
+        r.string().unwrap();
+        assert!(r.bytes().is_none());
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! # sono_record
 //!
-//! Episodes as MCAP files that Foxglove opens: ultrasound, wrist colour and depth as `foxglove.RawImage`,
-//! probe pose (the simulation's and the kinematic one) and kinematic tree as `foxglove.PoseInFrame` /
+//! Episodes as MCAP files that Foxglove opens: ultrasound and wrist colour as PNG in ROS 2
+//! `CompressedImage`s and wrist depth as an `Image` (CDR, [`png_codec`]), probe pose (the simulation's and the kinematic one) and kinematic tree as `foxglove.PoseInFrame` /
 //! `FrameTransforms`, contact wrench, raw F/T reading and joint states as ROS 2 messages in CDR, the
 //! contact and breathing estimates, the operator's input, the action, the controller mode, safety
 //! events and marks ([`schema`], [`messages`]). Episode metadata goes in MCAP metadata records.
@@ -28,6 +28,7 @@ pub mod limits;
 pub mod loader;
 pub mod messages;
 pub mod plugin;
+pub mod png_codec;
 pub mod reader;
 mod recorder;
 pub mod recover;

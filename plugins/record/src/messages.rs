@@ -9,7 +9,7 @@ pub use sono_control::target::{Action, DriveMode, OperatorInput};
 pub use sono_decide::ContactGuess;
 use sono_sim::ft_sensor::Wrench;
 
-use crate::cdr::{CdrReader, joint_state, split_ns, wrench_stamped};
+use crate::cdr::{CdrReader, compressed_image, joint_state, raw_image, split_ns, wrench_stamped};
 use crate::schema::{self, TopicSpec};
 
 /// Simulation time in nanoseconds (the MCAP log time).
@@ -24,7 +24,8 @@ pub fn s_from_ns(t_ns: TimeNs) -> f64 {
     t_ns as f64 * 1e-9
 }
 
-/// An image as Foxglove's `RawImage` carries it.
+/// An image of an episode: recorded as PNG in a `sensor_msgs/msg/CompressedImage` (8-bit grey and
+/// colour) or raw in a `sensor_msgs/msg/Image` (depth).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Image {
     pub width: u32,
@@ -36,7 +37,8 @@ pub struct Image {
 pub enum Pixels {
     Mono8(Vec<u8>),
     Rgb8(Vec<u8>),
-    /// Depth in metres; NaN where invalid.
+    /// Depth in metres; NaN where invalid. Recorded as `16UC1` whole millimetres (ROS's depth
+    /// convention, 0 for invalid; see [`depth_mm`]), so it reads back rounded to the millimetre.
     Depth32F(Vec<f32>),
 }
 
@@ -45,7 +47,7 @@ impl Pixels {
         match self {
             Pixels::Mono8(_) => "mono8",
             Pixels::Rgb8(_) => "rgb8",
-            Pixels::Depth32F(_) => "32FC1",
+            Pixels::Depth32F(_) => "16UC1",
         }
     }
 
@@ -53,15 +55,36 @@ impl Pixels {
         match self {
             Pixels::Mono8(_) => 1,
             Pixels::Rgb8(_) => 3,
-            Pixels::Depth32F(_) => 4,
+            Pixels::Depth32F(_) => 2,
         }
     }
 
     fn bytes(&self) -> Vec<u8> {
         match self {
             Pixels::Mono8(v) | Pixels::Rgb8(v) => v.clone(),
-            Pixels::Depth32F(v) => v.iter().flat_map(|d| d.to_le_bytes()).collect(),
+            Pixels::Depth32F(v) => v.iter().flat_map(|d| depth_mm(*d).to_le_bytes()).collect(),
         }
+    }
+}
+
+/// A depth (m) as the recorder stores it: whole millimetres, 0 for invalid (NaN, not positive, or
+/// under half a millimetre), at most 65.535 m. The camera's noise at its near limit is 0.2 mm, its
+/// range 0.07-0.5 m: the rounding (0.5 mm at most) is of the noise's size, and the frame shrinks
+/// from four bytes a pixel to two, which zstd compresses well (depth is smooth).
+pub fn depth_mm(depth_m: f32) -> u16 {
+    if depth_m.is_finite() && depth_m > 0.0 {
+        (f64::from(depth_m) * 1e3).round().min(f64::from(u16::MAX)) as u16
+    } else {
+        0
+    }
+}
+
+/// What [`depth_mm`] stored, back in metres (NaN for 0).
+pub fn depth_m_from_mm(mm: u16) -> f32 {
+    if mm == 0 {
+        f32::NAN
+    } else {
+        (f64::from(mm) * 1e-3) as f32
     }
 }
 
@@ -174,9 +197,9 @@ impl Sample {
     pub fn encode(&self, t_ns: TimeNs) -> Vec<u8> {
         let stamp = time_json(t_ns);
         let value = match self {
-            Sample::Ultrasound(im) => image_json(&stamp, "probe", im),
+            Sample::Ultrasound(im) => return image_cdr(t_ns, "probe", im),
             Sample::WristColour(im) | Sample::WristDepth(im) => {
-                image_json(&stamp, "wrist_camera", im)
+                return image_cdr(t_ns, "wrist_camera", im);
             }
             Sample::UltrasoundTruth(truth) => json!({ "timestamp": stamp, "truth": truth }),
             Sample::ProbePose(p) | Sample::ProbePoseKinematic(p) => json!({
@@ -258,6 +281,23 @@ impl Sample {
         }
         if topic == schema::FT_RAW.topic {
             return wrench_from_cdr(data).map(Sample::FtRaw);
+        }
+        let image_topic = [
+            schema::ULTRASOUND,
+            schema::WRIST_COLOUR,
+            schema::WRIST_DEPTH,
+        ]
+        .iter()
+        .position(|t| t.topic == topic);
+        if let Some(k) = image_topic
+            && data.first() != Some(&b'{')
+        {
+            let im = image_from_cdr(data)?;
+            return Some(match k {
+                0 => Sample::Ultrasound(im),
+                1 => Sample::WristColour(im),
+                _ => Sample::WristDepth(im),
+            });
         }
         if topic == schema::JOINTS.topic {
             let mut r = CdrReader::new(data)?;
@@ -395,26 +435,61 @@ fn quat(v: &Value) -> Option<UnitQuaternion<f64>> {
     ((n - 1.0).abs() < 1e-6).then(|| UnitQuaternion::new_unchecked(q))
 }
 
-fn image_json(stamp: &Value, frame_id: &str, im: &Image) -> Value {
-    json!({
-        "timestamp": stamp,
-        "frame_id": frame_id,
-        "width": im.width,
-        "height": im.height,
-        "encoding": im.pixels.encoding(),
-        "step": im.width * im.pixels.bytes_per_pixel(),
-        "data": BASE64.encode(im.pixels.bytes()),
-    })
+/// An 8-bit image as a PNG `CompressedImage`, depth as a raw `Image`.
+fn image_cdr(t_ns: TimeNs, frame_id: &str, im: &Image) -> Vec<u8> {
+    match crate::png_codec::encode(im) {
+        Some(png) => compressed_image(t_ns, frame_id, "png", &png),
+        None => raw_image(
+            t_ns,
+            frame_id,
+            [im.width, im.height],
+            im.pixels.encoding(),
+            im.width * im.pixels.bytes_per_pixel(),
+            &im.pixels.bytes(),
+        ),
+    }
 }
 
+/// What [`image_cdr`] wrote: a PNG `CompressedImage` or a raw `Image`, told apart by the field after
+/// the header (a format string, or the height).
+fn image_from_cdr(data: &[u8]) -> Option<Image> {
+    let mut r = CdrReader::new(data)?;
+    r.header()?;
+    let mut peek = CdrReader::new(data)?;
+    peek.header()?;
+    if peek.string().as_deref() == Some("png") {
+        r.string()?;
+        return crate::png_codec::decode(r.bytes()?);
+    }
+    let height = r.u32()?;
+    let width = r.u32()?;
+    let encoding = r.string()?;
+    if r.u8()? != 0 {
+        return None;
+    }
+    let _step = r.u32()?;
+    pixels_from_raw(width, height, &encoding, r.bytes()?.to_vec())
+}
+
+/// Episodes recorded before the images went to CDR: `foxglove.RawImage` in JSON, base64 data.
 fn image_from_json(v: &Value) -> Option<Image> {
     let width = u32::try_from(v["width"].as_u64()?).ok()?;
     let height = u32::try_from(v["height"].as_u64()?).ok()?;
     let data = BASE64.decode(v["data"].as_str()?).ok()?;
-    let n = (width * height) as usize;
-    let pixels = match v["encoding"].as_str()? {
+    pixels_from_raw(width, height, v["encoding"].as_str()?, data)
+}
+
+fn pixels_from_raw(width: u32, height: u32, encoding: &str, data: Vec<u8>) -> Option<Image> {
+    let n = (width as usize).checked_mul(height as usize)?;
+    let pixels = match encoding {
         "mono8" if data.len() == n => Pixels::Mono8(data),
         "rgb8" if data.len() == 3 * n => Pixels::Rgb8(data),
+        "16UC1" if data.len() == 2 * n => Pixels::Depth32F(
+            data.chunks_exact(2)
+                .map(|c| depth_m_from_mm(u16::from_le_bytes([c[0], c[1]])))
+                .collect(),
+        ),
+        // Episodes recorded before depth went to millimetres.
         "32FC1" if data.len() == 4 * n => Pixels::Depth32F(
             data.chunks_exact(4)
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))

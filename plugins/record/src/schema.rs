@@ -1,9 +1,11 @@
-//! The topics of an episode and their schemas. Foxglove's well-known schemas in JSON encoding (bytes as
-//! base64, times as `{sec, nsec}`), ROS 2 messages in CDR, and this project's own JSON schemas for what
-//! has no well-known type. The JSON schemas are written from Foxglove's message reference
+//! The topics of an episode and their schemas. Foxglove's well-known schemas in JSON encoding (times as
+//! `{sec, nsec}`), ROS 2 messages in CDR (the images among them, whose bytes JSON would carry as
+//! base64), and this project's own JSON schemas for what has no well-known type. The JSON schemas are written from Foxglove's message reference
 //! (docs.foxglove.dev/docs/sdk/schemas); Foxglove recognises them by name.
 
-use crate::cdr::{JOINT_STATE_SCHEMA, WRENCH_STAMPED_SCHEMA};
+use crate::cdr::{
+    COMPRESSED_IMAGE_SCHEMA, IMAGE_SCHEMA, JOINT_STATE_SCHEMA, WRENCH_STAMPED_SCHEMA,
+};
 
 /// A topic's name, its schema and the encodings.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -36,15 +38,6 @@ macro_rules! quaternion_schema {
 macro_rules! schema {
     ($($part:expr),* $(,)?) => { concat!($($part),*) };
 }
-
-/// `foxglove.RawImage`.
-pub const RAW_IMAGE_SCHEMA: &str = schema!(
-    r#"{"title":"foxglove.RawImage","description":"A raw image","type":"object","properties":{"#,
-    r#""timestamp":{"title":"time","type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}},"#,
-    r#""frame_id":{"type":"string"},"width":{"type":"integer","minimum":0},"height":{"type":"integer","minimum":0},"#,
-    r#""encoding":{"type":"string","description":"mono8, rgb8, 16UC1, 32FC1, ..."},"step":{"type":"integer","minimum":0,"description":"Byte length of a row"},"#,
-    r#""data":{"type":"string","contentEncoding":"base64"}}}"#
-);
 
 /// `foxglove.PoseInFrame`.
 pub const POSE_IN_FRAME_SCHEMA: &str = schema!(
@@ -147,17 +140,24 @@ pub const BREATHING_SCHEMA: &str = schema!(
     r#","inspiration":{"type":["boolean","null"]}},"required":["timestamp","inspiration"]}"#
 );
 
-pub const ULTRASOUND: TopicSpec =
-    json_topic("/ultrasound/image", "foxglove.RawImage", RAW_IMAGE_SCHEMA);
+/// The frame as PNG (lossless): bytes in CDR, where JSON would need base64 (a third more).
+pub const ULTRASOUND: TopicSpec = cdr_topic(
+    "/ultrasound/image",
+    "sensor_msgs/msg/CompressedImage",
+    COMPRESSED_IMAGE_SCHEMA,
+);
 pub const ULTRASOUND_TRUTH: TopicSpec = json_topic(
     "/ultrasound/truth",
     "sonodojo.FrameTruth",
     FRAME_TRUTH_SCHEMA,
 );
-pub const WRIST_COLOUR: TopicSpec =
-    json_topic("/wrist/color", "foxglove.RawImage", RAW_IMAGE_SCHEMA);
-pub const WRIST_DEPTH: TopicSpec =
-    json_topic("/wrist/depth", "foxglove.RawImage", RAW_IMAGE_SCHEMA);
+pub const WRIST_COLOUR: TopicSpec = cdr_topic(
+    "/wrist/color",
+    "sensor_msgs/msg/CompressedImage",
+    COMPRESSED_IMAGE_SCHEMA,
+);
+/// Depth as 16UC1 whole millimetres (0 invalid), raw: zstd compresses it (`messages::depth_mm`).
+pub const WRIST_DEPTH: TopicSpec = cdr_topic("/wrist/depth", "sensor_msgs/msg/Image", IMAGE_SCHEMA);
 pub const PROBE_POSE: TopicSpec =
     json_topic("/probe/pose", "foxglove.PoseInFrame", POSE_IN_FRAME_SCHEMA);
 /// The probe pose from the arm's own kinematics at the sensed joint positions: what a policy is given

@@ -12,6 +12,7 @@ use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use serde::Deserialize;
 use sono_control::target::Action;
 use sono_record::loader::{DataLoader, LoaderConfig, Part, Steps};
+use sono_record::messages::depth_mm;
 use sono_record::messages::{
     ContactGuess, ControllerMode, DriveMode, FrameTransform, Image, JointState, LogLevel, LogLine,
     OperatorInput, Pixels, Sample,
@@ -185,15 +186,15 @@ fn write_episode(path: &Path, n: u64) -> Vec<(u64, Sample)> {
     written
 }
 
-/// NaN != NaN: compare images bit for bit.
+/// Depth as it is recorded: whole millimetres, invalid as 0 (NaN != NaN, so compare those).
 fn same(a: &Sample, b: &Sample) -> bool {
     match (a, b) {
         (Sample::WristDepth(x), Sample::WristDepth(y)) => {
-            let bits = |i: &Image| match &i.pixels {
-                Pixels::Depth32F(v) => v.iter().map(|d| d.to_bits()).collect::<Vec<_>>(),
+            let mm = |i: &Image| match &i.pixels {
+                Pixels::Depth32F(v) => v.iter().map(|d| depth_mm(*d)).collect::<Vec<_>>(),
                 _ => vec![],
             };
-            x.width == y.width && bits(x) == bits(y)
+            x.width == y.width && mm(x) == mm(y) && !mm(x).is_empty()
         }
         _ => a == b,
     }
@@ -251,6 +252,24 @@ struct RosWrenchStamped {
     header: RosHeader,
     wrench: RosWrench,
 }
+/// `sensor_msgs/msg/CompressedImage`.
+#[derive(Deserialize, Debug)]
+struct RosCompressedImage {
+    header: RosHeader,
+    format: String,
+    data: Vec<u8>,
+}
+/// `sensor_msgs/msg/Image`.
+#[derive(Deserialize, Debug)]
+struct RosImage {
+    header: RosHeader,
+    height: u32,
+    width: u32,
+    encoding: String,
+    is_bigendian: u8,
+    step: u32,
+    data: Vec<u8>,
+}
 #[derive(Deserialize, Debug)]
 struct RosJointState {
     header: RosHeader,
@@ -267,7 +286,6 @@ fn time_ok(v: &serde_json::Value, t_ns: u64) {
 
 #[test]
 fn foxglove_and_ros_schemas_decode_with_independent_readers() {
-    use base64::Engine;
     let dir = tempfile::tempdir().unwrap();
     let path = dir.path().join("ep.mcap");
     write_episode(&path, 12);
@@ -320,6 +338,49 @@ fn foxglove_and_ros_schemas_decode_with_independent_readers() {
                         assert!(w.wrench.force.x.abs() <= 0.1 && w.wrench.torque.y.abs() <= 0.002);
                         assert_eq!(w.wrench.torque.z.to_bits(), 1e-4f64.to_bits());
                     }
+                    "sensor_msgs/msg/CompressedImage" => {
+                        let im: RosCompressedImage = cdr::deserialize(&m.data).unwrap();
+                        assert_eq!(im.header.stamp.sec as u64, t / 1_000_000_000);
+                        assert_eq!(u64::from(im.header.stamp.nanosec), t % 1_000_000_000);
+                        assert_eq!(im.format, "png");
+                        // The png crate's decoder, not the recorder's reader.
+                        let decoder = png::Decoder::new(std::io::Cursor::new(&im.data[..]));
+                        let mut reader = decoder.read_info().unwrap();
+                        let mut px = vec![0; reader.output_buffer_size().unwrap()];
+                        let info = reader.next_frame(&mut px).unwrap();
+                        assert_eq!(info.bit_depth, png::BitDepth::Eight);
+                        if m.channel.topic == "/ultrasound/image" {
+                            assert_eq!(im.header.frame_id, "probe");
+                            assert_eq!((info.width, info.height), (16, 8));
+                            assert_eq!(info.color_type, png::ColorType::Grayscale);
+                            assert_eq!(px[1], px[0].wrapping_add(7));
+                        } else {
+                            assert_eq!(m.channel.topic, "/wrist/color");
+                            assert_eq!(im.header.frame_id, "wrist_camera");
+                            assert_eq!((info.width, info.height), (4, 3));
+                            assert_eq!(info.color_type, png::ColorType::Rgb);
+                            assert_eq!(px[1], px[0].wrapping_add(5));
+                        }
+                    }
+                    "sensor_msgs/msg/Image" => {
+                        let im: RosImage = cdr::deserialize(&m.data).unwrap();
+                        assert_eq!(m.channel.topic, "/wrist/depth");
+                        assert_eq!(im.header.frame_id, "wrist_camera");
+                        assert_eq!(im.header.stamp.sec as u64, t / 1_000_000_000);
+                        assert_eq!((im.width, im.height), (4, 3));
+                        assert_eq!((im.encoding.as_str(), im.is_bigendian), ("16UC1", 0));
+                        assert_eq!(im.step, 8);
+                        assert_eq!(im.data.len(), 24);
+                        let mm: Vec<u16> = im
+                            .data
+                            .chunks_exact(2)
+                            .map(|c| u16::from_le_bytes(c.try_into().unwrap()))
+                            .collect();
+                        // Millimetres, 0 where the camera saw nothing.
+                        assert_eq!(mm[5], 0);
+                        assert_eq!(mm[1] - mm[0], 10, "{mm:?}");
+                        assert!((100..=112).contains(&mm[0]), "{mm:?}");
+                    }
                     "sensor_msgs/msg/JointState" => {
                         let j: RosJointState = cdr::deserialize(&m.data).unwrap();
                         assert_eq!(j.name.len(), 7);
@@ -348,22 +409,6 @@ fn foxglove_and_ros_schemas_decode_with_independent_readers() {
                     }
                 }
                 match schema.name.as_str() {
-                    "foxglove.RawImage" => {
-                        time_ok(&v["timestamp"], t);
-                        let (w, h) = (v["width"].as_u64().unwrap(), v["height"].as_u64().unwrap());
-                        let step = v["step"].as_u64().unwrap();
-                        let data = base64::engine::general_purpose::STANDARD
-                            .decode(v["data"].as_str().unwrap())
-                            .unwrap();
-                        assert_eq!(data.len() as u64, step * h);
-                        let bpp = match v["encoding"].as_str().unwrap() {
-                            "mono8" => 1,
-                            "rgb8" => 3,
-                            "32FC1" => 4,
-                            e => panic!("encoding {e}"),
-                        };
-                        assert_eq!(step, w * bpp);
-                    }
                     "foxglove.PoseInFrame" => {
                         time_ok(&v["timestamp"], t);
                         assert_eq!(v["frame_id"], "world");
