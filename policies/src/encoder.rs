@@ -389,6 +389,7 @@ pub fn evaluate(
 pub struct Detector {
     model: LandmarkEncoder,
     input_px: usize,
+    feature_dim: usize,
     device: Device,
 }
 
@@ -397,6 +398,7 @@ impl Detector {
         Self {
             model: model.valid(),
             input_px: config.input_px,
+            feature_dim: config.feature_dim,
             device,
         }
     }
@@ -415,15 +417,38 @@ impl Detector {
 
     /// The landmarks and the features of one `width x height` grey frame.
     pub fn detect(&self, pixels: &[u8], width: usize, height: usize) -> (Landmarks, Vec<f32>) {
-        let small = downsample(pixels, width, height, self.input_px);
+        self.detect_batch(&[(pixels, width, height)])
+            .pop()
+            .expect("one frame in, one out")
+    }
+
+    /// [`Detector::detect`] of several frames in one pass (the same numbers, batched).
+    pub fn detect_batch(&self, frames: &[(&[u8], usize, usize)]) -> Vec<(Landmarks, Vec<f32>)> {
+        if frames.is_empty() {
+            return Vec::new();
+        }
+        let small: Vec<Vec<u8>> = frames
+            .iter()
+            .map(|(p, w, h)| downsample(p, *w, *h, self.input_px))
+            .collect();
+        let refs: Vec<&[u8]> = small.iter().map(Vec::as_slice).collect();
         let (features, heads) =
             self.model
-                .forward(image_tensor(&[&small], self.input_px, &self.device));
-        let landmarks = read_heads(heads)[0];
+                .forward(image_tensor(&refs, self.input_px, &self.device));
+        let [_, dim] = features.dims();
         let features = features
             .into_data()
             .try_into_vec::<f32>()
             .expect("the features are f32");
-        (landmarks, features)
+        read_heads(heads)
+            .into_iter()
+            .zip(features.chunks(dim))
+            .map(|(l, f)| (l, f.to_vec()))
+            .collect()
+    }
+
+    /// Length of the feature vector.
+    pub fn feature_dim(&self) -> usize {
+        self.feature_dim
     }
 }

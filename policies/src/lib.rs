@@ -4,8 +4,13 @@
 //!   heads for artery present, its normalised lateral and depth position, and bifurcation visible.
 //! - [`diffusion`]: UltraDP's denoiser (a FiLM-conditioned 1-D temporal U-Net), its squared-cosine
 //!   schedule and DDIM sampling with guidance.
-//! - [`train`]: the encoder's training loop: seeded, resumable from its last epoch, with a loss log.
+//! - [`train`]: the encoder's training loop: seeded, resumable from its last epoch, with a loss log;
+//!   [`checkpoint`]: a run's state and log files, written so that a killed run keeps its last copy.
 //! - [`servo`]: the visual-servoing baseline: a rule on the encoder's detection, under force control.
+//! - [`ultradp`]: UltraDP's diffusion policy and the behaviour-cloning baseline: features, data,
+//!   models, training, and the policy that runs them with guidance.
+//! - [`watch`]: what every carotid scanner watches: the encoder's reading of each new frame and when
+//!   the scan ends (the bifurcation seen, the artery lost, too far).
 //! - [`weights`]: where the shipped weights are.
 //! - [`manifest`]: what every shipped weights file carries beside it (the command that trained it, the
 //!   data set's hash, the commit, the seed, the validation figures), and loading with clear errors.
@@ -13,12 +18,15 @@
 //! Models run on [`cpu`]: Flex, one thread by default (batch-1 inference gains nothing from a second
 //! one and the simulation needs it), seeded for determinism.
 
+pub mod checkpoint;
 pub mod diffusion;
 pub mod encoder;
 pub mod error;
 pub mod manifest;
 pub mod servo;
 pub mod train;
+pub mod ultradp;
+pub mod watch;
 pub mod weights;
 
 pub use error::PolicyError;

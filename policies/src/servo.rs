@@ -12,6 +12,7 @@ use nalgebra::{Isometry3, Vector3};
 use sono_decide::{Action, Decision, EpisodeContext, Observation, Policy};
 
 use crate::encoder::{Detector, Landmarks};
+use crate::watch::{ScanWatch, WatchConfig};
 
 /// The rule's settings.
 #[derive(Clone, Debug, PartialEq)]
@@ -25,14 +26,8 @@ pub struct ServoConfig {
     pub max_lateral_speed_m_per_s: f64,
     /// Pressing force held (N).
     pub pressing_force_n: f64,
-    /// The artery counts as detected above this probability; the bifurcation likewise.
-    pub presence_threshold: f64,
-    pub bifurcation_threshold: f64,
-    /// Consecutive frames with the bifurcation detected before the scan stops.
-    pub confirm_frames: usize,
-    /// Give up after this long without the artery (s) or this far up the neck (m).
-    pub lost_timeout_s: f64,
-    pub max_scan_length_m: f64,
+    /// Detection thresholds and when the scan ends.
+    pub watch: WatchConfig,
 }
 
 impl ServoConfig {
@@ -45,11 +40,7 @@ impl ServoConfig {
             lateral_gain_per_s: 1.5,
             max_lateral_speed_m_per_s: 0.01,
             pressing_force_n: 5.0,
-            presence_threshold: 0.5,
-            bifurcation_threshold: 0.5,
-            confirm_frames: 3,
-            lost_timeout_s: 3.0,
-            max_scan_length_m: 0.10,
+            watch: WatchConfig::default(),
         }
     }
 }
@@ -59,54 +50,23 @@ impl ServoConfig {
 pub struct VisualServo {
     pub config: ServoConfig,
     detector: Arc<Detector>,
-    /// The last frame looked at and what the encoder saw there.
-    frame_index: Option<u64>,
-    seen: Option<Landmarks>,
-    bifurcation_frames: usize,
-    start_x_m: f64,
-    last_artery_s: f64,
+    watch: ScanWatch,
     period_s: f64,
-    finished: Option<String>,
 }
 
 impl VisualServo {
     pub fn new(config: ServoConfig, detector: Arc<Detector>) -> Self {
         Self {
+            watch: ScanWatch::new(config.watch.clone()),
             config,
             detector,
-            frame_index: None,
-            seen: None,
-            bifurcation_frames: 0,
-            start_x_m: 0.0,
-            last_artery_s: 0.0,
             period_s: sono_decide::DECISION_PERIOD_S,
-            finished: None,
         }
     }
 
     /// What the encoder saw in the newest frame.
     pub fn seen(&self) -> Option<Landmarks> {
-        self.seen
-    }
-
-    fn look(&mut self, observation: &Observation) {
-        let Some(us) = &observation.ultrasound else {
-            return;
-        };
-        if self.frame_index == Some(us.index) {
-            return;
-        }
-        self.frame_index = Some(us.index);
-        let (seen, _) = self.detector.detect(&us.pixels, us.width, us.height);
-        self.seen = Some(seen);
-        if seen.artery_probability > self.config.presence_threshold {
-            self.last_artery_s = observation.time_s();
-        }
-        if seen.bifurcation_probability > self.config.bifurcation_threshold {
-            self.bifurcation_frames += 1;
-        } else {
-            self.bifurcation_frames = 0;
-        }
+        self.watch.seen()
     }
 }
 
@@ -116,38 +76,28 @@ impl Policy for VisualServo {
     }
 
     fn reset(&mut self, context: &EpisodeContext) {
-        self.frame_index = None;
-        self.seen = None;
-        self.bifurcation_frames = 0;
-        self.start_x_m = context.world_from_probe.translation.vector.x;
-        self.last_artery_s = context.start_s;
+        self.watch.reset(context);
         self.period_s = context.decision_period_s;
-        self.finished = None;
     }
 
     fn act(&mut self, observation: &Observation) -> Decision {
-        self.look(observation);
-        let c = &self.config;
-        let force_n = c.pressing_force_n;
-        let now = observation.time_s();
+        self.watch.look(&self.detector, observation);
+        let force_n = self.config.pressing_force_n;
         let world_from_probe = &observation.sensed.world_from_probe;
-        if self.bifurcation_frames >= c.confirm_frames {
-            self.finished = Some("bifurcation detected".into());
-        } else if now - self.last_artery_s > c.lost_timeout_s {
-            self.finished = Some(format!("artery not detected for {:.1} s", c.lost_timeout_s));
-        } else if world_from_probe.translation.vector.x - self.start_x_m > c.max_scan_length_m {
-            self.finished = Some(format!(
-                "no bifurcation within {:.0} mm",
-                c.max_scan_length_m * 1e3
-            ));
-        }
-        if self.finished.is_some() {
+        if self
+            .watch
+            .check(observation.time_s(), world_from_probe)
+            .is_some()
+        {
             return Decision::one(Action::hold(force_n));
         }
-        let artery = self
-            .seen
-            .filter(|s| s.artery_probability > c.presence_threshold);
-        let step = servo_step(c, artery.as_ref(), world_from_probe, self.period_s);
+        let artery = self.watch.artery();
+        let step = servo_step(
+            &self.config,
+            artery.as_ref(),
+            world_from_probe,
+            self.period_s,
+        );
         Decision::one(Action::new(
             Isometry3::translation(step.x, step.y, 0.0),
             force_n,
@@ -155,7 +105,7 @@ impl Policy for VisualServo {
     }
 
     fn finished(&self) -> Option<String> {
-        self.finished.clone()
+        self.watch.finished()
     }
 }
 

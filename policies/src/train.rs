@@ -15,6 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::PolicyError;
+use crate::checkpoint::{RunFiles, read_json, write_csv, write_json};
 use crate::encoder::{
     EncoderMetrics, LandmarkEncoder, LandmarkEncoderConfig, LandmarkSet, evaluate, loss,
 };
@@ -59,32 +60,6 @@ struct RunState {
     data_hash: String,
     log: Vec<EpochLog>,
     best_epoch: Option<usize>,
-}
-
-/// The files of a run in its directory.
-#[derive(Clone, Debug)]
-pub struct RunFiles {
-    pub dir: PathBuf,
-}
-
-impl RunFiles {
-    pub fn model(&self) -> PathBuf {
-        self.dir.join("checkpoint-model.bpk")
-    }
-    pub fn optimiser(&self) -> PathBuf {
-        self.dir.join("checkpoint-optimiser.bpk")
-    }
-    pub fn state(&self) -> PathBuf {
-        self.dir.join("checkpoint.json")
-    }
-    /// The best epoch's weights so far.
-    pub fn best(&self) -> PathBuf {
-        self.dir.join("best.bpk")
-    }
-    /// The loss curves: one row per epoch.
-    pub fn log_csv(&self) -> PathBuf {
-        self.dir.join("loss.csv")
-    }
 }
 
 /// What a finished run gives.
@@ -155,7 +130,7 @@ pub fn train_encoder(
     let train_device = device.clone().autodiff();
     let optimiser_config = AdamWConfig::new().with_weight_decay(settings.weight_decay as f32);
     let (mut model, mut optimiser, mut state) = if files.state().exists() {
-        let state = read_state(&files.state())?;
+        let state: RunState = read_json(&files.state())?;
         // More epochs continue a run; anything else makes it another run.
         let same_settings = TrainSettings {
             epochs: settings.epochs,
@@ -235,7 +210,7 @@ pub fn train_encoder(
         optimiser
             .save(files.optimiser())
             .map_err(|e| ck(&files.optimiser())(e.to_string()))?;
-        write_state(&files.state(), &state)?;
+        write_json(&files.state(), &state)?;
         write_log(&files.log_csv(), &state.log)?;
     }
     let best_epoch = state
@@ -272,47 +247,22 @@ fn save_model(model: &LandmarkEncoder, path: &Path) -> Result<(), PolicyError> {
         })
 }
 
-fn read_state(path: &Path) -> Result<RunState, PolicyError> {
-    let err = |reason: String| PolicyError::Checkpoint {
-        path: path.to_path_buf(),
-        reason,
-    };
-    let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
-    serde_json::from_str(&text).map_err(|e| err(e.to_string()))
-}
-
-fn write_state(path: &Path, state: &RunState) -> Result<(), PolicyError> {
-    let err = |reason: String| PolicyError::Checkpoint {
-        path: path.to_path_buf(),
-        reason,
-    };
-    let tmp = path.with_extension("json.tmp");
-    let text = serde_json::to_string_pretty(state).map_err(|e| err(e.to_string()))?;
-    std::fs::write(&tmp, text).map_err(|e| err(e.to_string()))?;
-    std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))
-}
-
 fn write_log(path: &Path, log: &[EpochLog]) -> Result<(), PolicyError> {
-    let err = |reason: String| PolicyError::Checkpoint {
-        path: path.to_path_buf(),
-        reason,
-    };
-    let mut w = csv::Writer::from_path(path).map_err(|e| err(e.to_string()))?;
-    w.write_record([
-        "epoch",
-        "train_loss",
-        "validation_loss",
-        "presence_accuracy",
-        "lateral_error_mean",
-        "lateral_error_p95",
-        "depth_error_mean",
-        "bifurcation_f1",
-        "seconds",
-    ])
-    .map_err(|e| err(e.to_string()))?;
-    for e in log {
-        let v = &e.validation;
-        w.write_record(
+    write_csv(
+        path,
+        [
+            "epoch",
+            "train_loss",
+            "validation_loss",
+            "presence_accuracy",
+            "lateral_error_mean",
+            "lateral_error_p95",
+            "depth_error_mean",
+            "bifurcation_f1",
+            "seconds",
+        ],
+        log.iter().map(|e| {
+            let v = &e.validation;
             [
                 e.epoch as f64,
                 e.train_loss,
@@ -324,11 +274,8 @@ fn write_log(path: &Path, log: &[EpochLog]) -> Result<(), PolicyError> {
                 v.bifurcation_f1,
                 e.seconds,
             ]
-            .map(|x| x.to_string()),
-        )
-        .map_err(|e| err(e.to_string()))?;
-    }
-    w.flush().map_err(|e| err(e.to_string()))
+        }),
+    )
 }
 
 /// Loads encoder weights through their manifest: the model, its configuration and the manifest.
@@ -360,6 +307,12 @@ pub fn load_encoder(
 
 /// Held while a run seeds the backend's random stream and initialises its model.
 static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Takes [`INIT`] (a panicked holder left nothing half-done that matters: the lock only orders draws).
+pub(crate) fn init_lock() -> std::sync::MutexGuard<'static, ()> {
+    INIT.lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
 
 /// The manifest's name of the landmark encoder.
 pub const ENCODER_MODEL: &str = "landmark_encoder";
