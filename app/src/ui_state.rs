@@ -69,20 +69,20 @@ pub struct DeciderEntry {
 
 /// Every decision maker the picker lists.
 pub fn decider_entries() -> Vec<DeciderEntry> {
-    let mut out: Vec<DeciderEntry> = Decider::all()
+    Decider::all()
         .into_iter()
-        .map(|d| DeciderEntry {
-            label: d.label(),
-            decider: Some(d),
-            unavailable: None,
+        .map(|d| {
+            let unavailable = match &d {
+                Decider::Policy(name) => sono_scan::policies::missing_weights(name),
+                _ => None,
+            };
+            DeciderEntry {
+                label: d.label(),
+                decider: unavailable.is_none().then_some(d),
+                unavailable,
+            }
         })
-        .collect();
-    out.push(DeciderEntry {
-        label: "UltraDP, behaviour cloning".into(),
-        decider: None,
-        unavailable: Some("not trained yet (policies/ lists them as they land)".into()),
-    });
-    out
+        .collect()
 }
 
 /// Everything that defines an episode.
@@ -387,18 +387,32 @@ mod tests {
     }
 
     #[test]
-    fn the_picker_lists_what_is_not_built_yet() {
+    fn the_picker_lists_every_policy_and_says_which_lack_weights() {
         let e = decider_entries();
-        // The routine, the scripted sonographer, the operator and the built-in `hold` and `vs`
-        // policies.
-        assert_eq!(e.iter().filter(|d| d.decider.is_some()).count(), 5);
-        for name in ["hold", "vs"] {
+        let registry = sono_scan::policies::PolicyRegistry::builtin();
+        // The routine, the scripted sonographer, the operator, then every registered policy.
+        assert_eq!(e.len(), 3 + registry.names().len());
+        for name in registry.names() {
+            let entry = e
+                .iter()
+                .find(|d| d.label == format!("policy `{name}`"))
+                .unwrap();
+            match sono_scan::policies::missing_weights(name) {
+                None => assert_eq!(entry.decider, Some(Decider::Policy(name.into()))),
+                Some(why) => {
+                    assert!(
+                        entry.decider.is_none() && (why.contains(".bpk") || why.contains(".json"))
+                    );
+                    assert_eq!(entry.unavailable.as_deref(), Some(why.as_str()));
+                }
+            }
+        }
+        for name in ["hold", "vs", "ultradp", "bc"] {
             assert!(
                 e.iter()
-                    .any(|d| d.decider == Some(Decider::Policy(name.into())))
+                    .any(|d| d.decider == Some(Decider::Policy(name.into()))),
+                "{name} is shipped and can be picked"
             );
         }
-        let later = e.iter().find(|d| d.label.starts_with("UltraDP")).unwrap();
-        assert!(later.decider.is_none() && later.unavailable.is_some());
     }
 }

@@ -8,6 +8,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sono_policies::encoder::{LandmarkEncoderConfig, LandmarkSet};
 use sono_policies::manifest::{DataSummary, Manifest};
 use sono_policies::train::{ENCODER_MODEL, TrainSettings, data_hash, train_encoder};
+use sono_policies::ultradp::data::ChunkSet;
+use sono_policies::ultradp::features::Inputs;
+use sono_policies::ultradp::model::{ChunkModelConfig, Method};
+use sono_policies::ultradp::train::{ChunkTrainSettings, train_chunk_model};
+use sono_scan::demo_chunks::{demo_chunks, episode_files};
 use sono_scan::landmark_frames::landmark_frames;
 use sono_sim::subject::Split;
 
@@ -16,6 +21,46 @@ pub enum TrainModel {
     /// The landmark encoder: frames at random neck poses of `train` subjects (validation: `val`
     /// subjects), labelled from the frame truth. Resumes from a checkpoint in --out.
     Encoder(EncoderArgs),
+    /// UltraDP's diffusion policy on recorded carotid demonstrations (`collect`), with the shipped
+    /// landmark encoder frozen; `--without wrench` (or pose) trains an ablation. Resumes from --out.
+    Ultradp(ChunkArgs),
+    /// The behaviour-cloning baseline: the same inputs and data, the chunk regressed directly.
+    Bc(ChunkArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ChunkArgs {
+    /// Folders of training demonstrations (comma-separated).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "out/demos/train-a,out/demos/train-b"
+    )]
+    demos: Vec<PathBuf>,
+    /// Folder of validation demonstrations (`collect --split val`): early stopping and selection.
+    #[arg(long, default_value = "out/demos/val")]
+    val_demos: PathBuf,
+    /// Observation groups left out (ablations): wrench, pose, wrist, ultrasound.
+    #[arg(long, value_delimiter = ',', value_parser = ["wrench", "pose", "wrist", "ultrasound"])]
+    without: Vec<String>,
+    #[arg(long, default_value_t = 12_000)]
+    steps: usize,
+    #[arg(long, default_value_t = 64)]
+    batch: usize,
+    #[arg(long, default_value_t = 3e-4)]
+    learning_rate: f64,
+    #[arg(long, default_value_t = 500)]
+    eval_every: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Run folder: the cached features, checkpoints, loss.csv, the weights and their manifest.
+    /// Default `out/train/NAME`.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    quiet: bool,
 }
 
 #[derive(Args, Debug)]
@@ -50,6 +95,8 @@ pub struct EncoderArgs {
 pub fn run(model: TrainModel, command_line: &str) -> Result<()> {
     match model {
         TrainModel::Encoder(args) => encoder(&args, command_line),
+        TrainModel::Ultradp(args) => chunk_model(Method::Diffusion, &args, command_line),
+        TrainModel::Bc(args) => chunk_model(Method::Bc, &args, command_line),
     }
 }
 
@@ -115,13 +162,7 @@ fn encoder(a: &EncoderArgs, command_line: &str) -> Result<()> {
         );
     }
     let weights = a.out.join("landmark_encoder.bpk");
-    std::fs::copy(&outcome.weights, &weights).with_context(|| {
-        format!(
-            "cannot copy {} to {}",
-            outcome.weights.display(),
-            weights.display()
-        )
-    })?;
+    copy_weights(&outcome.weights, &weights)?;
     let manifest = Manifest {
         model: ENCODER_MODEL.into(),
         config: serde_json::to_value(&config)?,
@@ -156,6 +197,160 @@ fn encoder(a: &EncoderArgs, command_line: &str) -> Result<()> {
         outcome.best.lateral_error_mean * width_mm,
         outcome.best.lateral_error_p95 * width_mm,
         outcome.best.bifurcation_f1
+    );
+    Ok(())
+}
+
+/// The best checkpoint's weights to the run's named weights file.
+fn copy_weights(from: &std::path::Path, to: &std::path::Path) -> Result<()> {
+    std::fs::copy(from, to)
+        .map(|_| ())
+        .with_context(|| format!("cannot copy {} to {}", from.display(), to.display()))
+}
+
+/// One validation line of a chunk model's run.
+fn step_line(l: &sono_policies::ultradp::train::StepLog) -> String {
+    format!(
+        "step {:>6}: train loss {:.4}, validation loss {:.4}, validation action error {:.4} ({:.0} s)",
+        l.step, l.train_loss, l.validation_loss, l.validation_action_mse, l.seconds
+    )
+}
+
+/// The manifest's name of a chunk model: `ultradp`, `bc`, or an ablation (`ultradp_no_wrench`).
+pub fn chunk_model_name(method: Method, without: &[String]) -> String {
+    let mut name = match method {
+        Method::Diffusion => "ultradp".to_string(),
+        Method::Bc => "bc".to_string(),
+    };
+    for w in without {
+        name += &format!("_no_{w}");
+    }
+    name
+}
+
+fn chunk_model(method: Method, a: &ChunkArgs, command_line: &str) -> Result<()> {
+    sono_policies::set_threads(a.threads);
+    let name = chunk_model_name(method, &a.without);
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("out/train").join(&name));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let detector = sono_scan::policies::shipped_detector()?;
+    let data = |dirs: &[PathBuf], what: &str| -> Result<(ChunkSet, usize, Vec<String>)> {
+        let files = episode_files(dirs)?;
+        let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
+        let key = sono_policies::manifest::fingerprint(&[names.join("\n").as_bytes()]);
+        let cache = out.join(format!("features-{what}-{key:016x}.bin"));
+        if let Ok(set) = ChunkSet::load(&cache) {
+            return Ok((set, files.len(), Vec::new()));
+        }
+        let bar = bar(
+            a.quiet,
+            files.len() as u64,
+            &format!("{what} demonstrations"),
+        );
+        let summary = demo_chunks(&files, &detector, |_| bar.inc(1))?;
+        bar.finish_and_clear();
+        summary.set.save(&cache)?;
+        let skipped = summary
+            .skipped
+            .iter()
+            .map(|(p, why)| format!("{}: {why}", p.display()))
+            .collect();
+        Ok((summary.set, files.len(), skipped))
+    };
+    let (train, train_files, skipped_train) = data(&a.demos, "train")?;
+    let (val, val_files, skipped_val) = data(std::slice::from_ref(&a.val_demos), "val")?;
+    for s in skipped_train.iter().chain(&skipped_val) {
+        println!("skipped {s}");
+    }
+    println!(
+        "{} training episodes ({} decisions) of {train_files} files, {} validation episodes ({} decisions) of {val_files}",
+        train.episodes.len(),
+        train.decisions(),
+        val.episodes.len(),
+        val.decisions()
+    );
+    let mut inputs = Inputs::ALL;
+    for w in &a.without {
+        match w.as_str() {
+            "wrench" => inputs.wrench = false,
+            "pose" => inputs.pose = false,
+            "wrist" => inputs.wrist = false,
+            _ => inputs.ultrasound = false,
+        }
+    }
+    let config = ChunkModelConfig::new(method, inputs, train.normaliser());
+    let settings = ChunkTrainSettings {
+        steps: a.steps,
+        batch: a.batch,
+        learning_rate: a.learning_rate,
+        eval_every: a.eval_every,
+        seed: a.seed,
+        ..ChunkTrainSettings::default()
+    };
+    let bar = bar(a.quiet, a.steps as u64, "training");
+    let outcome = train_chunk_model(&config, &train, &val, &settings, &out, |l| {
+        bar.set_position(l.step as u64);
+        bar.set_message(format!(
+            "loss {:.4}, validation action error {:.4}",
+            l.train_loss, l.validation_action_mse
+        ));
+        if a.quiet {
+            println!("{}", step_line(l));
+        }
+    })?;
+    bar.finish_and_clear();
+    // With the progress bar, the log once at the end (quiet runs printed it as it came).
+    if !a.quiet {
+        for l in &outcome.log {
+            println!("{}", step_line(l));
+        }
+    }
+    let weights = out.join(format!("{name}.bpk"));
+    copy_weights(&outcome.weights, &weights)?;
+    let params = match method {
+        Method::Diffusion => config.unet().init(&sono_policies::cpu(0)).params(),
+        Method::Bc => config.bc().init(&sono_policies::cpu(0)).params(),
+    };
+    let manifest = Manifest {
+        model: name.clone(),
+        config: serde_json::to_value(&config)?,
+        params,
+        command: command_line.to_string(),
+        data: DataSummary {
+            description: format!(
+                "scripted-sonographer carotid demonstrations: training {} ({} episodes, {} decisions), validation {} ({} episodes, {} decisions); frozen shipped landmark encoder",
+                a.demos
+                    .iter()
+                    .map(|d| d.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                train.episodes.len(),
+                train.decisions(),
+                a.val_demos.display(),
+                val.episodes.len(),
+                val.decisions()
+            ),
+            hash: outcome.data_hash.clone(),
+            train_frames: train.decisions(),
+            validation_frames: val.decisions(),
+        },
+        commit: commit(),
+        seed: a.seed,
+        epoch: outcome.best.step,
+        epochs_run: outcome.log.last().map_or(0, |l| l.step),
+        train_seconds: outcome.log.iter().map(|l| l.seconds).sum(),
+        validation: serde_json::to_value(outcome.best)?,
+    };
+    manifest.save(&Manifest::path_for(&weights))?;
+    println!(
+        "wrote {} (step {}: validation action error {:.4}, loss {:.4})",
+        weights.display(),
+        outcome.best.step,
+        outcome.best.validation_action_mse,
+        outcome.best.validation_loss
     );
     Ok(())
 }

@@ -7,7 +7,7 @@
 //! planes ([`planes`]) and per-frame ground truth ([`truth`]: lumen centres and radii, bifurcation,
 //! visible structures, plane class, intercostal flag, pixels per mm; for labels, metrics and the
 //! scripted demonstrators, never for a policy's input), and wrist and overhead RGB-D cameras
-//! ([`camera`], drawn by [`raster`]).
+//! ([`camera`], drawn by [`raster`]), and the structural similarity of two frames ([`ssim`]).
 //! [`plugin::ImagingPlugin`] renders frames at their own rate (30 Hz) after the physics step.
 
 pub mod anatomy;
@@ -20,6 +20,7 @@ pub mod psf;
 pub mod raster;
 pub mod speckle;
 pub mod specular;
+pub mod ssim;
 pub mod tissue;
 pub mod torso;
 pub mod truth;

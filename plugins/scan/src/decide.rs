@@ -47,6 +47,7 @@ use sono_record::plugin::Marks;
 use sono_sim::plugin::{Sensors, Sim};
 use sono_sim::subject::Subject;
 
+use crate::album::FrameAlbum;
 use crate::demo::{DemoReport, Demonstrator, Privileged, imager_for, start_assist};
 use crate::metrics::TaskScore;
 use crate::scan::{RunLimits, ScanApp, ScanSystems};
@@ -105,6 +106,9 @@ pub struct ActiveDecider {
     pub taken: Vec<(f64, Action)>,
     /// The task's score over the frames since the hand-over (`None` for the routine alone).
     pub score: Option<TaskScore>,
+    /// The frames since the hand-over by position along the neck, when asked for
+    /// ([`ActiveDecider::keeping_frames`]; the evaluation's comparison with the expert).
+    pub album: Option<FrameAlbum>,
     frames_seen: u64,
     ultrasound: Option<Arc<UltrasoundImage>>,
     wrist: Option<Arc<RgbdImage>>,
@@ -176,10 +180,17 @@ impl ActiveDecider {
             decisions: 0,
             taken: Vec::new(),
             score: task.map(TaskScore::new),
+            album: None,
             frames_seen: 0,
             ultrasound: None,
             wrist: None,
         }
+    }
+
+    /// Keeps the scan's frames in [`ActiveDecider::album`].
+    pub fn keeping_frames(mut self) -> Self {
+        self.album = Some(FrameAlbum::default());
+        self
     }
 
     pub fn name(&self) -> &str {
@@ -395,6 +406,10 @@ fn drive_decider(
         if let Some(score) = &mut a.score {
             score.push(&frame.truth, frame.width, time_s);
         }
+        if let Some(album) = &mut a.album {
+            let along_m = sensors.world_from_probe.translation.vector.x;
+            album.offer(along_m, time_s, frame.width, frame.height, &frame.pixels);
+        }
     }
     if a.stage == Stage::Driving
         && let Some(score) = &mut a.score
@@ -575,6 +590,9 @@ pub struct PolicyOutcome {
     pub actions: usize,
     /// From the hand-over to the end (s).
     pub driven_s: f64,
+    /// The frames along the neck, if the decider kept them.
+    #[serde(skip)]
+    pub album: Option<FrameAlbum>,
 }
 
 /// Runs `policy` on `task` for `subject` (episode `seed`): the demo scenario's routine makes contact,
@@ -586,8 +604,20 @@ pub fn run_policy(
     policy: Box<dyn Policy>,
     max_driven_s: f64,
 ) -> Result<PolicyOutcome> {
-    let scenario = demo_scenario(task, &subject, seed)?;
     let active = ActiveDecider::policy(policy, task, subject.id.clone(), seed, DECISION_PERIOD_S);
+    run_decider(task, subject, seed, active, max_driven_s)
+}
+
+/// Runs `active` (a policy or a demonstrator) on `task` for `subject` (episode `seed`) as
+/// [`run_policy`] does; the outcome holds its album if it keeps one.
+pub fn run_decider(
+    task: Task,
+    subject: Subject,
+    seed: u64,
+    active: ActiveDecider,
+    max_driven_s: f64,
+) -> Result<PolicyOutcome> {
+    let scenario = demo_scenario(task, &subject, seed)?;
     let mut scan = ScanApp::with_extras(&scenario, subject, None, |app| set_decider(app, active))?;
     let limits = RunLimits {
         max_sim_s: Some(scan.expected_duration_s() + max_driven_s + 10.0),
@@ -610,13 +640,14 @@ pub fn run_policy(
     )?;
     let status = scan.run_status();
     let now = scan.sim().state().time_s;
-    let a = scan.app.world().resource::<ActiveDecider>();
-    let subject = &scan.sim().subject;
+    let subject_id = scan.sim().subject.id.clone();
+    let split = scan.sim().subject.split.as_str().to_string();
+    let mut a = scan.app.world_mut().resource_mut::<ActiveDecider>();
     Ok(PolicyOutcome {
         policy: a.name().to_string(),
         task,
-        subject: subject.id.clone(),
-        split: subject.split.as_str().into(),
+        subject: subject_id,
+        split,
         seed,
         status,
         finished: a.finished().map(|(_, why, _)| why.to_string()),
@@ -625,6 +656,7 @@ pub fn run_policy(
         decisions: a.decisions,
         actions: a.taken.len(),
         driven_s: a.started_s.map_or(0.0, |t0| now - t0),
+        album: a.album.take(),
     })
 }
 

@@ -7,6 +7,10 @@
 //! ended the scan itself, with the bifurcation in view (by the frames' truth) within
 //! [`STOP_AT_BIFURCATION_S`] before the stop. A stop on a false detection, a scan that runs out of time,
 //! and any safety stop are failures.
+//!
+//! Each trial's frames are also compared with the scripted expert's on the same subject and episode
+//! seed, at matched positions along the neck ([`crate::album`]): the expert scans each subject once
+//! per evaluation, whatever the number of methods.
 
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
@@ -16,7 +20,9 @@ use serde::Serialize;
 use sono_decide::Task;
 use sono_sim::subject::{Split, Subject};
 
-use crate::decide::{PolicyOutcome, run_policy};
+use crate::album::{FrameAlbum, expert_similarity};
+use crate::decide::{ActiveDecider, DECISION_PERIOD_S, PolicyOutcome, run_decider};
+use crate::demo::scripted_sonographer;
 use crate::metrics::wilson_95;
 use crate::policies::PolicyRegistry;
 
@@ -54,6 +60,10 @@ pub struct Trial {
     pub contact_losses: u64,
     pub scan_s: f64,
     pub finished: Option<String>,
+    /// Mean SSIM of the scan's frames against the scripted expert's on the same subject at matched
+    /// positions along the neck ([`crate::album`]), and the share of its frames matched.
+    pub expert_ssim: Option<f64>,
+    pub expert_matched_share: Option<f64>,
 }
 
 impl Trial {
@@ -95,7 +105,17 @@ impl Trial {
             contact_losses: s.contact_losses,
             scan_s: o.driven_s,
             finished: o.finished.clone(),
+            expert_ssim: None,
+            expert_matched_share: None,
         }
+    }
+
+    /// With the scan's frames compared with the expert's ([`expert_similarity`]).
+    pub fn with_expert(mut self, scan: &FrameAlbum, expert: &FrameAlbum) -> Self {
+        let s = expert_similarity(scan, expert);
+        self.expert_ssim = s.mean_ssim;
+        self.expert_matched_share = Some(s.matched_share());
+        self
     }
 }
 
@@ -114,6 +134,8 @@ pub struct MethodSummary {
     pub mean_abs_dfdt_n_per_s: f64,
     pub contact_losses: f64,
     pub scan_s: f64,
+    /// Mean over the trials with matched frames (`None`: no trial had any).
+    pub expert_ssim: Option<f64>,
     /// Failure reasons with how often each came ([`failure_kind`]: the reason with its figures as `#`).
     pub failures: Vec<(String, u64)>,
 }
@@ -146,6 +168,10 @@ impl MethodSummary {
             mean_abs_dfdt_n_per_s: mean(&|t| t.mean_abs_dfdt_n_per_s),
             contact_losses: mean(&|t| t.contact_losses as f64),
             scan_s: mean(&|t| t.scan_s),
+            expert_ssim: {
+                let v: Vec<f64> = trials.iter().filter_map(|t| t.expert_ssim).collect();
+                (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+            },
             failures,
         }
     }
@@ -186,12 +212,12 @@ impl Evaluation {
     /// The summary as a markdown table.
     pub fn table(&self) -> String {
         let mut t = String::from(
-            "| method | success (Wilson 95 %) | centred | offset px / mm | mean abs dF/dt (N/s) | contact losses | scan (s) |\n\
-             |---|---|---|---|---|---|---|\n",
+            "| method | success (Wilson 95 %) | centred | offset px / mm | SSIM to the expert | mean abs dF/dt (N/s) | contact losses | scan (s) |\n\
+             |---|---|---|---|---|---|---|---|\n",
         );
         for m in &self.methods {
             t += &format!(
-                "| {} | {:.0} % ({}/{}; {:.0}-{:.0} %) | {:.0} % | {:.1} / {:.2} | {:.2} | {:.2} | {:.1} |\n",
+                "| {} | {:.0} % ({}/{}; {:.0}-{:.0} %) | {:.0} % | {:.1} / {:.2} | {} | {:.2} | {:.2} | {:.1} |\n",
                 m.method,
                 100.0 * m.success_rate,
                 m.successes,
@@ -201,12 +227,68 @@ impl Evaluation {
                 100.0 * m.centred_share,
                 m.mean_offset_px,
                 m.mean_offset_mm,
+                m.expert_ssim.map_or("-".to_string(), |s| format!("{s:.3}")),
                 m.mean_abs_dfdt_n_per_s,
                 m.contact_losses,
                 m.scan_s
             );
         }
         t
+    }
+}
+
+/// The scripted expert's frames of each trial's subject, made by the first method to need them and
+/// dropped when the last has used them.
+struct ExpertFrames<'a> {
+    plan: &'a EvalPlan,
+    methods: usize,
+    slots: Mutex<std::collections::BTreeMap<u64, ExpertSlot>>,
+}
+
+struct ExpertSlot {
+    album: std::sync::Arc<std::sync::OnceLock<Result<std::sync::Arc<FrameAlbum>, String>>>,
+    uses: usize,
+}
+
+impl<'a> ExpertFrames<'a> {
+    fn new(plan: &'a EvalPlan, methods: usize) -> Self {
+        Self {
+            plan,
+            methods,
+            slots: Mutex::new(std::collections::BTreeMap::new()),
+        }
+    }
+
+    /// The expert's frames on trial `trial`'s subject, with the trial's episode seed (so the same
+    /// scatterer field): the scripted sonographer's scan from the same hand-over.
+    fn of(&self, trial: u64) -> Result<std::sync::Arc<FrameAlbum>> {
+        let cell = {
+            let mut slots = self.slots.lock().unwrap_or_else(|e| e.into_inner());
+            let slot = slots.entry(trial).or_insert_with(|| ExpertSlot {
+                album: Default::default(),
+                uses: 0,
+            });
+            slot.uses += 1;
+            let cell = slot.album.clone();
+            if slot.uses == self.methods {
+                slots.remove(&trial);
+            }
+            cell
+        };
+        cell.get_or_init(|| {
+            let plan = self.plan;
+            let subject = Subject::generate(plan.split, plan.first_subject_seed + trial);
+            (|| {
+                let expert = scripted_sonographer(plan.task, &subject, trial)?;
+                let active =
+                    ActiveDecider::demonstrator(expert, subject.id.clone(), trial).keeping_frames();
+                let outcome = run_decider(plan.task, subject, trial, active, plan.max_driven_s)?;
+                Ok(std::sync::Arc::new(outcome.album.unwrap_or_default()))
+            })()
+            .map_err(|e: anyhow::Error| format!("the expert's scan of trial {trial}: {e:#}"))
+        })
+        .clone()
+        .map_err(|e| anyhow::anyhow!(e))
     }
 }
 
@@ -227,9 +309,13 @@ pub fn evaluate(
     for m in &plan.methods {
         registry.make(m, plan.task)?;
     }
-    let work: Vec<(usize, u64)> = (0..plan.methods.len())
-        .flat_map(|m| (0..plan.trials).map(move |t| (m, t)))
+    // Trial-major, so that each subject's expert frames are made once and dropped once every method
+    // has been compared with them.
+    let methods = plan.methods.len();
+    let work: Vec<(usize, u64)> = (0..plan.trials)
+        .flat_map(|t| (0..methods).map(move |m| (m, t)))
         .collect();
+    let experts = ExpertFrames::new(plan, methods);
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<Result<Trial>>>> =
@@ -247,9 +333,22 @@ pub fn evaluate(
                         let subject =
                             Subject::generate(plan.split, plan.first_subject_seed + trial);
                         let policy = registry.make(method, plan.task)?;
+                        let active = ActiveDecider::policy(
+                            policy,
+                            plan.task,
+                            subject.id.clone(),
+                            trial,
+                            DECISION_PERIOD_S,
+                        )
+                        .keeping_frames();
                         let outcome =
-                            run_policy(plan.task, subject, trial, policy, plan.max_driven_s)?;
-                        Ok(Trial::carotid(method, trial, &outcome))
+                            run_decider(plan.task, subject, trial, active, plan.max_driven_s)?;
+                        let expert = experts.of(trial);
+                        let verdict = Trial::carotid(method, trial, &outcome);
+                        Ok(match (&outcome.album, expert?.as_ref()) {
+                            (Some(scan), expert) => verdict.with_expert(scan, expert),
+                            (None, _) => verdict,
+                        })
                     })();
                     results.lock().unwrap_or_else(|e| e.into_inner())[k] = Some(result);
                     progress(done.fetch_add(1, Ordering::Relaxed) + 1);

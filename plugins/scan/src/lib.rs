@@ -10,14 +10,18 @@
 //! - the scripted sonographers ([`sonographer`] for the carotid, [`liver`] for the
 //!   eight liver planes, both pushing through a [`hand::Hand`] on privileged truth with a human's
 //!   reaction delay) in a running scan ([`demo`]);
-//! - [`collect`]: demonstrations to MCAP; [`replay`]: a recording re-driving the simulation;
+//! - [`collect`]: demonstrations to MCAP; [`demo_chunks`]: recorded demonstrations as the chunk
+//!   models' training data; [`replay`]: a recording re-driving the simulation;
 //!   [`live`]: an operator's session with devices and recording; [`teleop`]: one in real time;
 //! - [`eval`]: decision makers over unseen subjects, scored by the truth, with Wilson intervals;
+//!   [`album`]: a scan's frames along the neck and their similarity to the expert's;
 //! - [`metrics`]: one definition of each score; [`views`]: still views for the `image` command.
 
+pub mod album;
 pub mod collect;
 pub mod decide;
 pub mod demo;
+pub mod demo_chunks;
 pub mod eval;
 pub mod hand;
 pub mod landmark_frames;
