@@ -194,15 +194,16 @@ fn the_observation_carries_frames_wrench_and_pose_on_the_decision_clock() {
     }
 }
 
-#[test]
-fn the_shipped_visual_servoing_scans_two_validation_subjects_to_the_bifurcation() {
+/// `name` (shipped) scans validation subjects 0 and 1 to the bifurcation, by UltraDP's definition of
+/// success.
+fn scans_two_validation_subjects(name: &str) {
     use sono_scan::eval::Trial;
     use sono_sim::subject::{Split, Subject};
     let registry = PolicyRegistry::builtin();
     for seed in 0..2 {
         let policy = registry
-            .make("vs", Task::Carotid)
-            .expect("the shipped encoder loads");
+            .make(name, Task::Carotid)
+            .unwrap_or_else(|e| panic!("the shipped `{name}` loads: {e:#}"));
         let outcome = run_policy(
             Task::Carotid,
             Subject::generate(Split::Val, seed),
@@ -211,7 +212,20 @@ fn the_shipped_visual_servoing_scans_two_validation_subjects_to_the_bifurcation(
             40.0,
         )
         .unwrap();
-        let trial = Trial::carotid("vs", seed, &outcome);
-        assert!(trial.success, "validation subject {seed}: {trial:?}");
+        let trial = Trial::carotid(name, seed, &outcome);
+        assert!(
+            trial.success,
+            "{name} on validation subject {seed}: {trial:?}"
+        );
     }
+}
+
+#[test]
+fn the_shipped_visual_servoing_scans_two_validation_subjects_to_the_bifurcation() {
+    scans_two_validation_subjects("vs");
+}
+
+#[test]
+fn the_shipped_ultradp_scans_two_validation_subjects_to_the_bifurcation() {
+    scans_two_validation_subjects("ultradp");
 }
