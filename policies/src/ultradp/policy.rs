@@ -33,7 +33,7 @@ use crate::watch::{ScanWatch, WatchConfig};
 /// The trained network.
 #[derive(Debug)]
 enum Net {
-    Diffusion(Unet),
+    Diffusion(Box<Unet>),
     Bc(BcNet),
 }
 
@@ -64,13 +64,13 @@ impl ChunkModel {
         };
         let _init = crate::train::init_lock();
         let net = match config.method {
-            Method::Diffusion => Net::Diffusion(
+            Method::Diffusion => Net::Diffusion(Box::new(
                 config
                     .unet()
                     .init(&device)
                     .try_load_file(weights)
                     .map_err(bad)?,
-            ),
+            )),
             Method::Bc => Net::Bc(
                 config
                     .bc()
@@ -338,7 +338,7 @@ mod tests {
         let device = Device::flex();
         let _init = crate::train::init_lock();
         let net = match method {
-            Method::Diffusion => Net::Diffusion(config.unet().init(&device)),
+            Method::Diffusion => Net::Diffusion(Box::new(config.unet().init(&device))),
             Method::Bc => Net::Bc(config.bc().init(&device)),
         };
         ChunkModel {

@@ -333,7 +333,7 @@ fn validate<M: ChunkNet>(
     device: &Device,
     seed: u64,
 ) -> (f64, f64) {
-    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5eed_0f_7a1d);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x005e_ed0f_7a1d);
     let (mut loss, mut mse, mut n) = (0.0, 0.0, 0usize);
     for part in windows.chunks(128) {
         let (cond, chunks) = set.batch(
