@@ -360,7 +360,7 @@ mod tests {
                 [1e-3 * f, 0.0, -1e-3 * f, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 5.0]
             })
             .collect();
-        let steps = vec![vec![1.0f32; STEP_FEATURES], vec![3.0; STEP_FEATURES]];
+        let steps = [vec![1.0f32; STEP_FEATURES], vec![3.0; STEP_FEATURES]];
         let n = Normaliser::fit(steps.iter().map(|s| &s[..]), actions.iter().map(|a| &a[..]));
         n.check().unwrap();
         let lo = n.action(&actions[0]);
@@ -419,7 +419,7 @@ mod tests {
         let obs = Observation::new(sensed, None, Some(Arc::new(wrist)));
         let v = step_features(&obs, Some(&[0.5; ULTRASOUND_FEATURES]), &start);
         assert_eq!(v.len(), STEP_FEATURES);
-        assert_eq!(v[0], 0.5);
+        assert!((v[0] - 0.5).abs() < 1e-6, "the encoder's features first");
         let w = ULTRASOUND_FEATURES;
         assert!((v[w] - 1.0).abs() < 1e-6, "colour over 255");
         assert!(
@@ -429,7 +429,7 @@ mod tests {
         let p = w + WRIST_FEATURES;
         assert!((v[p] - 0.01).abs() < 1e-6, "x from the start");
         assert_eq!(&v[p + 3..p + 9], &[1.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
-        assert_eq!(v[STEP_FEATURES - 4], -5.0, "force z");
+        assert!((v[STEP_FEATURES - 4] + 5.0).abs() < 1e-6, "force z");
     }
 
     fn sono_sim_wrench(fz: f64) -> sono_sim::ft_sensor::Wrench {

@@ -387,7 +387,7 @@ mod tests {
     fn the_guidance_shift_points_at_the_artery() {
         assert!(guidance_shift_m(1.0, 0.7, 0.038, 8) > 0.0);
         assert!(guidance_shift_m(1.0, 0.3, 0.038, 8) < 0.0);
-        assert_eq!(guidance_shift_m(0.0, 0.7, 0.038, 8), 0.0);
+        assert!(guidance_shift_m(0.0, 0.7, 0.038, 8).abs() < 1e-15);
         // Scale 1: the executed actions together correct the whole offset (7.6 mm).
         let per_action = guidance_shift_m(1.0, 0.7, 0.038, 8);
         assert!((per_action * 8.0 - 0.0076).abs() < 1e-12);
