@@ -4,6 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
+use burn::module::Module;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
@@ -37,25 +38,38 @@ impl RunFiles {
     pub fn log_csv(&self) -> PathBuf {
         self.dir.join("loss.csv")
     }
+    /// The log drawn (written by the command line, which owns the plotting).
+    pub fn curves_png(&self) -> PathBuf {
+        self.dir.join("loss.png")
+    }
 }
 
-fn error(path: &Path) -> impl Fn(String) -> PolicyError + '_ {
+/// The error of a file of a run: `file_error(path)(reason)`.
+pub fn file_error(path: &Path) -> impl Fn(String) -> PolicyError + '_ {
     move |reason| PolicyError::Checkpoint {
         path: path.to_path_buf(),
         reason,
     }
 }
 
+/// Saves a module's parameters in burn's format at `path`.
+pub fn save_module<M: Module>(module: &M, path: &Path) -> Result<(), PolicyError> {
+    module
+        .clone()
+        .save_file(path)
+        .map_err(|e| file_error(path)(e.to_string()))
+}
+
 /// Reads a JSON checkpoint file.
 pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T, PolicyError> {
-    let err = error(path);
+    let err = file_error(path);
     let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
     serde_json::from_str(&text).map_err(|e| err(e.to_string()))
 }
 
 /// Writes `value` as JSON, atomically (temporary file, then rename).
 pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), PolicyError> {
-    let err = error(path);
+    let err = file_error(path);
     let tmp = path.with_extension("json.tmp");
     let text = serde_json::to_string_pretty(value).map_err(|e| err(e.to_string()))?;
     std::fs::write(&tmp, text).map_err(|e| err(e.to_string()))?;
@@ -68,7 +82,7 @@ pub fn write_csv<const N: usize>(
     header: [&str; N],
     rows: impl IntoIterator<Item = [f64; N]>,
 ) -> Result<(), PolicyError> {
-    let err = error(path);
+    let err = file_error(path);
     let mut w = csv::Writer::from_path(path).map_err(|e| err(e.to_string()))?;
     w.write_record(header).map_err(|e| err(e.to_string()))?;
     for row in rows {

@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::PolicyError;
-use crate::checkpoint::{RunFiles, read_json, write_csv, write_json};
+use crate::checkpoint::{RunFiles, file_error, read_json, save_module, write_csv, write_json};
 use crate::encoder::{
     EncoderMetrics, LandmarkEncoder, LandmarkEncoderConfig, LandmarkSet, evaluate, loss,
 };
@@ -111,15 +111,8 @@ pub fn train_encoder(
     let files = RunFiles {
         dir: dir.to_path_buf(),
     };
-    let ck = |path: &Path| {
-        let path = path.to_path_buf();
-        move |reason: String| PolicyError::Checkpoint {
-            path: path.clone(),
-            reason,
-        }
-    };
-    std::fs::create_dir_all(dir).map_err(|e| ck(dir)(e.to_string()))?;
-    let config_json = serde_json::to_value(config).map_err(|e| ck(dir)(e.to_string()))?;
+    std::fs::create_dir_all(dir).map_err(|e| file_error(dir)(e.to_string()))?;
+    let config_json = serde_json::to_value(config).map_err(|e| file_error(dir)(e.to_string()))?;
     let data_hash = format!("{:016x}", data_hash(train, validation));
     // Flex draws every initialisation from one process-wide stream: seeding it and materialising
     // the parameters under one lock keeps a run's start its own when runs share a process (tests).
@@ -137,7 +130,7 @@ pub fn train_encoder(
             ..state.settings.clone()
         } == *settings;
         if state.config != config_json || !same_settings || state.data_hash != data_hash {
-            return Err(ck(&files.state())(
+            return Err(file_error(&files.state())(
                 "a checkpoint of another run (configuration, settings or data differ): \
                  continue it with the same arguments, or start afresh in another directory"
                     .into(),
@@ -146,11 +139,11 @@ pub fn train_encoder(
         let model = config
             .init(&train_device)
             .try_load_file(files.model())
-            .map_err(|e| ck(&files.model())(e.to_string()))?;
+            .map_err(|e| file_error(&files.model())(e.to_string()))?;
         let optimiser: ModuleOptimizer = optimiser_config
             .init()
             .load(files.optimiser())
-            .map_err(|e| ck(&files.optimiser())(e.to_string()))?;
+            .map_err(|e| file_error(&files.optimiser())(e.to_string()))?;
         (model, optimiser, state)
     } else {
         let state = RunState {
@@ -203,13 +196,13 @@ pub fn train_encoder(
             .map_or(f64::INFINITY, |e| state.log[e].validation.loss);
         if validation_metrics.loss < best_loss {
             state.best_epoch = Some(epoch);
-            save_model(&model, &files.best())?;
+            save_module(&model, &files.best())?;
         }
         // The checkpoint: model and optimiser first, the state that points at them last.
-        save_model(&model, &files.model())?;
+        save_module(&model, &files.model())?;
         optimiser
             .save(files.optimiser())
-            .map_err(|e| ck(&files.optimiser())(e.to_string()))?;
+            .map_err(|e| file_error(&files.optimiser())(e.to_string()))?;
         write_json(&files.state(), &state)?;
         write_log(&files.log_csv(), &state.log)?;
     }
@@ -235,16 +228,6 @@ pub fn data_hash(train: &LandmarkSet, validation: &LandmarkSet) -> u64 {
         &validation.images,
         &labels(validation),
     ])
-}
-
-fn save_model(model: &LandmarkEncoder, path: &Path) -> Result<(), PolicyError> {
-    model
-        .clone()
-        .save_file(path)
-        .map_err(|e| PolicyError::Checkpoint {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })
 }
 
 fn write_log(path: &Path, log: &[EpochLog]) -> Result<(), PolicyError> {

@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 use super::data::ChunkSet;
 use super::model::{ChunkModelConfig, ChunkNet, Method};
 use crate::PolicyError;
-use crate::checkpoint::{RunFiles, read_json, write_csv, write_json};
+use crate::checkpoint::{RunFiles, file_error, read_json, save_module, write_csv, write_json};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -161,14 +161,7 @@ fn run<M: ChunkNet>(
     let files = RunFiles {
         dir: dir.to_path_buf(),
     };
-    let ck = |path: &Path| {
-        let path = path.to_path_buf();
-        move |reason: String| PolicyError::Checkpoint {
-            path: path.clone(),
-            reason,
-        }
-    };
-    std::fs::create_dir_all(dir).map_err(|e| ck(dir)(e.to_string()))?;
+    std::fs::create_dir_all(dir).map_err(|e| file_error(dir)(e.to_string()))?;
     let data_hash = format!(
         "{:016x}",
         crate::manifest::fingerprint(&[
@@ -197,7 +190,7 @@ fn run<M: ChunkNet>(
             ..state.settings.clone()
         } == *settings;
         if state.config != *config || !same || state.data_hash != data_hash {
-            return Err(ck(&files.state())(
+            return Err(file_error(&files.state())(
                 "a checkpoint of another run (configuration, settings or data differ): continue it \
                  with the same arguments, or start afresh in another directory"
                     .into(),
@@ -206,15 +199,15 @@ fn run<M: ChunkNet>(
         let model = fresh
             .clone()
             .try_load_file(files.model())
-            .map_err(|e| ck(&files.model())(e.to_string()))?;
+            .map_err(|e| file_error(&files.model())(e.to_string()))?;
         let ema = fresh
             .valid()
             .try_load_file(files.ema())
-            .map_err(|e| ck(&files.ema())(e.to_string()))?;
+            .map_err(|e| file_error(&files.ema())(e.to_string()))?;
         let optimiser: ModuleOptimizer = optimiser_config
             .init()
             .load(files.optimiser())
-            .map_err(|e| ck(&files.optimiser())(e.to_string()))?;
+            .map_err(|e| file_error(&files.optimiser())(e.to_string()))?;
         (model, ema, optimiser, state)
     } else {
         let state = RunState {
@@ -289,13 +282,13 @@ fn run<M: ChunkNet>(
                 .map_or(f64::INFINITY, |b| state.log[b].validation_action_mse);
             if validation_action_mse < best_mse {
                 state.best = Some(state.log.len() - 1);
-                save(&ema, &files.best())?;
+                save_module(&ema, &files.best())?;
             }
-            save(&model, &files.model())?;
-            save(&ema, &files.ema())?;
+            save_module(&model, &files.model())?;
+            save_module(&ema, &files.ema())?;
             optimiser
                 .save(files.optimiser())
-                .map_err(|e| ck(&files.optimiser())(e.to_string()))?;
+                .map_err(|e| file_error(&files.optimiser())(e.to_string()))?;
             write_json(&files.state(), &state)?;
             write_log(&files.log_csv(), &state.log)?;
             progress(&line);
@@ -398,16 +391,6 @@ fn blend<M: ChunkNet>(ema: M, model: &M, decay: f64) -> M {
         other: collect.0.into_iter(),
         decay,
     })
-}
-
-fn save<M: Module>(model: &M, path: &Path) -> Result<(), PolicyError> {
-    model
-        .clone()
-        .save_file(path)
-        .map_err(|e| PolicyError::Checkpoint {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        })
 }
 
 fn write_log(path: &Path, log: &[StepLog]) -> Result<(), PolicyError> {
