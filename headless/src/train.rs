@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use sono_policies::checkpoint::RunFiles;
 use sono_policies::encoder::{LandmarkEncoderConfig, LandmarkSet};
 use sono_policies::manifest::{DataSummary, Manifest};
 use sono_policies::train::{ENCODER_MODEL, TrainSettings, data_hash, train_encoder};
@@ -26,6 +27,11 @@ pub enum TrainModel {
     Ultradp(ChunkArgs),
     /// The behaviour-cloning baseline: the same inputs and data, the chunk regressed directly.
     Bc(ChunkArgs),
+    /// Redraws a run folder's loss.csv as loss.png (a run in progress, or one from another machine).
+    Curves {
+        /// The run folder (holding loss.csv).
+        run: PathBuf,
+    },
 }
 
 #[derive(Args, Debug)]
@@ -97,6 +103,16 @@ pub fn run(model: TrainModel, command_line: &str) -> Result<()> {
         TrainModel::Encoder(args) => encoder(&args, command_line),
         TrainModel::Ultradp(args) => chunk_model(Method::Diffusion, &args, command_line),
         TrainModel::Bc(args) => chunk_model(Method::Bc, &args, command_line),
+        TrainModel::Curves { run } => {
+            let files = RunFiles { dir: run.clone() };
+            let name = run.file_name().map_or_else(
+                || run.display().to_string(),
+                |n| n.to_string_lossy().into_owned(),
+            );
+            sono_scan::plot::loss_curves(&files.log_csv(), &files.curves_png(), &name, None)?;
+            println!("wrote {}", files.curves_png().display());
+            Ok(())
+        }
     }
 }
 
@@ -189,6 +205,15 @@ fn encoder(a: &EncoderArgs, command_line: &str) -> Result<()> {
         validation: serde_json::to_value(outcome.best)?,
     };
     manifest.save(&Manifest::path_for(&weights))?;
+    let files = RunFiles { dir: a.out.clone() };
+    let curves = files.curves_png();
+    sono_scan::plot::loss_curves(
+        &files.log_csv(),
+        &curves,
+        ENCODER_MODEL,
+        Some(outcome.best_epoch as f64),
+    )?;
+    println!("wrote {}", curves.display());
     println!(
         "wrote {} (epoch {}: validation presence {:.3}, lateral {:.2} mm mean / {:.2} mm p95, bifurcation F1 {:.3})",
         weights.display(),
@@ -236,6 +261,7 @@ fn chunk_model(method: Method, a: &ChunkArgs, command_line: &str) -> Result<()> 
         .clone()
         .unwrap_or_else(|| PathBuf::from("out/train").join(&name));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let files = RunFiles { dir: out.clone() };
     let detector = sono_scan::policies::shipped_detector()?;
     let data = |dirs: &[PathBuf], what: &str| -> Result<(ChunkSet, usize, Vec<String>)> {
         let files = episode_files(dirs)?;
@@ -300,6 +326,12 @@ fn chunk_model(method: Method, a: &ChunkArgs, command_line: &str) -> Result<()> 
         if a.quiet {
             println!("{}", step_line(l));
         }
+        // The curves so far, redrawn at every validation for whoever watches a long run.
+        if let Err(e) =
+            sono_scan::plot::loss_curves(&files.log_csv(), &files.curves_png(), &name, None)
+        {
+            bar.println(format!("warning: {e:#}"));
+        }
     })?;
     bar.finish_and_clear();
     // With the progress bar, the log once at the end (quiet runs printed it as it came).
@@ -345,6 +377,14 @@ fn chunk_model(method: Method, a: &ChunkArgs, command_line: &str) -> Result<()> 
         validation: serde_json::to_value(outcome.best)?,
     };
     manifest.save(&Manifest::path_for(&weights))?;
+    let curves = files.curves_png();
+    sono_scan::plot::loss_curves(
+        &files.log_csv(),
+        &curves,
+        &name,
+        Some(outcome.best.step as f64),
+    )?;
+    println!("wrote {}", curves.display());
     println!(
         "wrote {} (step {}: validation action error {:.4}, loss {:.4})",
         weights.display(),

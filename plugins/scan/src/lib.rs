@@ -28,6 +28,7 @@ pub mod landmark_frames;
 pub mod live;
 pub mod liver;
 pub mod metrics;
+pub mod plot;
 pub mod policies;
 pub mod replay;
 pub mod scan;
