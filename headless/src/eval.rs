@@ -46,6 +46,10 @@ pub struct EvalArgs {
     weights: Option<PathBuf>,
     #[arg(long, default_value = "out/eval")]
     out: PathBuf,
+    /// Record every carotid trial's episode to MCAP under OUT/episodes (the verdict in its result):
+    /// a failure can be opened in the app's replay or in Foxglove.
+    #[arg(long)]
+    record: bool,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -96,7 +100,11 @@ fn carotid(a: &EvalArgs, split: Split) -> Result<(serde_json::Value, String)> {
         trials: a.trials,
         first_subject_seed: a.first_subject_seed,
         max_driven_s: a.max_s,
+        record: a.record.then(|| a.out.join("episodes")),
     };
+    if let Some(dir) = &plan.record {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
     let bar = bar(a.quiet, a.trials * a.methods.len() as u64, "trials");
     let evaluation = evaluate_policies(&plan, &PolicyRegistry::builtin(), a.jobs, |done| {
         bar.set_position(done as u64)

@@ -9,7 +9,9 @@
 use std::sync::Arc;
 
 use nalgebra::{Isometry3, Vector3};
-use sono_decide::{Action, Decision, EpisodeContext, Observation, Policy};
+use sono_decide::{
+    Action, Decision, EpisodeContext, Explanation, Observation, PlannedPath, Policy,
+};
 
 use crate::encoder::{Detector, Landmarks};
 use crate::watch::{ScanWatch, WatchConfig};
@@ -52,6 +54,8 @@ pub struct VisualServo {
     detector: Arc<Detector>,
     watch: ScanWatch,
     period_s: f64,
+    /// The last step taken: from where, and the probe-frame translation (m).
+    last_step: Option<(f64, Isometry3<f64>, Vector3<f64>)>,
 }
 
 impl VisualServo {
@@ -61,6 +65,7 @@ impl VisualServo {
             config,
             detector,
             period_s: sono_decide::DECISION_PERIOD_S,
+            last_step: None,
         }
     }
 
@@ -78,6 +83,7 @@ impl Policy for VisualServo {
     fn reset(&mut self, context: &EpisodeContext) {
         self.watch.reset(context);
         self.period_s = context.decision_period_s;
+        self.last_step = None;
     }
 
     fn act(&mut self, observation: &Observation) -> Decision {
@@ -98,6 +104,8 @@ impl Policy for VisualServo {
             world_from_probe,
             self.period_s,
         );
+        let step = Vector3::new(step.x, step.y, 0.0);
+        self.last_step = Some((observation.time_s(), *world_from_probe, step));
         Decision::one(Action::new(
             Isometry3::translation(step.x, step.y, 0.0),
             force_n,
@@ -106,6 +114,32 @@ impl Policy for VisualServo {
 
     fn finished(&self) -> Option<String> {
         self.watch.finished()
+    }
+
+    fn explain(&self) -> Option<Explanation> {
+        let plan = self.last_step.map(|(t, from, step)| PlannedPath {
+            planned_at_s: t,
+            world_from_probe: vec![from, from * Isometry3::translation(step.x, step.y, step.z)],
+            executed: 1,
+        });
+        let activity = match (self.watch.finished(), self.watch.artery(), self.last_step) {
+            (Some(why), _, _) => format!("stopped: {why}"),
+            (None, None, _) => "artery not detected: holding still until it shows".into(),
+            (None, Some(a), Some((_, _, step))) => format!(
+                "artery {:+.1} mm off centre; step {:+.2} mm across, {:+.2} mm up the neck",
+                (a.lateral_share - 0.5) * self.config.image_width_m * 1e3,
+                step.x * 1e3,
+                step.y * 1e3
+            ),
+            (None, Some(_), None) => "waiting for the first decision".into(),
+        };
+        Some(Explanation {
+            seen: self.watch.seen_landmarks(),
+            plan,
+            guidance_probe_m: None,
+            activity,
+            finished: self.watch.finished(),
+        })
     }
 }
 

@@ -4,7 +4,7 @@
 //! too long, or the probe too far up the neck (world +x, the patient's head-to-foot axis on the bed).
 
 use nalgebra::Isometry3;
-use sono_decide::{EpisodeContext, Observation};
+use sono_decide::{EpisodeContext, Observation, SeenLandmark};
 
 use crate::encoder::{Detector, Landmarks};
 
@@ -124,5 +124,32 @@ impl ScanWatch {
 
     pub fn finished(&self) -> Option<String> {
         self.finished.clone()
+    }
+
+    /// The newest frame's reading as the trainee overlay shows it: the common carotid with its
+    /// confidence, and the bifurcation's confidence (at the artery, where the carotid divides).
+    pub fn seen_landmarks(&self) -> Vec<SeenLandmark> {
+        let Some(s) = self.seen else {
+            return Vec::new();
+        };
+        let landmark = |name: &str, confidence: f64, threshold: f64| SeenLandmark {
+            name: name.into(),
+            lateral_share: s.lateral_share,
+            depth_share: s.depth_share,
+            confidence,
+            detected: confidence > threshold,
+        };
+        vec![
+            landmark(
+                "common carotid",
+                s.artery_probability,
+                self.config.presence_threshold,
+            ),
+            landmark(
+                "bifurcation",
+                s.bifurcation_probability,
+                self.config.bifurcation_threshold,
+            ),
+        ]
     }
 }

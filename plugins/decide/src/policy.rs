@@ -4,6 +4,7 @@ use nalgebra::Isometry3;
 use serde::Serialize;
 
 use crate::action::Action;
+use crate::explain::{Explanation, PlannedPath};
 use crate::observation::Observation;
 
 /// The scan tasks.
@@ -116,4 +117,28 @@ pub trait Policy: Send + Sync {
     fn finished(&self) -> Option<String> {
         None
     }
+
+    /// What it sees, plans and why, for the trainee's overlay (`None`: nothing to show).
+    fn explain(&self) -> Option<Explanation> {
+        None
+    }
+
+    /// Up to `n` other plans it could have made from the newest plan's observation (the spread of a
+    /// stochastic policy, on demand); empty for a deterministic one. Drawing them never changes the
+    /// episode: the policy's own random stream is left as it was.
+    fn sample_plans(&mut self, n: usize) -> Vec<PlannedPath> {
+        let _ = n;
+        Vec::new()
+    }
+
+    /// Someone else moved the probe (an operator took over and has handed back): plans made before
+    /// are stale. The next observation starts from wherever the probe is now.
+    fn resume(&mut self) {}
+
+    /// From now on decide without making the caller wait (a live session in real time, where the
+    /// 1 kHz loop must not stall): a policy whose decisions take long computes them on a thread of its
+    /// own and keeps executing what it has meanwhile. Not deterministic (when a result lands depends
+    /// on the machine); headless runs never ask it. The default, for policies that decide quickly,
+    /// does nothing.
+    fn decide_off_loop(&mut self) {}
 }

@@ -19,7 +19,10 @@
 //!   in assist mode from the hand-over, acting every controller step on privileged truth
 //!   ([`Privileged`], which no policy gets); the routine's hold target passes the clock meanwhile.
 //! - **the operator** with the devices (`sono_teleop`): assist mode from the hand-over; in teleop mode
-//!   the door moves the target by the device's twist ([`follow_twist`]) and pauses the routine.
+//!   the door moves the target by the device's twist ([`follow_twist`]) and pauses the routine. An
+//!   operator can also take the probe from a policy at any moment (the devices' mode leaves
+//!   autonomous, [`crate::live::take_over`]) and hand it back; the policy then continues from where
+//!   the probe was left ([`Policy::resume`]).
 //!
 //! [`run_policy`] runs one policy episode headless and scores it with the task's [`TaskScore`].
 
@@ -39,11 +42,12 @@ use sono_control::routine::{ControlCommand, Phase};
 use sono_control::target::{DriveMode, OperatorInput, ProbeTarget, follow_twist};
 pub use sono_decide::DECISION_PERIOD_S;
 use sono_decide::{
-    Action, ContactGuess, Decision, EpisodeContext, Observation, Policy, RgbdImage, Sensed, Task,
-    UltrasoundImage,
+    Action, ContactGuess, Decision, EpisodeContext, Explanation, Observation, PlannedPath, Policy,
+    RgbdImage, Sensed, Task, UltrasoundImage,
 };
 use sono_imaging::plugin::{ImagingPlugin, LatestUltrasound, LatestWristCamera, UltrasoundImager};
-use sono_record::plugin::Marks;
+use sono_record::plugin::{Marks, RecordPlugin, Recording, Sink};
+use sono_record::prelude::EpisodeRecorder;
 use sono_sim::plugin::{Sensors, Sim};
 use sono_sim::subject::Subject;
 
@@ -94,6 +98,9 @@ pub struct ActiveDecider {
     target: Option<ProbeTarget>,
     /// Teleop mode: the target the operator's twist moves (from the probe pose when the mode began).
     twist_target: Option<nalgebra::Isometry3<f64>>,
+    /// An operator has taken the probe from the policy (assist or teleop mode) and not yet handed
+    /// it back.
+    operator_has_probe: bool,
     queue: VecDeque<Action>,
     action_period_s: f64,
     next_action_s: f64,
@@ -172,6 +179,7 @@ impl ActiveDecider {
             stage: Stage::Waiting,
             target: None,
             twist_target: None,
+            operator_has_probe: false,
             queue: VecDeque::new(),
             action_period_s: decision_period_s,
             next_action_s: f64::NEG_INFINITY,
@@ -235,6 +243,33 @@ impl ActiveDecider {
     /// The target the policy's actions have moved to so far.
     pub fn target(&self) -> Option<&ProbeTarget> {
         self.target.as_ref()
+    }
+
+    /// Whether a policy drives (so that an operator can take over from it).
+    pub fn is_policy(&self) -> bool {
+        matches!(self.occupant, Occupant::Policy(_))
+    }
+
+    /// Whether an operator has taken the probe from the policy and not handed it back.
+    pub fn operator_has_probe(&self) -> bool {
+        self.operator_has_probe
+    }
+
+    /// The policy's account of itself for the trainee's overlay (`None` for other decision makers).
+    pub fn explain(&self) -> Option<Explanation> {
+        match &self.occupant {
+            Occupant::Policy(p) => p.explain(),
+            _ => None,
+        }
+    }
+
+    /// Up to `n` other plans the policy could have made from its last observation (see
+    /// [`Policy::sample_plans`]; the episode is unchanged).
+    pub fn sample_plans(&mut self, n: usize) -> Vec<PlannedPath> {
+        match &mut self.occupant {
+            Occupant::Policy(p) => p.sample_plans(n),
+            _ => Vec::new(),
+        }
     }
 }
 
@@ -491,6 +526,41 @@ fn drive_decider(
                     });
             }
             let Some(mut target) = a.target else { return };
+            // An operator may take the probe at any moment (the devices' mode leaves autonomous):
+            // the policy is not asked meanwhile, and continues from where the probe was left.
+            if door.operator.mode != DriveMode::Autonomous {
+                a.operator_has_probe = true;
+                let input = &door.operator.input;
+                let force_n = if input.force_target_n > 0.0 {
+                    input.force_target_n
+                } else {
+                    target.pressing_force_n
+                };
+                let world_from_probe = if door.operator.mode == DriveMode::Teleop {
+                    let twist = a.twist_target.get_or_insert(s.world_from_probe);
+                    follow_twist(twist, input, &s.world_from_probe, sim.0.config.dt_s);
+                    *twist
+                } else {
+                    // Assist: the hand moves the compliant probe; the force loop holds the contact.
+                    a.twist_target = None;
+                    s.world_from_probe
+                };
+                door.target.command = Some(cartesian(world_from_probe, force_n));
+                door.target.stamp_s = now;
+                return;
+            }
+            if std::mem::take(&mut a.operator_has_probe) {
+                target = ProbeTarget {
+                    world_from_probe: s.world_from_probe,
+                    pressing_force_n: target.pressing_force_n,
+                    stamp_s: now,
+                };
+                a.target = Some(target);
+                a.twist_target = None;
+                a.queue.clear();
+                a.next_action_s = now;
+                policy.resume();
+            }
             if now + 1e-9 >= a.next_action_s {
                 // A finished policy is not asked again: its target is held (and kept fresh).
                 let finished = matches!(a.stage, Stage::Finished { .. });
@@ -617,8 +687,29 @@ pub fn run_decider(
     active: ActiveDecider,
     max_driven_s: f64,
 ) -> Result<PolicyOutcome> {
+    Ok(run_decider_recorded(task, subject, seed, active, max_driven_s, None)?.0)
+}
+
+/// [`run_decider`], recording the episode to MCAP when given a recorder (`eval --record`): the
+/// recorder comes back for the caller to close with its verdict.
+pub fn run_decider_recorded(
+    task: Task,
+    subject: Subject,
+    seed: u64,
+    active: ActiveDecider,
+    max_driven_s: f64,
+    recorder: Option<EpisodeRecorder>,
+) -> Result<(PolicyOutcome, Option<EpisodeRecorder>)> {
     let scenario = demo_scenario(task, &subject, seed)?;
-    let mut scan = ScanApp::with_extras(&scenario, subject, None, |app| set_decider(app, active))?;
+    let recording = recorder.is_some();
+    let controller = scenario.controller.as_str().to_string();
+    let mut scan = ScanApp::with_extras(&scenario, subject, None, |app| {
+        if let Some(recorder) = recorder {
+            app.add_plugins(RecordPlugin)
+                .insert_resource(Recording::new(Sink::Episode(Some(recorder)), controller));
+        }
+        set_decider(app, active);
+    })?;
     let limits = RunLimits {
         max_sim_s: Some(scan.expected_duration_s() + max_driven_s + 10.0),
         ..RunLimits::default()
@@ -638,12 +729,20 @@ pub fn run_decider(
         },
         |_| {},
     )?;
+    let recorder = if recording {
+        match &mut scan.app.world_mut().resource_mut::<Recording>().sink {
+            Sink::Episode(r) => r.take(),
+            Sink::Session(_) => None,
+        }
+    } else {
+        None
+    };
     let status = scan.run_status();
     let now = scan.sim().state().time_s;
     let subject_id = scan.sim().subject.id.clone();
     let split = scan.sim().subject.split.as_str().to_string();
     let mut a = scan.app.world_mut().resource_mut::<ActiveDecider>();
-    Ok(PolicyOutcome {
+    let outcome = PolicyOutcome {
         policy: a.name().to_string(),
         task,
         subject: subject_id,
@@ -657,7 +756,8 @@ pub fn run_decider(
         actions: a.taken.len(),
         driven_s: a.started_s.map_or(0.0, |t0| now - t0),
         album: a.album.take(),
-    })
+    };
+    Ok((outcome, recorder))
 }
 
 #[cfg(test)]

@@ -18,13 +18,17 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use anyhow::Result;
 use serde::Serialize;
 use sono_decide::Task;
+use sono_record::prelude::{EpisodeMeta, EpisodeRecorder, EpisodeResult, RecorderConfig};
 use sono_sim::subject::{Split, Subject};
 
 use crate::album::{FrameAlbum, expert_similarity};
-use crate::decide::{ActiveDecider, DECISION_PERIOD_S, PolicyOutcome, run_decider};
+use crate::decide::{
+    ActiveDecider, DECISION_PERIOD_S, PolicyOutcome, run_decider, run_decider_recorded,
+};
 use crate::demo::scripted_sonographer;
 use crate::metrics::wilson_95;
 use crate::policies::PolicyRegistry;
+use crate::task::demo_scenario;
 
 /// UltraDP's success threshold on the share of centred frames.
 pub const CENTRED_SHARE_FOR_SUCCESS: f64 = 0.6;
@@ -42,6 +46,53 @@ pub struct EvalPlan {
     pub first_subject_seed: u64,
     /// Longest a method drives before its episode ends unfinished (simulated s).
     pub max_driven_s: f64,
+    /// Record every trial's episode to MCAP in this folder (`eval --record`), its verdict in the
+    /// episode's result.
+    pub record: Option<std::path::PathBuf>,
+}
+
+impl EvalPlan {
+    /// Where trial `trial` of `method` is recorded, if the plan records.
+    pub fn episode_path(&self, method: &str, trial: u64) -> Option<std::path::PathBuf> {
+        self.record.as_ref().map(|dir| {
+            dir.join(format!(
+                "{}-{method}-{}-{:04}-seed{trial}.mcap",
+                self.task.as_str(),
+                self.split.as_str(),
+                self.first_subject_seed + trial
+            ))
+        })
+    }
+
+    /// A recorder for trial `trial` of `method` on `subject`, if the plan records.
+    fn recorder(
+        &self,
+        method: &str,
+        trial: u64,
+        subject: &Subject,
+    ) -> Result<Option<EpisodeRecorder>> {
+        let Some(path) = self.episode_path(method, trial) else {
+            return Ok(None);
+        };
+        let scenario = demo_scenario(self.task, subject, trial)?;
+        let meta = EpisodeMeta {
+            task: self.task.as_str().into(),
+            subject: subject.id.clone(),
+            split: subject.split.as_str().into(),
+            subject_seed: Some(self.first_subject_seed + trial),
+            seed: trial,
+            operator: method.into(),
+            device: "policy".into(),
+            probe: scenario.probe.clone(),
+            controller: scenario.controller.as_str().into(),
+            extra: [("evaluation_trial".to_string(), trial.to_string())].into(),
+        };
+        Ok(Some(EpisodeRecorder::create(
+            &path,
+            &meta,
+            RecorderConfig::default(),
+        )?))
+    }
 }
 
 /// One trial of one method.
@@ -341,10 +392,26 @@ pub fn evaluate(
                             DECISION_PERIOD_S,
                         )
                         .keeping_frames();
-                        let outcome =
-                            run_decider(plan.task, subject, trial, active, plan.max_driven_s)?;
-                        let expert = experts.of(trial);
+                        let recorder = plan.recorder(method, trial, &subject)?;
+                        let (outcome, recorder) = run_decider_recorded(
+                            plan.task,
+                            subject,
+                            trial,
+                            active,
+                            plan.max_driven_s,
+                            recorder,
+                        )?;
                         let verdict = Trial::carotid(method, trial, &outcome);
+                        if let Some(recorder) = recorder {
+                            recorder.finish(EpisodeResult {
+                                success: verdict.success,
+                                duration_s: outcome.driven_s,
+                                notes: verdict.failure.clone().unwrap_or_else(|| {
+                                    outcome.finished.clone().unwrap_or_default()
+                                }),
+                            })?;
+                        }
+                        let expert = experts.of(trial);
                         Ok(match (&outcome.album, expert?.as_ref()) {
                             (Some(scan), expert) => verdict.with_expert(scan, expert),
                             (None, _) => verdict,

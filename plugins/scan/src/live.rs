@@ -9,8 +9,9 @@ use bevy::app::{App, FixedUpdate, Update};
 use bevy::ecs::message::MessageReader;
 use bevy::ecs::prelude::*;
 use serde::Serialize;
-use sono_control::plugin::ActiveRoutine;
+use sono_control::plugin::{ActiveRoutine, OperatorCommand};
 use sono_control::routine::Phase;
+use sono_control::target::DriveMode;
 use sono_imaging::plugin::ImagingPlugin;
 use sono_record::prelude::*;
 use sono_record::session::{RecordingSession, SessionAction, SessionEvent};
@@ -207,6 +208,58 @@ fn session_buttons(
     }
 }
 
+/// An operator takes the probe from the policy that drives (`take`: assist mode, the devices enabled
+/// at the policy's force) or hands it back (the devices off; the policy continues from where the
+/// probe is). Returns the session's log line, or why it cannot.
+pub fn take_over(world: &mut World, take: bool) -> Result<String, String> {
+    let t = world.resource::<Sim>().0.state().time_s;
+    let active = world.resource::<ActiveDecider>();
+    if !active.is_policy() {
+        return Err("only a policy's scan can be taken over".into());
+    }
+    if !active.handed_over() {
+        return Err("the routine is still making contact: take over once the policy drives".into());
+    }
+    // The request shows at once in the operator's mode (the door acts on it at the next step).
+    let operator_has_probe = world.resource::<OperatorCommand>().mode != DriveMode::Autonomous;
+    if operator_has_probe == take {
+        return Err(if take {
+            "the operator has the probe already".into()
+        } else {
+            "the policy has the probe already".into()
+        });
+    }
+    let force_n = world
+        .resource::<ActiveDecider>()
+        .target()
+        .map(|t| t.pressing_force_n);
+    if let Some(mut teleop) = world.get_resource_mut::<Teleop>() {
+        teleop.enabled = take;
+        if take {
+            teleop.mode = DriveMode::Assist;
+            if let Some(f) = force_n {
+                teleop.force_target_n = f;
+            }
+        }
+    }
+    let mut operator = world.resource_mut::<OperatorCommand>();
+    if take {
+        operator.mode = DriveMode::Assist;
+        operator.input.force_target_n = force_n.unwrap_or(operator.input.force_target_n);
+    } else {
+        *operator = OperatorCommand::default();
+    }
+    let line = if take {
+        format!("{t:.1} s: the operator takes the probe (assist mode)")
+    } else {
+        format!("{t:.1} s: handed back to the policy")
+    };
+    if let Some(mut log) = world.get_resource_mut::<SessionLog>() {
+        log.0.push(line.clone());
+    }
+    Ok(line)
+}
+
 /// The scenario a live session of `task` with `decider` runs.
 pub fn live_scenario(
     task: Task,
@@ -252,7 +305,12 @@ pub fn live_app(o: &LiveOptions) -> Result<ScanApp> {
     let devices = o.devices.clone();
     let active = match &o.decider {
         Decider::Policy(name) => ActiveDecider::policy(
-            PolicyRegistry::builtin().make(name, o.task)?,
+            {
+                // Real time: the policy must not stall the loop (the app).
+                let mut policy = PolicyRegistry::builtin().make(name, o.task)?;
+                policy.decide_off_loop();
+                policy
+            },
             o.task,
             o.subject.id.clone(),
             o.seed,

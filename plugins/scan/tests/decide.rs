@@ -229,3 +229,331 @@ fn the_shipped_visual_servoing_scans_two_validation_subjects_to_the_bifurcation(
 fn the_shipped_ultradp_scans_two_validation_subjects_to_the_bifurcation() {
     scans_two_validation_subjects("ultradp");
 }
+
+/// Counts the decisions a policy is asked for and the times it is told to resume.
+struct Counting {
+    inner: Slide,
+    asked: Arc<Mutex<(u64, u64)>>,
+}
+
+impl Policy for Counting {
+    fn name(&self) -> &str {
+        "counting"
+    }
+    fn reset(&mut self, context: &EpisodeContext) {
+        self.inner.reset(context);
+    }
+    fn act(&mut self, observation: &Observation) -> Decision {
+        self.asked.lock().unwrap().0 += 1;
+        self.inner.act(observation)
+    }
+    fn resume(&mut self) {
+        self.asked.lock().unwrap().1 += 1;
+    }
+}
+
+#[test]
+fn an_operator_takes_the_probe_from_a_policy_and_hands_it_back() {
+    use sono_control::plugin::OperatorCommand;
+    use sono_control::target::DriveMode;
+    use sono_scan::decide::{ActiveDecider, set_decider};
+    use sono_scan::live::take_over;
+    use sono_scan::scan::ScanApp;
+    use sono_scan::task::demo_scenario;
+
+    let subject = subject();
+    let scenario = demo_scenario(Task::Carotid, &subject, 0).unwrap();
+    let asked = Arc::new(Mutex::new((0, 0)));
+    let policy = Counting {
+        inner: Slide::new(0.0005, 1, None),
+        asked: asked.clone(),
+    };
+    let active = ActiveDecider::policy(
+        Box::new(policy),
+        Task::Carotid,
+        subject.id.clone(),
+        0,
+        DECISION_PERIOD_S,
+    );
+    let mut scan =
+        ScanApp::with_extras(&scenario, subject, None, |app| set_decider(app, active)).unwrap();
+    let run_for = |scan: &mut ScanApp, s: f64| {
+        let end = scan.sim().state().time_s + s;
+        while scan.sim().state().time_s < end {
+            scan.update().unwrap();
+        }
+    };
+    // Not before the policy drives.
+    assert!(take_over(scan.app.world_mut(), true).is_err());
+    while !scan.app.world().resource::<ActiveDecider>().handed_over() {
+        assert!(scan.sim().state().time_s < 40.0, "no hand-over");
+        scan.update().unwrap();
+    }
+    run_for(&mut scan, 0.5);
+    let before = *asked.lock().unwrap();
+    assert!(before.0 >= 4, "{before:?}");
+    // The operator takes over, switches to teleop and slides the probe 5 mm along its y.
+    take_over(scan.app.world_mut(), true).unwrap();
+    assert!(
+        take_over(scan.app.world_mut(), true).is_err(),
+        "taken twice"
+    );
+    {
+        let mut op = scan.app.world_mut().resource_mut::<OperatorCommand>();
+        assert_eq!(op.mode, DriveMode::Assist);
+        assert!(
+            (op.input.force_target_n - 4.0).abs() < 1e-9,
+            "the policy's force"
+        );
+        op.mode = DriveMode::Teleop;
+        op.input.twist_linear_probe_m_per_s = Vector3::new(0.0, 0.01, 0.0);
+    }
+    let probe_at_take = scan.sim().state().world_from_probe;
+    run_for(&mut scan, 0.5);
+    scan.app.world_mut().resource_mut::<OperatorCommand>().input = Default::default();
+    run_for(&mut scan, 0.3);
+    assert!(
+        scan.app
+            .world()
+            .resource::<ActiveDecider>()
+            .operator_has_probe()
+    );
+    assert_eq!(
+        asked.lock().unwrap().0,
+        before.0,
+        "no decisions while taken over"
+    );
+    let moved = probe_at_take.inverse() * scan.sim().state().world_from_probe;
+    assert!(
+        moved.translation.vector.y > 0.003,
+        "the operator's slide: {:?}",
+        moved.translation.vector
+    );
+    // Handed back: the policy resumes from where the probe is.
+    take_over(scan.app.world_mut(), false).unwrap();
+    scan.update().unwrap();
+    let handed_back = scan.sim().state().world_from_probe;
+    run_for(&mut scan, 0.5);
+    let after = *asked.lock().unwrap();
+    assert_eq!(after.1, 1, "told to resume once");
+    assert!(after.0 >= before.0 + 4, "{after:?}");
+    let a = scan.app.world().resource::<ActiveDecider>();
+    assert!(!a.operator_has_probe());
+    let from_hand_back = handed_back.inverse() * a.target().unwrap().world_from_probe;
+    assert!(
+        from_hand_back.translation.vector.y.abs() < 1e-3,
+        "the target starts from the probe, not the old plan: {:?}",
+        from_hand_back.translation.vector
+    );
+    assert_eq!(
+        scan.app.world().resource::<OperatorCommand>().mode,
+        DriveMode::Autonomous
+    );
+    assert!(scan.safety().log.is_empty(), "{:?}", scan.safety().log);
+}
+
+/// The shipped `ultradp` explains itself (what it sees, the chunk it executes, the guidance) and
+/// draws other samples on demand without changing its episode.
+#[test]
+fn ultradp_explains_its_plan_and_samples_others_without_changing_the_episode() {
+    use sono_scan::decide::{ActiveDecider, set_decider};
+    use sono_scan::scan::ScanApp;
+    use sono_scan::task::demo_scenario;
+    use sono_sim::subject::{Split, Subject};
+
+    let run = |sample: bool| {
+        let subject = Subject::generate(Split::Val, 0);
+        let scenario = demo_scenario(Task::Carotid, &subject, 0).unwrap();
+        let policy = PolicyRegistry::builtin()
+            .make("ultradp", Task::Carotid)
+            .unwrap();
+        let active = ActiveDecider::policy(policy, Task::Carotid, subject.id.clone(), 0, 0.1);
+        let mut scan =
+            ScanApp::with_extras(&scenario, subject, None, |app| set_decider(app, active)).unwrap();
+        let mut samples = Vec::new();
+        loop {
+            scan.update().unwrap();
+            let now = scan.sim().state().time_s;
+            let a = scan.app.world().resource::<ActiveDecider>();
+            let Some(t0) = a.started_s else {
+                assert!(now < 40.0, "no hand-over");
+                continue;
+            };
+            if sample && samples.is_empty() && now > t0 + 1.0 {
+                let e = a.explain().expect("ultradp explains itself");
+                let artery = &e.seen[0];
+                assert_eq!(artery.name, "common carotid");
+                assert!((0.0..=1.0).contains(&artery.confidence));
+                let plan = e.plan.expect("a plan");
+                assert_eq!(plan.world_from_probe.len(), 17, "the pose, then 16 actions");
+                assert_eq!(plan.executed, 8);
+                assert!(e.guidance_probe_m.is_some(), "ultradp guides");
+                assert!(e.activity.contains("chunk"), "{}", e.activity);
+                let mut a = scan.app.world_mut().resource_mut::<ActiveDecider>();
+                samples = a.sample_plans(3);
+                let more = a.sample_plans(1);
+                assert_eq!(samples.len(), 3);
+                assert!(
+                    samples
+                        .iter()
+                        .all(|s| s.world_from_probe[0] == plan.world_from_probe[0])
+                );
+                assert!(
+                    samples[0] != samples[1] && samples[1] != more[0],
+                    "the spread"
+                );
+            }
+            if now > t0 + 2.5 {
+                return (
+                    scan.app.world().resource::<ActiveDecider>().taken.clone(),
+                    samples,
+                );
+            }
+        }
+    };
+    let (sampled, samples) = run(true);
+    assert_eq!(samples.len(), 3);
+    let (plain, _) = run(false);
+    assert_eq!(
+        sampled, plain,
+        "drawing samples leaves the episode as it was"
+    );
+}
+
+#[test]
+fn visual_servoing_explains_what_it_sees_its_step_and_why_it_stopped() {
+    use sono_scan::decide::{ActiveDecider, set_decider};
+    use sono_scan::scan::ScanApp;
+    use sono_scan::task::demo_scenario;
+    use sono_sim::subject::{Split, Subject};
+
+    let subject = Subject::generate(Split::Val, 0);
+    let scenario = demo_scenario(Task::Carotid, &subject, 0).unwrap();
+    let policy = PolicyRegistry::builtin().make("vs", Task::Carotid).unwrap();
+    assert!(
+        policy
+            .explain()
+            .is_some_and(|e| e.plan.is_none() && e.seen.is_empty())
+    );
+    let active = ActiveDecider::policy(policy, Task::Carotid, subject.id.clone(), 0, 0.1);
+    let mut scan =
+        ScanApp::with_extras(&scenario, subject, None, |app| set_decider(app, active)).unwrap();
+    let mut checked_midway = false;
+    loop {
+        scan.update().unwrap();
+        let now = scan.sim().state().time_s;
+        let a = scan.app.world().resource::<ActiveDecider>();
+        let Some(t0) = a.started_s else {
+            assert!(now < 40.0, "no hand-over");
+            continue;
+        };
+        let e = a.explain().unwrap();
+        if !checked_midway && now > t0 + 2.0 {
+            checked_midway = true;
+            let names: Vec<&str> = e.seen.iter().map(|l| l.name.as_str()).collect();
+            assert_eq!(names, ["common carotid", "bifurcation"]);
+            let plan = e.plan.as_ref().expect("the last step");
+            assert_eq!((plan.world_from_probe.len(), plan.executed), (2, 1));
+            assert!(e.guidance_probe_m.is_none());
+            assert!(
+                e.activity.contains("off centre") || e.activity.contains("not detected"),
+                "{}",
+                e.activity
+            );
+        }
+        if let Some((_, why, _)) = a.finished() {
+            assert!(checked_midway);
+            assert_eq!(e.finished.as_deref(), Some(why));
+            assert!(e.activity.starts_with("stopped: "), "{}", e.activity);
+            break;
+        }
+        assert!(now < t0 + 40.0, "vs did not finish");
+    }
+    let mut a = scan.app.world_mut().resource_mut::<ActiveDecider>();
+    assert!(a.sample_plans(2).is_empty(), "the rule is deterministic");
+}
+
+/// Off the loop (the app), `ultradp` plans on a worker thread: decisions keep their 10 Hz clock and new
+/// chunks keep landing. (When each lands depends on the machine, so only that is checked.)
+#[test]
+fn ultradp_off_the_loop_keeps_deciding_while_it_plans() {
+    use sono_scan::decide::{ActiveDecider, set_decider};
+    use sono_scan::scan::ScanApp;
+    use sono_scan::task::demo_scenario;
+    use sono_sim::subject::{Split, Subject};
+
+    let subject = Subject::generate(Split::Val, 1);
+    let scenario = demo_scenario(Task::Carotid, &subject, 1).unwrap();
+    let mut policy = PolicyRegistry::builtin()
+        .make("ultradp", Task::Carotid)
+        .unwrap();
+    policy.decide_off_loop();
+    let active = ActiveDecider::policy(policy, Task::Carotid, subject.id.clone(), 1, 0.1);
+    let mut scan =
+        ScanApp::with_extras(&scenario, subject, None, |app| set_decider(app, active)).unwrap();
+    let mut plan_times = Vec::new();
+    loop {
+        scan.update().unwrap();
+        let now = scan.sim().state().time_s;
+        let a = scan.app.world().resource::<ActiveDecider>();
+        let Some(t0) = a.started_s else {
+            assert!(now < 40.0, "no hand-over");
+            continue;
+        };
+        if let Some(t) = a.explain().and_then(|e| e.plan).map(|p| p.planned_at_s)
+            && plan_times
+                .last()
+                .is_none_or(|last: &f64| (last - t).abs() > 1e-9)
+        {
+            plan_times.push(t);
+        }
+        if now > t0 + 4.0 || a.finished().is_some() {
+            let driven_s = now - t0;
+            let expected = (driven_s / 0.1).floor() as u64;
+            assert!(
+                a.decisions + 1 >= expected,
+                "{} decisions in {driven_s:.2} s",
+                a.decisions
+            );
+            break;
+        }
+    }
+    assert!(plan_times.len() >= 3, "chunks planned at {plan_times:?}");
+    assert!(scan.safety().log.is_empty(), "{:?}", scan.safety().log);
+}
+
+/// `eval --record`: every trial's episode is written to MCAP with the evaluation's verdict, and the
+/// decisions the policy took are in it.
+#[test]
+fn an_evaluation_records_each_trial_with_its_verdict() {
+    use sono_record::reader::Episode;
+    use sono_scan::eval::{EvalPlan, evaluate};
+    use sono_sim::subject::Split;
+
+    let dir = tempfile::tempdir().unwrap();
+    let plan = EvalPlan {
+        task: Task::Carotid,
+        methods: vec!["hold".into()],
+        split: Split::Val,
+        trials: 1,
+        first_subject_seed: 3,
+        max_driven_s: 1.5,
+        record: Some(dir.path().to_path_buf()),
+    };
+    let evaluation = evaluate(&plan, &PolicyRegistry::builtin(), 1, |_| {}).unwrap();
+    let trial = &evaluation.trials[0];
+    assert!(!trial.success, "hold never stops: {trial:?}");
+    let path = plan.episode_path("hold", 0).unwrap();
+    assert!(
+        path.ends_with("carotid-hold-val-0003-seed0.mcap"),
+        "{path:?}"
+    );
+    let episode = Episode::open(&path).unwrap();
+    assert_eq!(episode.meta.operator, "hold");
+    assert_eq!(episode.meta.subject_seed, Some(3));
+    let result = episode.result.as_ref().expect("a finished recording");
+    assert!(!result.success);
+    assert_eq!(Some(result.notes.as_str()), trial.failure.as_deref());
+    let decisions = episode.topic("/action").count();
+    assert!(decisions >= 10, "{decisions} decisions recorded");
+}

@@ -3,7 +3,8 @@
 //! guidance and the stop), keeps the last two steps' features, and when the executed part of the last
 //! chunk has run it plans the next: DDIM-10 for the denoiser (guided toward centring the artery),
 //! one forward pass for BC. It returns one action per decision, so that the scan's end is checked at
-//! every frame. Nothing here reads the simulation's truth.
+//! every frame. Nothing here reads the simulation's truth. In the app it plans on a worker thread
+//! ([`Policy::decide_off_loop`]) while the last chunk's tail keeps executing.
 //!
 //! **Guidance** (interpretation.md): the imaging relation is linear (a lateral probe displacement moves
 //! the artery by the same distance in the image), so the gradient of the centring objective with
@@ -17,10 +18,12 @@ use std::path::Path;
 use std::sync::Arc;
 
 use burn::prelude::*;
-use nalgebra::{Isometry3, Point3};
+use nalgebra::{Isometry3, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use sono_decide::{Action, Decision, EpisodeContext, Observation, Policy};
+use sono_decide::{
+    Action, Decision, EpisodeContext, Explanation, Observation, PlannedPath, Policy,
+};
 
 use super::features::{ACTION_DIM, action_from_vector, step_features};
 use super::model::{BcNet, ChunkModelConfig, ChunkNet, Method};
@@ -137,18 +140,14 @@ pub fn guidance_shift_m(
     scale * (lateral_share - 0.5) * image_width_m / executed.max(1) as f64
 }
 
-/// The last chunk planned: what the trainee overlay draws.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Plan {
-    pub time_s: f64,
-    /// The probe's positions along the whole chunk (world frame), from where it was planned.
-    pub path_world: Vec<Point3<f64>>,
-    /// Actions of it executed.
-    pub executed: usize,
-    /// The lateral shift the guidance asked of each action (m; 0 without guidance or artery).
-    pub guidance_m: f64,
-    /// What the encoder saw when it was planned.
-    pub seen: Option<Landmarks>,
+/// What the last plan was made from: the normalised conditioning and the guidance shift, kept so that
+/// the trainee can ask for other samples of the same plan.
+#[derive(Clone, Debug)]
+struct PlanInput {
+    cond: Vec<f32>,
+    guidance_norm: Option<f32>,
+    world_from_probe: Isometry3<f64>,
+    time_s: f64,
 }
 
 /// UltraDP or BC driving the probe.
@@ -166,7 +165,27 @@ pub struct ChunkPolicy {
     world_from_start: Option<Isometry3<f64>>,
     rng: ChaCha8Rng,
     pressing_force_n: f64,
-    last_plan: Option<Plan>,
+    /// The plan being executed, what it was made from, and the guidance's shift in it (m per action).
+    plan: Option<(PlannedPath, PlanInput, f64)>,
+    /// Other samples drawn for the trainee so far (each draw's own seed).
+    samples_drawn: u64,
+    seed: u64,
+    /// Plan on a worker thread ([`Policy::decide_off_loop`]): the plan being computed, and the rest
+    /// of the last chunk, which keeps executing meanwhile.
+    off_loop: bool,
+    pending: Option<Pending>,
+    tail: VecDeque<Action>,
+}
+
+/// A plan being computed on a worker thread.
+#[derive(Debug)]
+struct Pending {
+    /// (In a mutex only because a policy is `Sync`; one thread ever reads it.)
+    result: std::sync::Mutex<std::sync::mpsc::Receiver<Vec<Action>>>,
+    input: PlanInput,
+    guidance_m: f64,
+    /// Decisions made since it was asked for: the new chunk's first actions belong to that time.
+    decisions_since: usize,
 }
 
 impl ChunkPolicy {
@@ -207,12 +226,18 @@ impl ChunkPolicy {
             world_from_start: None,
             rng: ChaCha8Rng::seed_from_u64(0),
             pressing_force_n: 5.0,
-            last_plan: None,
+            plan: None,
+            samples_drawn: 0,
+            seed: 0,
+            off_loop: false,
+            pending: None,
+            tail: VecDeque::new(),
         }
     }
 
-    pub fn last_plan(&self) -> Option<&Plan> {
-        self.last_plan.as_ref()
+    /// The plan being executed.
+    pub fn plan(&self) -> Option<&PlannedPath> {
+        self.plan.as_ref().map(|(p, _, _)| p)
     }
 
     pub fn seen(&self) -> Option<Landmarks> {
@@ -231,7 +256,9 @@ impl ChunkPolicy {
         })
     }
 
-    fn replan(&mut self, observation: &Observation) {
+    /// What the next plan is made from: the normalised history and the guidance for what the
+    /// encoder sees now (and that guidance in m per action).
+    fn plan_input(&self, observation: &Observation) -> (PlanInput, f64) {
         let c = &self.model.config;
         let n = &c.normaliser;
         let oldest = self.history.front().cloned().unwrap_or_default();
@@ -250,23 +277,78 @@ impl ChunkPolicy {
         let guidance_m = self.guidance_m();
         let guidance_norm =
             (guidance_m != 0.0).then(|| (guidance_m / f64::from(n.action_half_range[0])) as f32);
-        let actions = self.model.plan(cond, guidance_norm, &mut self.rng);
-        let mut pose = observation.sensed.world_from_probe;
-        let path_world = actions
-            .iter()
-            .map(|a| {
-                pose *= a.probe_delta;
-                Point3::from(pose.translation.vector)
-            })
-            .collect();
-        self.queue = actions.iter().take(c.execute).copied().collect();
-        self.last_plan = Some(Plan {
+        let input = PlanInput {
+            cond,
+            guidance_norm,
+            world_from_probe: observation.sensed.world_from_probe,
             time_s: observation.time_s(),
-            path_world,
-            executed: c.execute,
-            guidance_m,
-            seen: self.watch.seen(),
-        });
+        };
+        (input, guidance_m)
+    }
+
+    /// Plans now, on this thread (the headless runner: simulated time waits, deterministically).
+    fn replan(&mut self, observation: &Observation) {
+        let (input, guidance_m) = self.plan_input(observation);
+        let actions = self
+            .model
+            .plan(input.cond.clone(), input.guidance_norm, &mut self.rng);
+        self.install(actions, input, guidance_m, 0);
+    }
+
+    /// Asks a worker thread for the next plan (the app: the loop never waits for the denoiser).
+    fn request_plan(&mut self, observation: &Observation) {
+        let (input, guidance_m) = self.plan_input(observation);
+        let (send, result) = std::sync::mpsc::channel();
+        let model = self.model.clone();
+        let (cond, guidance) = (input.cond.clone(), input.guidance_norm);
+        let mut rng = ChaCha8Rng::seed_from_u64(rand::RngCore::next_u64(&mut self.rng));
+        let spawned = std::thread::Builder::new()
+            .name("chunk-plan".into())
+            .spawn(move || {
+                // The policy may have moved on (reset, resumed): then nobody waits for this plan.
+                let _ = send.send(model.plan(cond, guidance, &mut rng));
+            });
+        match spawned {
+            Ok(_) => {
+                self.pending = Some(Pending {
+                    result: std::sync::Mutex::new(result),
+                    input,
+                    guidance_m,
+                    decisions_since: 0,
+                });
+            }
+            // No thread to be had: plan here rather than not at all.
+            Err(_) => self.replan(observation),
+        }
+    }
+
+    /// Takes a plan: its first `skip` actions belong to time already passed; the executed part after
+    /// them is queued, the rest kept as the tail.
+    fn install(&mut self, actions: Vec<Action>, input: PlanInput, guidance_m: f64, skip: usize) {
+        let execute = self.model.config.execute;
+        self.queue = actions
+            .iter()
+            .take(execute)
+            .skip(skip.min(execute))
+            .copied()
+            .collect();
+        self.tail = actions.iter().skip(execute).copied().collect();
+        self.plan = Some((Self::path(&input, &actions, execute), input, guidance_m));
+    }
+
+    /// The world poses a chunk planned from `input` passes through, `executed` of its actions run.
+    fn path(input: &PlanInput, actions: &[Action], executed: usize) -> PlannedPath {
+        let mut pose = input.world_from_probe;
+        let mut world_from_probe = vec![pose];
+        world_from_probe.extend(actions.iter().map(|a| {
+            pose *= a.probe_delta;
+            pose
+        }));
+        PlannedPath {
+            planned_at_s: input.time_s,
+            world_from_probe,
+            executed,
+        }
     }
 }
 
@@ -282,7 +364,11 @@ impl Policy for ChunkPolicy {
         self.world_from_start = None;
         self.rng = ChaCha8Rng::seed_from_u64(context.seed ^ 0x00_0d_1f_f0_5e);
         self.pressing_force_n = context.pressing_force_n;
-        self.last_plan = None;
+        self.plan = None;
+        self.samples_drawn = 0;
+        self.seed = context.seed;
+        self.pending = None;
+        self.tail.clear();
     }
 
     fn act(&mut self, observation: &Observation) -> Decision {
@@ -298,18 +384,118 @@ impl Policy for ChunkPolicy {
         while self.history.len() > self.model.config.shape.history {
             self.history.pop_front();
         }
-        if self.queue.is_empty() {
-            self.replan(observation);
+        if !self.off_loop {
+            if self.queue.is_empty() {
+                self.replan(observation);
+            }
+            let action = self
+                .queue
+                .pop_front()
+                .unwrap_or_else(|| Action::hold(self.pressing_force_n));
+            return Decision::one(action);
+        }
+        // Off the loop: a finished plan is taken as it lands; meanwhile the last chunk's tail runs.
+        if let Some(p) = &self.pending {
+            let landed = match p.result.lock() {
+                Ok(r) => r.try_recv(),
+                Err(poisoned) => poisoned.into_inner().try_recv(),
+            };
+            match landed {
+                Ok(actions) => {
+                    let p = self.pending.take().expect("a pending plan");
+                    self.install(actions, p.input, p.guidance_m, p.decisions_since);
+                }
+                Err(std::sync::mpsc::TryRecvError::Empty) => {}
+                Err(std::sync::mpsc::TryRecvError::Disconnected) => self.pending = None,
+            }
+        }
+        if self.queue.is_empty() && self.pending.is_none() {
+            self.request_plan(observation);
+        }
+        if let Some(p) = &mut self.pending {
+            p.decisions_since += 1;
         }
         let action = self
             .queue
             .pop_front()
+            .or_else(|| self.tail.pop_front())
             .unwrap_or_else(|| Action::hold(self.pressing_force_n));
         Decision::one(action)
     }
 
     fn finished(&self) -> Option<String> {
         self.watch.finished()
+    }
+
+    fn explain(&self) -> Option<Explanation> {
+        let guidance_m = self.plan.as_ref().map_or(0.0, |(_, _, g)| *g);
+        let activity = match (&self.plan, self.watch.finished()) {
+            (_, Some(why)) => format!("stopped: {why}"),
+            (None, None) => "waiting for the first frame".into(),
+            (Some((p, _, _)), None) => format!(
+                "executing {} of a {}-action chunk planned at {:.1} s{}",
+                p.executed,
+                p.world_from_probe.len() - 1,
+                p.planned_at_s,
+                if self.guidance_scale > 0.0 {
+                    format!(
+                        "; guidance x{} shifts each action {:+.2} mm",
+                        self.guidance_scale,
+                        guidance_m * 1e3
+                    )
+                } else {
+                    String::new()
+                }
+            ),
+        };
+        Some(Explanation {
+            seen: self.watch.seen_landmarks(),
+            plan: self.plan().cloned(),
+            guidance_probe_m: (self.guidance_scale > 0.0 && self.plan.is_some())
+                .then(|| Vector3::new(guidance_m, 0.0, 0.0)),
+            activity,
+            finished: self.watch.finished(),
+        })
+    }
+
+    /// Other DDIM samples from the last plan's conditioning and guidance, each with its own seed
+    /// (drawn from the episode's seed and a count, never from the policy's stream); BC regresses one
+    /// chunk, so it has none.
+    fn sample_plans(&mut self, n: usize) -> Vec<PlannedPath> {
+        if self.model.config.method == Method::Bc {
+            return Vec::new();
+        }
+        let Some((_, input, _)) = &self.plan else {
+            return Vec::new();
+        };
+        let input = input.clone();
+        let mut plans = Vec::with_capacity(n);
+        for _ in 0..n {
+            self.samples_drawn += 1;
+            let mut rng = ChaCha8Rng::seed_from_u64(
+                self.seed ^ 0x5a_4d_91_e3 ^ self.samples_drawn.wrapping_mul(0x9e37_79b9_7f4a_7c15),
+            );
+            let actions = self
+                .model
+                .plan(input.cond.clone(), input.guidance_norm, &mut rng);
+            plans.push(Self::path(&input, &actions, self.model.config.execute));
+        }
+        plans
+    }
+
+    fn resume(&mut self) {
+        self.queue.clear();
+        self.tail.clear();
+        self.pending = None;
+        self.history.clear();
+    }
+
+    /// Plans on a worker thread from now on: the loop never waits for the denoiser, and the rest
+    /// of the last chunk keeps executing until the new one lands (its first actions, for the
+    /// decisions that passed meanwhile, are skipped). When the plan lands depends on the machine, so
+    /// only the app does this; the headless runner plans inline, deterministically.
+    fn decide_off_loop(&mut self) {
+        self.off_loop = true;
     }
 }
 
