@@ -11,11 +11,13 @@ use std::time::{Duration, Instant};
 use bevy::ecs::schedule::SingleThreadedExecutor;
 use sono_control::plugin::ControllerKind;
 use sono_control::plugin::{ActiveRoutine, ControlStatus, Controllers, OperatorCommand};
+use sono_decide::{Explanation, PlannedPath};
 use sono_imaging::plugin::{LatestUltrasound, LatestWristCamera};
 use sono_imaging::raster::robot_solids;
 use sono_policies::encoder::Landmarks;
 use sono_record::plugin::{Recording, Sink};
-use sono_scan::live::{LiveOptions, SessionLog, Started, live_app};
+use sono_scan::decide::ActiveDecider;
+use sono_scan::live::{LiveOptions, SessionLog, Started, live_app, take_over};
 use sono_scan::scan::ScanApp;
 use sono_teleop::mapping::{DeviceAction, ForceSteps};
 use sono_teleop::plugin::{DeviceActionMessage, KeyboardKeys, Teleop};
@@ -39,6 +41,10 @@ pub enum SimCommand {
     Button(DeviceAction),
     /// A new episode: the same or another task, subject, decider.
     Reset(Box<LiveOptions>),
+    /// The operator takes the probe from the policy (`true`, assist mode) or hands it back.
+    TakeOver(bool),
+    /// Draw this many other plans from the policy's last observation (the trainee's spread view).
+    SamplePlans(usize),
     Quit,
 }
 
@@ -146,6 +152,8 @@ struct SimThread {
     last_publish_s: f64,
     /// Views published so far.
     published: u64,
+    /// Plans sampled on demand, until the policy plans again.
+    sampled_plans: Arc<Vec<PlannedPath>>,
 }
 
 impl SimThread {
@@ -166,6 +174,7 @@ impl SimThread {
             epoch: Instant::now(),
             last_publish_s: f64::NEG_INFINITY,
             published: 0,
+            sampled_plans: Arc::default(),
         }
     }
 
@@ -182,6 +191,7 @@ impl SimThread {
 
     fn build(&mut self, options: LiveOptions) -> Option<ScanApp> {
         self.history.clear();
+        self.sampled_plans = Arc::default();
         self.ultrasound = (0, None);
         self.wrist = (0, None);
         self.rtf.clear();
@@ -306,6 +316,17 @@ impl SimThread {
                     action,
                 });
             }
+            SimCommand::TakeOver(take) => {
+                // Refusals (no policy, not in contact yet) go to the session log the panel shows.
+                let world = scan.app.world_mut();
+                if let Err(why) = take_over(world, take) {
+                    world.resource_mut::<SessionLog>().0.push(why);
+                }
+            }
+            SimCommand::SamplePlans(n) => {
+                let mut active = scan.app.world_mut().resource_mut::<ActiveDecider>();
+                self.sampled_plans = Arc::new(active.sample_plans(n));
+            }
             SimCommand::Reset(_) | SimCommand::Quit => {}
         }
     }
@@ -330,6 +351,7 @@ impl SimThread {
         {
             self.history.pop_front();
         }
+        let policy_explains = world.resource::<ActiveDecider>().explain().is_some();
         let latest = world.resource::<LatestUltrasound>();
         if latest.frames_rendered != self.ultrasound.0
             && let Some(f) = &latest.frame
@@ -341,7 +363,9 @@ impl SimThread {
                     height: f.height,
                     pixels: f.pixels.clone(),
                     truth: Some(f.truth.clone()),
-                    detection: self.carotid().then(|| detect(&f.pixels, f.width, f.height)),
+                    // A policy shows its own reading (its explanation); otherwise the encoder looks.
+                    detection: (self.carotid() && !policy_explains)
+                        .then(|| detect(&f.pixels, f.width, f.height)),
                     time_s: latest.time_s,
                 })),
             );
@@ -398,6 +422,35 @@ impl SimThread {
             },
             Sink::Episode(_) => SessionView::default(),
         };
+        let active = world.resource::<ActiveDecider>();
+        let explanation = active.explain();
+        // Samples belong to the plan they were drawn from.
+        let plan_time = explanation
+            .as_ref()
+            .and_then(|e| e.plan.as_ref())
+            .map(|p| p.planned_at_s);
+        let sampled_plans = if self
+            .sampled_plans
+            .first()
+            .zip(plan_time)
+            .is_some_and(|(p, t)| (p.planned_at_s - t).abs() < 1e-9)
+        {
+            self.sampled_plans.clone()
+        } else {
+            Arc::default()
+        };
+        let width_m = self
+            .carotid()
+            .then(|| sono_scan::policies::carotid_image_width_m().ok())
+            .flatten();
+        let plan_track_shares = match (&explanation, width_m) {
+            (Some(e), Some(w)) => plan_track(e, w),
+            _ => Vec::new(),
+        };
+        let guidance_shift_share = explanation.as_ref().zip(width_m).and_then(|(e, w)| {
+            let executed = e.plan.as_ref()?.executed as f64;
+            e.guidance_probe_m.map(|g| -g.x * executed / w)
+        });
         View {
             source: Source::Live,
             time_s: s.time_s,
@@ -439,7 +492,22 @@ impl SimThread {
             running: self.running && self.error.is_none(),
             published: self.published,
             error: self.error.clone(),
+            can_take_over: active.is_policy() && active.handed_over(),
+            operator_has_probe: active.operator_has_probe(),
+            explanation,
+            plan_track_shares,
+            guidance_shift_share,
+            sampled_plans,
         }
+    }
+}
+
+/// Where the artery the policy sees would sit in the image after each planned pose (shares of the
+/// width): the plan as the trainee sees it on the image. Empty without a detected artery or a plan.
+fn plan_track(e: &Explanation, image_width_m: f64) -> Vec<f64> {
+    match (e.seen.first().filter(|l| l.detected), &e.plan) {
+        (Some(artery), Some(plan)) => plan.lateral_shares(artery.lateral_share, image_width_m),
+        _ => Vec::new(),
     }
 }
 

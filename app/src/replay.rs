@@ -264,6 +264,8 @@ impl Replay {
             running: false,
             published: 0,
             error: None,
+            // A recording holds the decisions taken, not the policy's reasoning.
+            ..View::default()
         }
     }
 }

@@ -234,7 +234,15 @@ impl Plugin for ScenePlugin {
             .init_resource::<RenderScale>()
             .add_systems(
                 Update,
-                (throttle_scene, sync_patient, sync_robot, draw_force, orbit).chain(),
+                (
+                    throttle_scene,
+                    sync_patient,
+                    sync_robot,
+                    draw_force,
+                    draw_plan,
+                    orbit,
+                )
+                    .chain(),
             );
     }
 }
@@ -521,6 +529,47 @@ fn draw_force(view: Res<CurrentView>, mut gizmos: Gizmos) {
             to_bevy(&out.coords),
             Color::srgb(0.1, 0.1, 0.1),
         );
+    }
+}
+
+/// The driving policy's plan as a future probe path (the executed part solid orange, the rest faint),
+/// the plans sampled on demand (blue-grey), and the guidance's push at the probe (blue, drawn 20x its
+/// size: it is a fraction of a millimetre per action).
+fn draw_plan(view: Res<CurrentView>, ui: Res<crate::panels::UiState>, mut gizmos: Gizmos) {
+    let v = &view.0;
+    let Some(e) = v.explanation.as_ref().filter(|_| ui.show_plan) else {
+        return;
+    };
+    let points = |p: &sono_decide::PlannedPath| -> Vec<Vec3> {
+        p.positions_world_m()
+            .iter()
+            .map(|q| to_bevy(&q.coords))
+            .collect()
+    };
+    for sample in v.sampled_plans.iter() {
+        gizmos.linestrip(points(sample), Color::srgba(0.55, 0.65, 0.85, 0.8));
+    }
+    if let Some(plan) = &e.plan {
+        let path = points(plan);
+        let split = (plan.executed + 1).min(path.len());
+        gizmos.linestrip(path[..split].iter().copied(), Color::srgb(1.0, 0.6, 0.15));
+        gizmos.linestrip(
+            path[split.saturating_sub(1)..].iter().copied(),
+            Color::srgba(1.0, 0.6, 0.15, 0.35),
+        );
+        if let Some(g) = e.guidance_probe_m
+            && let Some(from) = plan.world_from_probe.first()
+        {
+            let push = from.rotation * g * (plan.executed as f64 * 20.0);
+            if push.norm() > 1e-4 {
+                let face = v.world_from_probe.translation.vector;
+                gizmos.arrow(
+                    to_bevy(&face),
+                    to_bevy(&(face + push)),
+                    Color::srgb(0.35, 0.65, 1.0),
+                );
+            }
+        }
     }
 }
 

@@ -5,6 +5,7 @@ use std::sync::Arc;
 
 use nalgebra::Isometry3;
 use sono_control::target::DriveMode;
+use sono_decide::{Explanation, PlannedPath};
 use sono_imaging::bmode::FrameTruth;
 use sono_imaging::raster::Solid;
 use sono_policies::encoder::Landmarks;
@@ -112,6 +113,19 @@ pub struct View {
     pub published: u64,
     /// A failure that stopped the simulation (shown in the status bar).
     pub error: Option<String>,
+    /// The driving policy's account of itself (live only): what it sees, its plan, its guidance.
+    pub explanation: Option<Explanation>,
+    /// The plan as the trainee sees it on the image: where the artery the policy sees would sit
+    /// (shares of the width) after each planned pose.
+    pub plan_track_shares: Vec<f64>,
+    /// The guidance's push over the executed part of the plan, as the artery's move in the image
+    /// (share of the width; the probe moving +x moves the artery left).
+    pub guidance_shift_share: Option<f64>,
+    /// Other plans drawn on demand from the same observation (the diffusion's spread).
+    pub sampled_plans: Arc<Vec<PlannedPath>>,
+    /// A policy drives, so the operator can take over; and whether the operator has the probe.
+    pub can_take_over: bool,
+    pub operator_has_probe: bool,
 }
 
 impl View {

@@ -8,6 +8,7 @@ mod controller;
 mod episode;
 mod images;
 mod plots;
+mod policy;
 mod recording;
 mod run_bar;
 mod state;
@@ -120,6 +121,10 @@ fn draw_panels(
                 ui.separator();
                 controller::controller_panel(ui, st, v, &link.0, replaying);
                 ui.separator();
+                if v.explanation.is_some() {
+                    policy::policy_panel(ui, st, v, &link.0);
+                    ui.separator();
+                }
                 recording::recording_panel(ui, st, v, &link.0, replaying);
             });
         });

@@ -20,6 +20,8 @@ pub struct UiState {
     pub settings: SessionSettings,
     pub run: RunControls,
     pub show_labels: bool,
+    /// Draw the policy's plan (3-D path, the artery's track on the image) and sampled plans.
+    pub show_plan: bool,
     pub fast_setup: bool,
     /// The task's score over the frames since the decision maker took the probe in contact (live) or
     /// up to the playhead (replay); none for a recording of an unknown task.
@@ -38,6 +40,7 @@ impl UiState {
             settings,
             run: RunControls { paused, speed: 1.0 },
             show_labels: true,
+            show_plan: true,
             fast_setup: true,
             score: None,
             score_index: 0,

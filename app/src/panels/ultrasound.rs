@@ -1,10 +1,12 @@
 //! The ultrasound panel: the image with the trainee overlays (centre line, marker dot, artery outline,
 //! the slide that would centre it, labels), the frame's truth, the landmark encoder's detection with
-//! its confidence, and the task's score.
+//! its confidence, the driving policy's own reading with its plan and guidance, and the task's score.
 
 use bevy_egui::egui::{self, Color32, FontId, Pos2, Rect, Stroke, Vec2};
 
 use super::UiState;
+use sono_decide::Explanation;
+
 use crate::view::{Source, View};
 
 /// The ultrasound image with the trainee overlays; returns its rectangle.
@@ -127,6 +129,9 @@ pub(super) fn ultrasound_panel(
         }
         None => {}
     }
+    if let Some(e) = &v.explanation {
+        policy_overlay(&p, img, st.show_plan, v, e, &to);
+    }
     match &st.score {
         Some(s) if v.started || v.source != Source::Live => {
             ui.label(format!("score: {}", s.summary()))
@@ -135,4 +140,80 @@ pub(super) fn ultrasound_panel(
         None => ui.label(format!("no score for the task `{}`", v.task)),
     };
     Some(r)
+}
+
+/// What the driving policy sees and plans, drawn over the image: its artery (green when detected,
+/// grey below its threshold) with the confidence, the artery's track over the planned poses (filled:
+/// the executed part), the guidance's push, and why it stopped.
+fn policy_overlay(
+    p: &egui::Painter,
+    img: &crate::view::UltrasoundImage,
+    show_plan: bool,
+    v: &View,
+    e: &Explanation,
+    to: &dyn Fn(f64, f64) -> Pos2,
+) {
+    let r = p.clip_rect();
+    let (w, h) = (img.width as f64, img.height as f64);
+    let Some(artery) = e.seen.first() else {
+        return;
+    };
+    let at = to(artery.lateral_share * w, artery.depth_share * h);
+    let colour = if artery.detected {
+        Color32::from_rgb(60, 230, 90)
+    } else {
+        Color32::GRAY
+    };
+    let stroke = Stroke::new(2.0, colour);
+    p.line_segment([at - Vec2::X * 7.0, at + Vec2::X * 7.0], stroke);
+    p.line_segment([at - Vec2::Y * 7.0, at + Vec2::Y * 7.0], stroke);
+    p.text(
+        at + Vec2::new(9.0, -9.0),
+        egui::Align2::LEFT_BOTTOM,
+        format!("p {:.2}", artery.confidence),
+        FontId::proportional(11.0),
+        colour,
+    );
+    if show_plan {
+        let executed = e.plan.as_ref().map_or(0, |p| p.executed);
+        let orange = Color32::from_rgb(255, 160, 40);
+        for (k, share) in v.plan_track_shares.iter().enumerate().skip(1) {
+            let c = to(share * w, artery.depth_share * h) + Vec2::Y * 12.0;
+            if k <= executed {
+                p.circle_filled(c, 2.5, orange);
+            } else {
+                p.circle_stroke(c, 2.5, Stroke::new(1.0, orange));
+            }
+        }
+        if let Some(shift) = v.guidance_shift_share
+            && (shift * w).abs() > 0.5
+        {
+            let dx = (shift * r.width() as f64) as f32;
+            p.arrow(
+                at + Vec2::Y * 22.0,
+                Vec2::new(dx, 0.0),
+                Stroke::new(2.0, Color32::from_rgb(90, 170, 255)),
+            );
+            p.text(
+                at + Vec2::new(dx, 22.0),
+                if dx > 0.0 {
+                    egui::Align2::LEFT_CENTER
+                } else {
+                    egui::Align2::RIGHT_CENTER
+                },
+                "guidance",
+                FontId::proportional(10.0),
+                Color32::from_rgb(90, 170, 255),
+            );
+        }
+    }
+    if let Some(why) = &e.finished {
+        p.text(
+            r.center_bottom() - Vec2::Y * 8.0,
+            egui::Align2::CENTER_BOTTOM,
+            format!("stopped: {why}"),
+            FontId::proportional(15.0),
+            Color32::from_rgb(255, 230, 90),
+        );
+    }
 }

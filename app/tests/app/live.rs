@@ -149,3 +149,44 @@ fn keys_record_pause_step_reset_and_replay() {
     let e = format!("{:#}", Replay::open(&bad).unwrap_err());
     assert!(e.contains("bad.mcap"), "{e}");
 }
+
+/// A policy in the window: its explanation reaches the view (what it sees, its plan, the track on the
+/// image), sampled plans come on demand, and the operator takes the probe and hands it back.
+#[test]
+fn a_policy_explains_itself_samples_plans_and_is_taken_over() {
+    let dir = tempfile::tempdir().unwrap();
+    let settings = SessionSettings {
+        out: dir.path().join("demos"),
+        operator: "test".into(),
+        devices: TeleopPlugin::keyboard_only(),
+    };
+    let choice = EpisodeChoice {
+        decider: Decider::Policy("ultradp".into()),
+        ..EpisodeChoice::default()
+    };
+    let link = SimLink::start(options_for(&choice, &settings).unwrap(), true);
+    link.send(SimCommand::SetSpeed(8.0));
+    let v = wait_for(&link, "a plan", 600.0, |v| {
+        v.explanation.as_ref().is_some_and(|e| e.plan.is_some())
+    });
+    assert!(v.can_take_over && !v.operator_has_probe);
+    let e = v.explanation.unwrap();
+    assert_eq!(e.seen[0].name, "common carotid");
+    // The encoder's own detection is not run twice: the policy's reading is the one shown.
+    assert!(v.ultrasound.as_ref().is_some_and(|u| u.detection.is_none()));
+    wait_for(&link, "the plan's track on the image", 60.0, |v| {
+        v.plan_track_shares.len() == 17
+    });
+    link.send(SimCommand::SamplePlans(3));
+    wait_for(&link, "sampled plans", 60.0, |v| v.sampled_plans.len() == 3);
+    link.send(SimCommand::TakeOver(true));
+    let v = wait_for(&link, "taken over", 60.0, |v| v.operator_has_probe);
+    assert_eq!(v.drive_mode, sono_control::target::DriveMode::Assist);
+    link.send(SimCommand::TakeOver(false));
+    let v = wait_for(&link, "handed back", 60.0, |v| !v.operator_has_probe);
+    assert!(
+        v.session.log.iter().any(|l| l.contains("handed back")),
+        "{:?}",
+        v.session.log
+    );
+}
