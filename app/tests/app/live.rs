@@ -33,19 +33,29 @@ fn wait_for(link: &SimLink, what: &str, limit_s: f64, ok: impl Fn(&View) -> bool
     }
 }
 
+/// A session's settings recording into `dir/demos`, with the keyboard only.
+fn settings(dir: &std::path::Path) -> SessionSettings {
+    SessionSettings {
+        out: dir.join("demos"),
+        operator: "test".into(),
+        devices: TeleopPlugin::keyboard_only(),
+    }
+}
+
+/// The simulation thread running `decider` on the default episode, running.
+fn start(decider: Decider, settings: &SessionSettings) -> SimLink {
+    let choice = EpisodeChoice {
+        decider,
+        ..EpisodeChoice::default()
+    };
+    SimLink::start(options_for(&choice, settings).unwrap(), true)
+}
+
 #[test]
 fn keys_record_pause_step_reset_and_replay() {
     let dir = tempfile::tempdir().unwrap();
-    let settings = SessionSettings {
-        out: dir.path().join("demos"),
-        operator: "test".into(),
-        devices: TeleopPlugin::keyboard_only(),
-    };
-    let choice = EpisodeChoice {
-        decider: Decider::Operator,
-        ..EpisodeChoice::default()
-    };
-    let mut link = SimLink::start(options_for(&choice, &settings).unwrap(), true);
+    let settings = settings(dir.path());
+    let mut link = start(Decider::Operator, &settings);
     link.send(SimCommand::SetSpeed(8.0));
     let v = wait_for(&link, "contact", 600.0, |v| {
         v.session.log.iter().any(|l| l.contains("in contact"))
@@ -155,16 +165,7 @@ fn keys_record_pause_step_reset_and_replay() {
 #[test]
 fn a_policy_explains_itself_samples_plans_and_is_taken_over() {
     let dir = tempfile::tempdir().unwrap();
-    let settings = SessionSettings {
-        out: dir.path().join("demos"),
-        operator: "test".into(),
-        devices: TeleopPlugin::keyboard_only(),
-    };
-    let choice = EpisodeChoice {
-        decider: Decider::Policy("ultradp".into()),
-        ..EpisodeChoice::default()
-    };
-    let link = SimLink::start(options_for(&choice, &settings).unwrap(), true);
+    let link = start(Decider::Policy("ultradp".into()), &settings(dir.path()));
     link.send(SimCommand::SetSpeed(8.0));
     let v = wait_for(&link, "a plan", 600.0, |v| {
         v.explanation.as_ref().is_some_and(|e| e.plan.is_some())

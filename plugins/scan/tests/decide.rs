@@ -5,9 +5,12 @@ use std::sync::{Arc, Mutex};
 
 use nalgebra::{Isometry3, Vector3};
 use sono_decide::{Action, Decision, EpisodeContext, Observation, Policy, Task};
-use sono_scan::decide::{DECISION_PERIOD_S, run_policy};
+use sono_scan::decide::{ActiveDecider, DECISION_PERIOD_S, run_policy, set_decider};
 use sono_scan::policies::PolicyRegistry;
+use sono_scan::scan::ScanApp;
 use sono_scan::scenario::resolve_subject;
+use sono_scan::task::demo_scenario;
+use sono_sim::subject::{Split, Subject};
 
 /// Slides along the probe's array (x) by `step_m` per action, `chunk` actions per decision, each
 /// `action_s` long; remembers what it saw.
@@ -54,6 +57,39 @@ impl Policy for Slide {
 
 fn subject() -> sono_sim::subject::Subject {
     resolve_subject("default", None, None).unwrap()
+}
+
+/// A carotid scan of `subject` (episode `seed`) with `policy` behind the door.
+fn scan_with(policy: Box<dyn Policy>, subject: Subject, seed: u64) -> ScanApp {
+    let scenario = demo_scenario(Task::Carotid, &subject, seed).unwrap();
+    let active = ActiveDecider::policy(
+        policy,
+        Task::Carotid,
+        subject.id.clone(),
+        seed,
+        DECISION_PERIOD_S,
+    );
+    ScanApp::with_extras(&scenario, subject, None, |app| set_decider(app, active)).unwrap()
+}
+
+/// The shipped policy `name` on validation subject `seed` (episode `seed`); `off_loop` plans it on a
+/// worker thread, as the app does.
+fn shipped_on_val(name: &str, seed: u64, off_loop: bool) -> ScanApp {
+    let mut policy = PolicyRegistry::builtin().make(name, Task::Carotid).unwrap();
+    if off_loop {
+        policy.decide_off_loop();
+    }
+    scan_with(policy, Subject::generate(Split::Val, seed), seed)
+}
+
+/// One update; then the simulated time and the hand-over's, once the policy drives (`None` before;
+/// no hand-over by 40 s fails).
+fn step_driving(scan: &mut ScanApp) -> Option<(f64, f64)> {
+    scan.update().unwrap();
+    let now = scan.sim().state().time_s;
+    let started = scan.app.world().resource::<ActiveDecider>().started_s;
+    assert!(started.is_some() || now < 40.0, "no hand-over");
+    started.map(|t0| (now, t0))
 }
 
 #[test]
@@ -111,21 +147,7 @@ fn chunks_run_one_action_per_period_and_the_clock_asks_again_when_they_ran() {
 
 #[test]
 fn a_policy_sees_the_robots_own_observations_and_its_actions_move_the_target() {
-    use sono_scan::decide::{ActiveDecider, set_decider};
-    use sono_scan::scan::ScanApp;
-    use sono_scan::task::demo_scenario;
-
-    let subject = subject();
-    let scenario = demo_scenario(Task::Carotid, &subject, 0).unwrap();
-    let active = ActiveDecider::policy(
-        Box::new(Slide::new(0.001, 1, None)),
-        Task::Carotid,
-        subject.id.clone(),
-        0,
-        DECISION_PERIOD_S,
-    );
-    let mut scan =
-        ScanApp::with_extras(&scenario, subject, None, |app| set_decider(app, active)).unwrap();
+    let mut scan = scan_with(Box::new(Slide::new(0.001, 1, None)), subject(), 0);
     let mut start = None;
     while scan.sim().state().time_s < 40.0 {
         scan.update().unwrap();
@@ -198,7 +220,6 @@ fn the_observation_carries_frames_wrench_and_pose_on_the_decision_clock() {
 /// success.
 fn scans_two_validation_subjects(name: &str) {
     use sono_scan::eval::Trial;
-    use sono_sim::subject::{Split, Subject};
     let registry = PolicyRegistry::builtin();
     for seed in 0..2 {
         let policy = registry
@@ -256,27 +277,14 @@ impl Policy for Counting {
 fn an_operator_takes_the_probe_from_a_policy_and_hands_it_back() {
     use sono_control::plugin::OperatorCommand;
     use sono_control::target::DriveMode;
-    use sono_scan::decide::{ActiveDecider, set_decider};
     use sono_scan::live::take_over;
-    use sono_scan::scan::ScanApp;
-    use sono_scan::task::demo_scenario;
 
-    let subject = subject();
-    let scenario = demo_scenario(Task::Carotid, &subject, 0).unwrap();
     let asked = Arc::new(Mutex::new((0, 0)));
     let policy = Counting {
         inner: Slide::new(0.0005, 1, None),
         asked: asked.clone(),
     };
-    let active = ActiveDecider::policy(
-        Box::new(policy),
-        Task::Carotid,
-        subject.id.clone(),
-        0,
-        DECISION_PERIOD_S,
-    );
-    let mut scan =
-        ScanApp::with_extras(&scenario, subject, None, |app| set_decider(app, active)).unwrap();
+    let mut scan = scan_with(Box::new(policy), subject(), 0);
     let run_for = |scan: &mut ScanApp, s: f64| {
         let end = scan.sim().state().time_s + s;
         while scan.sim().state().time_s < end {
@@ -356,29 +364,14 @@ fn an_operator_takes_the_probe_from_a_policy_and_hands_it_back() {
 /// draws other samples on demand without changing its episode.
 #[test]
 fn ultradp_explains_its_plan_and_samples_others_without_changing_the_episode() {
-    use sono_scan::decide::{ActiveDecider, set_decider};
-    use sono_scan::scan::ScanApp;
-    use sono_scan::task::demo_scenario;
-    use sono_sim::subject::{Split, Subject};
-
     let run = |sample: bool| {
-        let subject = Subject::generate(Split::Val, 0);
-        let scenario = demo_scenario(Task::Carotid, &subject, 0).unwrap();
-        let policy = PolicyRegistry::builtin()
-            .make("ultradp", Task::Carotid)
-            .unwrap();
-        let active = ActiveDecider::policy(policy, Task::Carotid, subject.id.clone(), 0, 0.1);
-        let mut scan =
-            ScanApp::with_extras(&scenario, subject, None, |app| set_decider(app, active)).unwrap();
+        let mut scan = shipped_on_val("ultradp", 0, false);
         let mut samples = Vec::new();
         loop {
-            scan.update().unwrap();
-            let now = scan.sim().state().time_s;
-            let a = scan.app.world().resource::<ActiveDecider>();
-            let Some(t0) = a.started_s else {
-                assert!(now < 40.0, "no hand-over");
+            let Some((now, t0)) = step_driving(&mut scan) else {
                 continue;
             };
+            let a = scan.app.world().resource::<ActiveDecider>();
             if sample && samples.is_empty() && now > t0 + 1.0 {
                 let e = a.explain().expect("ultradp explains itself");
                 let artery = &e.seen[0];
@@ -422,31 +415,19 @@ fn ultradp_explains_its_plan_and_samples_others_without_changing_the_episode() {
 
 #[test]
 fn visual_servoing_explains_what_it_sees_its_step_and_why_it_stopped() {
-    use sono_scan::decide::{ActiveDecider, set_decider};
-    use sono_scan::scan::ScanApp;
-    use sono_scan::task::demo_scenario;
-    use sono_sim::subject::{Split, Subject};
-
-    let subject = Subject::generate(Split::Val, 0);
-    let scenario = demo_scenario(Task::Carotid, &subject, 0).unwrap();
-    let policy = PolicyRegistry::builtin().make("vs", Task::Carotid).unwrap();
+    let fresh = PolicyRegistry::builtin().make("vs", Task::Carotid).unwrap();
     assert!(
-        policy
+        fresh
             .explain()
             .is_some_and(|e| e.plan.is_none() && e.seen.is_empty())
     );
-    let active = ActiveDecider::policy(policy, Task::Carotid, subject.id.clone(), 0, 0.1);
-    let mut scan =
-        ScanApp::with_extras(&scenario, subject, None, |app| set_decider(app, active)).unwrap();
+    let mut scan = shipped_on_val("vs", 0, false);
     let mut checked_midway = false;
     loop {
-        scan.update().unwrap();
-        let now = scan.sim().state().time_s;
-        let a = scan.app.world().resource::<ActiveDecider>();
-        let Some(t0) = a.started_s else {
-            assert!(now < 40.0, "no hand-over");
+        let Some((now, t0)) = step_driving(&mut scan) else {
             continue;
         };
+        let a = scan.app.world().resource::<ActiveDecider>();
         let e = a.explain().unwrap();
         if !checked_midway && now > t0 + 2.0 {
             checked_midway = true;
@@ -477,29 +458,13 @@ fn visual_servoing_explains_what_it_sees_its_step_and_why_it_stopped() {
 /// chunks keep landing. (When each lands depends on the machine, so only that is checked.)
 #[test]
 fn ultradp_off_the_loop_keeps_deciding_while_it_plans() {
-    use sono_scan::decide::{ActiveDecider, set_decider};
-    use sono_scan::scan::ScanApp;
-    use sono_scan::task::demo_scenario;
-    use sono_sim::subject::{Split, Subject};
-
-    let subject = Subject::generate(Split::Val, 1);
-    let scenario = demo_scenario(Task::Carotid, &subject, 1).unwrap();
-    let mut policy = PolicyRegistry::builtin()
-        .make("ultradp", Task::Carotid)
-        .unwrap();
-    policy.decide_off_loop();
-    let active = ActiveDecider::policy(policy, Task::Carotid, subject.id.clone(), 1, 0.1);
-    let mut scan =
-        ScanApp::with_extras(&scenario, subject, None, |app| set_decider(app, active)).unwrap();
+    let mut scan = shipped_on_val("ultradp", 1, true);
     let mut plan_times = Vec::new();
     loop {
-        scan.update().unwrap();
-        let now = scan.sim().state().time_s;
-        let a = scan.app.world().resource::<ActiveDecider>();
-        let Some(t0) = a.started_s else {
-            assert!(now < 40.0, "no hand-over");
+        let Some((now, t0)) = step_driving(&mut scan) else {
             continue;
         };
+        let a = scan.app.world().resource::<ActiveDecider>();
         if let Some(t) = a.explain().and_then(|e| e.plan).map(|p| p.planned_at_s)
             && plan_times
                 .last()
@@ -528,7 +493,6 @@ fn ultradp_off_the_loop_keeps_deciding_while_it_plans() {
 fn an_evaluation_records_each_trial_with_its_verdict() {
     use sono_record::reader::Episode;
     use sono_scan::eval::{EvalPlan, evaluate};
-    use sono_sim::subject::Split;
 
     let dir = tempfile::tempdir().unwrap();
     let plan = EvalPlan {
