@@ -351,11 +351,12 @@ impl SimThread {
         {
             self.history.pop_front();
         }
-        let policy_explains = world.resource::<ActiveDecider>().explain().is_some();
         let latest = world.resource::<LatestUltrasound>();
         if latest.frames_rendered != self.ultrasound.0
             && let Some(f) = &latest.frame
         {
+            // Asked once per new frame (30 Hz), not on every update.
+            let policy_explains = world.resource::<ActiveDecider>().explain().is_some();
             self.ultrasound = (
                 latest.frames_rendered,
                 Some(Arc::new(UltrasoundImage {
