@@ -127,6 +127,11 @@ enum Command {
         seed: u64,
         #[arg(long, default_value = "out/demos")]
         out: PathBuf,
+        /// What each episode keeps: `dataset` (what training and replay need: the images where a
+        /// decision sees them, the joint states and wrenches at 100 Hz, about a third of the size) or
+        /// `full` (every sample at its own rate, as a teleoperation session records).
+        #[arg(long, value_parser = ["dataset", "full"], default_value = "dataset")]
+        detail: String,
     },
     /// Run one episode of a registered decision maker (see README, "The decision door"): the routine
     /// makes contact, the policy drives; prints the outcome (status, the task's score) as JSON.
@@ -382,44 +387,47 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             subject_seed,
             seed,
             out,
+            detail,
         } => {
-            let outcomes = sono_scan::collect::collect(
+            let mut collection = sono_scan::collect::Collection::new(
                 task.parse()?,
                 split.parse()?,
                 episodes as usize,
-                subject_seed,
-                seed,
                 &out,
-                |o| {
-                    if o.task == sono_scan::task::Task::Liver {
-                        let found: Vec<String> = o
-                            .planes
-                            .iter()
-                            .map(|p| format!("{}{}", p.plane, if p.found { "" } else { "?" }))
-                            .collect();
-                        outln!(
-                            "{}: {} ({}), planes {} in {:.1} s",
-                            o.path.display(),
-                            if o.success { "success" } else { "failure" },
-                            o.reason,
-                            found.join(" "),
-                            o.scan_duration_s
-                        );
-                        return;
-                    }
+            )
+            .seeds(subject_seed, seed);
+            if detail == "full" {
+                collection.detail = sono_record::plugin::Detail::Full;
+            }
+            let outcomes = sono_scan::collect::collect(&collection, |o| {
+                if o.task == sono_scan::task::Task::Liver {
+                    let found: Vec<String> = o
+                        .planes
+                        .iter()
+                        .map(|p| format!("{}{}", p.plane, if p.found { "" } else { "?" }))
+                        .collect();
                     outln!(
-                        "{}: {} ({}), artery centred {:.1} % of {} frames (mean offset {:.2} mm), {:.1} s, {:.0} mm scanned",
+                        "{}: {} ({}), planes {} in {:.1} s",
                         o.path.display(),
                         if o.success { "success" } else { "failure" },
                         o.reason,
-                        100.0 * o.centred_share,
-                        o.frames,
-                        o.mean_offset_mm,
-                        o.scan_duration_s,
-                        o.scanned_mm
+                        found.join(" "),
+                        o.scan_duration_s
                     );
-                },
-            )?;
+                    return;
+                }
+                outln!(
+                    "{}: {} ({}), artery centred {:.1} % of {} frames (mean offset {:.2} mm), {:.1} s, {:.0} mm scanned",
+                    o.path.display(),
+                    if o.success { "success" } else { "failure" },
+                    o.reason,
+                    100.0 * o.centred_share,
+                    o.frames,
+                    o.mean_offset_mm,
+                    o.scan_duration_s,
+                    o.scanned_mm
+                );
+            })?;
             let ok = outcomes.iter().filter(|o| o.success).count();
             outln!(
                 "{ok}/{} demonstrations succeeded; summary in {}",

@@ -105,6 +105,60 @@ pub struct Steps {
     pub skipped: usize,
 }
 
+impl Steps {
+    /// What differs between these decisions and `other`'s, first (`None`: the same): the count, each
+    /// action, what was sensed, the frames (the wrist's depth bit for bit, so that NaN, no depth,
+    /// equals itself) and their truth. A frame's `index` counts the frames its file holds, so only the
+    /// order it gives is compared: two recordings of one episode at different
+    /// [`crate::plugin::Detail`]s have the same decisions.
+    pub fn first_difference(&self, other: &Steps) -> Option<String> {
+        let (n, m) = (self.steps.len(), other.steps.len());
+        if (n, self.skipped) != (m, other.skipped) {
+            return Some(format!(
+                "{n} decisions ({} skipped) against {m} ({} skipped)",
+                self.skipped, other.skipped
+            ));
+        }
+        let mut last = (None, None);
+        for (i, (a, b)) in self.steps.iter().zip(&other.steps).enumerate() {
+            let (oa, ob) = (&a.observation, &b.observation);
+            let what = match (&oa.ultrasound, &ob.ultrasound) {
+                _ if a.action != b.action => Some("the action"),
+                _ if oa.sensed != ob.sensed => Some("what was sensed"),
+                _ if a.truth != b.truth => Some("the frame's truth"),
+                (Some(x), Some(y)) => {
+                    let new = (last.0 != Some(x.index), last.1 != Some(y.index));
+                    last = (Some(x.index), Some(y.index));
+                    let same = x.time_s.to_bits() == y.time_s.to_bits()
+                        && (x.width, x.height) == (y.width, y.height)
+                        && x.pixels == y.pixels;
+                    (new.0 != new.1 || !same).then_some("the ultrasound frame")
+                }
+                (None, None) => None,
+                _ => Some("whether there is an ultrasound frame"),
+            }
+            .or_else(|| match (&oa.wrist, &ob.wrist) {
+                (Some(x), Some(y)) => {
+                    let bits = |d: &[f32]| d.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                    let same = x.time_s.to_bits() == y.time_s.to_bits()
+                        && (x.width, x.height, &x.rgb) == (y.width, y.height, &y.rgb)
+                        && bits(&x.depth_m) == bits(&y.depth_m);
+                    (!same).then_some("the wrist frame")
+                }
+                (None, None) => None,
+                _ => Some("whether there is a wrist frame"),
+            });
+            if let Some(what) = what {
+                return Some(format!(
+                    "decision {i} (at {:.3} s): {what}",
+                    oa.sensed.time_s
+                ));
+            }
+        }
+        None
+    }
+}
+
 /// The topics without which no observation can be built (each is recorded from an episode's first
 /// step on). The compensated wrench, the frames and the truth are optional.
 pub const OBSERVATION_TOPICS: [TopicSpec; 5] = [

@@ -10,6 +10,7 @@ pub use sono_decide::ContactGuess;
 use sono_sim::ft_sensor::Wrench;
 
 use crate::cdr::{CdrReader, compressed_image, joint_state, raw_image, split_ns, wrench_stamped};
+use crate::png_codec::PngEffort;
 use crate::schema::{self, TopicSpec};
 
 /// Simulation time in nanoseconds (the MCAP log time).
@@ -193,13 +194,13 @@ impl Sample {
         }
     }
 
-    /// The wire bytes of this sample at time `t_ns`.
-    pub fn encode(&self, t_ns: TimeNs) -> Vec<u8> {
+    /// The wire bytes of this sample at time `t_ns`, its PNGs encoded with `effort`.
+    pub fn encode(&self, t_ns: TimeNs, effort: PngEffort) -> Vec<u8> {
         let stamp = time_json(t_ns);
         let value = match self {
-            Sample::Ultrasound(im) => return image_cdr(t_ns, "probe", im),
+            Sample::Ultrasound(im) => return image_cdr(t_ns, "probe", im, effort),
             Sample::WristColour(im) | Sample::WristDepth(im) => {
-                return image_cdr(t_ns, "wrist_camera", im);
+                return image_cdr(t_ns, "wrist_camera", im, effort);
             }
             Sample::UltrasoundTruth(truth) => json!({ "timestamp": stamp, "truth": truth }),
             Sample::ProbePose(p) | Sample::ProbePoseKinematic(p) => json!({
@@ -436,8 +437,8 @@ fn quat(v: &Value) -> Option<UnitQuaternion<f64>> {
 }
 
 /// An 8-bit image as a PNG `CompressedImage`, depth as a raw `Image`.
-fn image_cdr(t_ns: TimeNs, frame_id: &str, im: &Image) -> Vec<u8> {
-    match crate::png_codec::encode(im) {
+fn image_cdr(t_ns: TimeNs, frame_id: &str, im: &Image, effort: PngEffort) -> Vec<u8> {
+    match crate::png_codec::encode(im, effort) {
         Some(png) => compressed_image(t_ns, frame_id, "png", &png),
         None => raw_image(
             t_ns,

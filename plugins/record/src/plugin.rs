@@ -37,6 +37,16 @@
 //!   they were formed (the frame an episode starts with may predate its first step, as the frame a
 //!   policy is handed over with does), and `/tf` with them;
 //! - mode changes, safety events and marks as they happen.
+//!
+//! **How much** ([`Detail`]). All of the above is [`Detail::Full`], what a session keeps. A data set's
+//! episode ([`Detail::Dataset`], what `collect` writes) keeps what learning from it and replaying it
+//! need, at about a third of the size: the images (with their truth, wrist frames and `/tf`) only
+//! where a decision sees them, the joint states and both wrenches on the pose's schedule (100 Hz and
+//! every door step), everything else as in full, the 1 kHz operator input included (replay re-drives
+//! with it). Its decisions, as the loader rebuilds them, are the full recording's, sample for sample:
+//! a frame is kept when an action begins with it the newest (the door's action is written as it
+//! begins; a hand's decision begins at the step whose frame it sees, see the action above), and a
+//! frame no action begins with is the newest for none.
 
 use std::path::PathBuf;
 
@@ -55,6 +65,7 @@ use sono_sim::robot::model::JointVector;
 use crate::messages::{
     ControllerMode, FrameTransform, Image, JointState, LogLevel, LogLine, Pixels, Sample,
 };
+use crate::png_codec::PngEffort;
 use crate::session::RecordingSession;
 use crate::writer::{EpisodeRecorder, RecorderStatus};
 
@@ -105,10 +116,36 @@ impl Plugin for RecordPlugin {
     }
 }
 
+/// How much of each step a recording keeps (module doc, "How much").
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Detail {
+    /// Every sample at its own rate.
+    #[default]
+    Full,
+    /// A data set's episode: the images at the decisions that see them, the joint states and
+    /// wrenches at 100 Hz.
+    Dataset,
+}
+
+impl Detail {
+    /// The PNG effort that suits it: a data set is written once and read many times, so its frames
+    /// are compressed harder (8 % smaller, 2.3 ms a frame on the recorder's thread instead of 0.14).
+    pub fn png_effort(self) -> PngEffort {
+        match self {
+            Detail::Full => PngEffort::Fast,
+            Detail::Dataset => PngEffort::Compact,
+        }
+    }
+}
+
 /// The episode being written, and what the recorder needs to remember between steps.
 #[derive(Resource, Debug)]
 pub struct Recording {
     pub sink: Sink,
+    pub detail: Detail,
+    /// [`Detail::Dataset`]: the newest frame not yet written (with the time of the step that formed
+    /// it), kept until a decision begins with it or a newer frame replaces it.
+    held_frame: Option<(u64, NewFrame)>,
     /// The file whose first sample (the controller mode) has been written.
     started: Option<PathBuf>,
     frames_written: u64,
@@ -194,6 +231,8 @@ impl Recording {
     pub fn new(sink: Sink, controller: String) -> Self {
         Self {
             sink,
+            detail: Detail::Full,
+            held_frame: None,
             started: None,
             frames_written: 0,
             safety_written: 0,
@@ -203,6 +242,11 @@ impl Recording {
             breathing: None,
             controller,
         }
+    }
+
+    /// The same, keeping `detail`.
+    pub fn with_detail(self, detail: Detail) -> Self {
+        Self { detail, ..self }
     }
 
     pub fn recorder(&self) -> Option<&EpisodeRecorder> {
@@ -248,6 +292,7 @@ impl Recording {
             self.decision = None;
             self.door_action_ns = None;
             self.breathing = None;
+            self.held_frame = None;
             self.safety_written = step.safety_log.len();
         }
         self.door_drives = door_drives;
@@ -270,25 +315,28 @@ impl Recording {
         }
         // The observation's channels, at the time they were sensed, before an action of the same time.
         let sensors = step.sensors;
-        r.record(
-            t_sensed,
-            Sample::Joints(JointState {
-                names: (1..=7).map(|j| format!("panda_joint{j}")).collect(),
-                position_rad: sensors.q_rad.iter().copied().collect(),
-                velocity_rad_per_s: sensors.qd_rad_per_s.iter().copied().collect(),
-                effort_nm: step.torque_nm.iter().copied().collect(),
-            }),
-        );
-        r.record(t_sensed, Sample::FtRaw(sensors.ft_raw_sensor));
-        if let Some(w) = sensors.contact_wrench_probe {
-            r.record(t_sensed, Sample::Wrench(w));
-        }
         let steps_per = |hz: u64| ((1.0 / dt_s).round() as u64 / hz).max(1);
         let pose_step = step
             .step
             .saturating_sub(1)
             .is_multiple_of(steps_per(POSE_RATE_HZ));
-        if new_episode || pose_step || step.decision.is_some() {
+        let pose_due = new_episode || pose_step || step.decision.is_some();
+        if self.detail == Detail::Full || pose_due {
+            r.record(
+                t_sensed,
+                Sample::Joints(JointState {
+                    names: (1..=7).map(|j| format!("panda_joint{j}")).collect(),
+                    position_rad: sensors.q_rad.iter().copied().collect(),
+                    velocity_rad_per_s: sensors.qd_rad_per_s.iter().copied().collect(),
+                    effort_nm: step.torque_nm.iter().copied().collect(),
+                }),
+            );
+            r.record(t_sensed, Sample::FtRaw(sensors.ft_raw_sensor));
+            if let Some(w) = sensors.contact_wrench_probe {
+                r.record(t_sensed, Sample::Wrench(w));
+            }
+        }
+        if pose_due {
             r.record(
                 t_sensed,
                 Sample::ProbePoseKinematic(sensors.world_from_probe),
@@ -310,6 +358,9 @@ impl Recording {
             // The decision taken, verbatim, at its start.
             let t = grid_ns(start_s, dt_s);
             if self.door_action_ns != Some(t) {
+                // The frame it begins with, if held back: before it (a frame of the same time is
+                // read as seen only if written first) and before this step's new frame replaces it.
+                write_held_frame(r, &mut self.held_frame, t, dt_s);
                 r.record(t, Sample::Action(action));
                 self.door_action_ns = Some(t);
             }
@@ -342,14 +393,16 @@ impl Recording {
             && let Some(f) = frame()
         {
             self.frames_written = step.frames_rendered;
-            let t_frame = grid_ns(f.time_s, dt_s);
-            r.record(t_frame, Sample::Ultrasound(f.ultrasound));
-            r.record(t_frame, Sample::UltrasoundTruth(f.truth));
-            if let Some((colour, depth)) = f.wrist {
-                r.record(t_frame, Sample::WristColour(colour));
-                r.record(t_frame, Sample::WristDepth(depth));
+            match self.detail {
+                Detail::Full => write_frame(r, t_now, f, dt_s),
+                Detail::Dataset => self.held_frame = Some((t_now, f)),
             }
-            r.record(t_now, Sample::Transforms(f.transforms));
+        }
+        // A decision sees the newest frame formed by its start: a hand's begins at this step (its
+        // action is written a decision later), and the frame an episode starts with was formed before
+        // its first step, so before the door's first action too.
+        if let Some(t) = self.door_action_ns.max(self.decision.map(|(t, _)| t)) {
+            write_held_frame(r, &mut self.held_frame, t, dt_s);
         }
         for e in &step.safety_log[self.safety_written.min(step.safety_log.len())..] {
             let level = match e.kind {
@@ -377,6 +430,30 @@ impl Recording {
             );
             r.flush();
         }
+    }
+}
+
+/// A new frame's samples: the images and truth at the time they were formed, `/tf` at `t_formed_ns`
+/// (the end of the step that formed it).
+fn write_frame(r: &EpisodeRecorder, t_formed_ns: u64, f: NewFrame, dt_s: f64) {
+    let t_frame = grid_ns(f.time_s, dt_s);
+    r.record(t_frame, Sample::Ultrasound(f.ultrasound));
+    r.record(t_frame, Sample::UltrasoundTruth(f.truth));
+    if let Some((colour, depth)) = f.wrist {
+        r.record(t_frame, Sample::WristColour(colour));
+        r.record(t_frame, Sample::WristDepth(depth));
+    }
+    r.record(t_formed_ns, Sample::Transforms(f.transforms));
+}
+
+/// Writes the held frame if a decision beginning at `t_ns` sees it (formed at or before then).
+fn write_held_frame(r: &EpisodeRecorder, held: &mut Option<(u64, NewFrame)>, t_ns: u64, dt_s: f64) {
+    if held
+        .as_ref()
+        .is_some_and(|(_, f)| grid_ns(f.time_s, dt_s) <= t_ns)
+        && let Some((t_formed_ns, f)) = held.take()
+    {
+        write_frame(r, t_formed_ns, f, dt_s);
     }
 }
 

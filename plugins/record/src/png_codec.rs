@@ -1,13 +1,26 @@
 //! PNG for the 8-bit images (the ultrasound frame, the wrist camera's colour): lossless, so a frame
 //! read back equals the frame recorded, and deterministic, so an episode recorded twice is the same
-//! file. The `png` crate's fast deflate with adaptive row filters: its size and time per frame are in
-//! README's performance section.
+//! file. Two efforts ([`PngEffort`]); their size and time per frame are in README's recording section.
 
 use crate::messages::{Image, Pixels};
 
+/// How hard the encoder works (the decoded image is the same).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum PngEffort {
+    /// The `png` crate's fast deflate with adaptive row filters: 45 kB and 0.14 ms for a 256 x 256
+    /// B-mode frame.
+    #[default]
+    Fast,
+    /// Its balanced deflate with the `Sub` filter (speckle's best): 41.6 kB (-8 %) and 2.3 ms for the
+    /// B-mode frame, 1.7 kB instead of 2.2 kB for the wrist camera's colour (fast and adaptive
+    /// filters for colour, which zstd then shrinks further, made the 200-demonstration training set
+    /// 2.8 MB larger).
+    Compact,
+}
+
 /// The PNG of an 8-bit image; `None` for depth (PNG has no 32-bit float) or a buffer that does not
 /// match its size.
-pub fn encode(image: &Image) -> Option<Vec<u8>> {
+pub fn encode(image: &Image, effort: PngEffort) -> Option<Vec<u8>> {
     let (colour, pixels) = match &image.pixels {
         Pixels::Mono8(p) => (png::ColorType::Grayscale, p),
         Pixels::Rgb8(p) => (png::ColorType::Rgb, p),
@@ -17,8 +30,12 @@ pub fn encode(image: &Image) -> Option<Vec<u8>> {
     let mut encoder = png::Encoder::new(&mut out, image.width, image.height);
     encoder.set_color(colour);
     encoder.set_depth(png::BitDepth::Eight);
-    encoder.set_compression(png::Compression::Fast);
-    encoder.set_filter(png::Filter::Adaptive);
+    let (compression, filter) = match effort {
+        PngEffort::Fast => (png::Compression::Fast, png::Filter::Adaptive),
+        PngEffort::Compact => (png::Compression::Balanced, png::Filter::Sub),
+    };
+    encoder.set_compression(compression);
+    encoder.set_filter(filter);
     let mut writer = encoder.write_header().ok()?;
     writer.write_image_data(pixels).ok()?;
     writer.finish().ok()?;
@@ -62,9 +79,11 @@ mod tests {
                 height: 6,
                 pixels,
             };
-            let png = encode(&im).unwrap();
-            assert_eq!(&png[1..4], b"PNG");
-            assert_eq!(decode(&png), Some(im));
+            for effort in [PngEffort::Fast, PngEffort::Compact] {
+                let png = encode(&im, effort).unwrap();
+                assert_eq!(&png[1..4], b"PNG");
+                assert_eq!(decode(&png).as_ref(), Some(&im));
+            }
         }
     }
 
@@ -75,13 +94,13 @@ mod tests {
             height: 1,
             pixels: Pixels::Depth32F(vec![0.1]),
         };
-        assert!(encode(&depth).is_none());
+        assert!(encode(&depth, PngEffort::Fast).is_none());
         let short = Image {
             width: 4,
             height: 4,
             pixels: Pixels::Mono8(vec![0; 3]),
         };
-        assert!(encode(&short).is_none());
+        assert!(encode(&short, PngEffort::Compact).is_none());
         assert!(decode(b"\x89PNG\r\n\x1a\n garbage").is_none());
         assert!(decode(&[]).is_none());
     }

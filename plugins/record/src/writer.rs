@@ -21,6 +21,7 @@ use crate::budget::{MESSAGE_FRAME_BYTES, SizeBudget};
 use crate::error::RecordError;
 use crate::limits::{DEFAULT_MAX_FILE_BYTES, MAX_CHUNK_BYTES, MAX_MESSAGE_BYTES};
 use crate::messages::{Sample, TimeNs};
+use crate::png_codec::PngEffort;
 use crate::schema::{TOPICS, TopicSpec};
 use crate::sink::{EpisodeSink, FuseSink, SinkMeter};
 
@@ -159,6 +160,8 @@ pub struct RecorderConfig {
     pub flush_period_s: f64,
     /// zstd level.
     pub compression_level: u32,
+    /// The images' PNG effort.
+    pub png: PngEffort,
     /// The file never grows past this (bytes): before a sample would take it there, the recorder
     /// closes the episode (indexed, with a result record saying why) and records nothing more. The
     /// bound holds for result notes up to about 4 KiB (longer notes can pass it by their excess),
@@ -173,6 +176,7 @@ impl Default for RecorderConfig {
             chunk_size_bytes: 4 << 20,
             flush_period_s: 1.0,
             compression_level: 3,
+            png: PngEffort::Fast,
             max_file_bytes: DEFAULT_MAX_FILE_BYTES,
         }
     }
@@ -393,7 +397,7 @@ impl EpisodeWriter {
             .iter()
             .position(|t| t.topic == spec.topic)
             .unwrap_or_default();
-        let data = sample.encode(t_ns);
+        let data = sample.encode(t_ns, self.config.png);
         let message_bytes = MESSAGE_FRAME_BYTES + data.len() as u64;
         let new_channel_bytes = match self.channels[topic] {
             Some(_) => 0,

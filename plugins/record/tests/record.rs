@@ -1069,6 +1069,82 @@ fn a_hand_episode_records_motion_derived_actions_and_a_door_episode_stays_its_ow
     assert!(next.samples.is_empty(), "{:?}", next.samples.first());
 }
 
+#[test]
+fn a_data_set_episode_rebuilds_the_decisions_of_the_full_one_from_a_fraction_of_it() {
+    use pipeline::*;
+    use sono_record::plugin::{Detail, Recording, step_ns};
+    // Distinct frames the decisions see.
+    fn frames(steps: &Steps) -> usize {
+        let mut seen: Vec<u64> = steps
+            .steps
+            .iter()
+            .filter_map(|s| s.observation.ultrasound.as_ref().map(|u| u.index))
+            .collect();
+        seen.dedup();
+        seen.len()
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let record = |name: &str, detail: Detail, drive: &dyn Fn(&mut Recording)| {
+        let path = dir.path().join(name);
+        let mut rec = recording(&path).with_detail(detail);
+        drive(&mut rec);
+        finish(rec);
+        path
+    };
+    // The door: an action sensed at the step a frame was formed (198: it sees that frame), one at a
+    // frame's step (264: it does not), several frames between two actions, one action mid-frame.
+    let door_steps = [105, 199, 264, 505, 520, 700];
+    let door = |rec: &mut Recording| {
+        run(rec, 1..=760, DriveMode::Autonomous, |k| {
+            door_steps.contains(&k).then(|| {
+                let t_s = sono_record::messages::s_from_ns(step_ns(k - 1, DT_S));
+                (t_s, door_action(k))
+            })
+        })
+    };
+    // A hand: decisions every 100 steps; the one at 3 300 falls on a frame's step (it sees it).
+    let hand = |rec: &mut Recording| {
+        run(rec, 1..=50, DriveMode::Autonomous, |_| None);
+        run(rec, 51..=3450, DriveMode::Assist, |_| None);
+    };
+    for (name, drive, decisions_expected) in [
+        ("door", &door as &dyn Fn(&mut Recording), door_steps.len()),
+        ("hand", &hand, 33),
+    ] {
+        let full = record(&format!("{name}-full.mcap"), Detail::Full, drive);
+        let data = record(&format!("{name}-data.mcap"), Detail::Dataset, drive);
+        let (full_steps, data_steps) = (steps_of(&full).1, steps_of(&data).1);
+        assert_eq!(full_steps.steps.len(), decisions_expected, "{name}");
+        assert_eq!(data_steps.first_difference(&full_steps), None, "{name}");
+        let seen = frames(&data_steps);
+        // Only the frames a decision begins with, and the sensors at 100 Hz; the operator's input
+        // at every step.
+        let (f, d) = (Episode::open(&full).unwrap(), Episode::open(&data).unwrap());
+        let count = |ep: &Episode, topic: &str| ep.topic(topic).count();
+        // (A hand's last decision, ended by the episode before its action is written, has its frame.)
+        let kept = seen + usize::from(name == "hand");
+        for topic in [
+            "/ultrasound/image",
+            "/ultrasound/truth",
+            "/wrist/depth",
+            "/tf",
+        ] {
+            assert_eq!(count(&d, topic), kept, "{name} {topic}");
+        }
+        assert!(count(&f, "/ultrasound/image") > seen, "{name}");
+        for topic in ["/joint_states", "/ft_sensor/raw"] {
+            let (nf, nd) = (count(&f, topic), count(&d, topic));
+            assert!(nd * 9 < nf && nd * 11 > nf, "{name} {topic}: {nd} of {nf}");
+        }
+        assert_eq!(
+            count(&d, "/operator/input"),
+            count(&f, "/operator/input"),
+            "{name}"
+        );
+        assert_eq!(count(&d, "/probe/pose"), count(&f, "/probe/pose"));
+    }
+}
+
 // ---- Integrity: corrupt files, recovery's output, unbounded input, a full disk, the size ceiling ----
 
 /// Records `n` steps of every sample kind, 100 ms apart, closing a chunk every 0.5 s.

@@ -1,6 +1,7 @@
 //! `collect`: demonstrations by the scripted sonographer, one MCAP episode each. An episode runs the
 //! demo scenario's calibration, approach and contact ramp, then the sonographer in assist mode
-//! ([`crate::demo`]); recording starts at the hand-over.
+//! ([`crate::demo`]); recording starts at the hand-over. The episodes are a data set's
+//! ([`Detail::Dataset`]: the decisions' frames, sensors at 100 Hz, compact PNG) unless told otherwise.
 
 use std::path::{Path, PathBuf};
 
@@ -8,7 +9,7 @@ use anyhow::{Context, Result};
 use bevy::app::App;
 use serde::Serialize;
 use sono_imaging::plugin::ImagingPlugin;
-use sono_record::plugin::{RecordPlugin, Recording, Sink};
+use sono_record::plugin::{Detail, RecordPlugin, Recording, Sink};
 use sono_record::prelude::*;
 use sono_sim::subject::{Split, Subject};
 
@@ -48,13 +49,14 @@ pub struct EpisodeOutcome {
     pub safety_events: usize,
 }
 
-/// Records one demonstration of the scripted sonographer on `task` to `path`.
+/// Records one demonstration of the scripted sonographer on `task` to `path`, keeping `detail`.
 pub fn collect_episode(
     task: Task,
     subject: Subject,
     subject_seed: Option<u64>,
     seed: u64,
     path: &Path,
+    detail: Detail,
 ) -> Result<EpisodeOutcome> {
     let scenario = demo_scenario(task, &subject, seed)?;
     let mut extra: std::collections::BTreeMap<String, String> =
@@ -81,11 +83,17 @@ pub fn collect_episode(
         Task::Carotid => SonographerConfig::default().max_duration_s,
         Task::Liver => 8.0 * LiverConfig::default().plane_timeout_s,
     };
-    let recorder = EpisodeRecorder::create(path, &meta, RecorderConfig::default())?;
+    let config = RecorderConfig {
+        png: detail.png_effort(),
+        ..RecorderConfig::default()
+    };
+    let recorder = EpisodeRecorder::create(path, &meta, config)?;
     let controller = scenario.controller.as_str().to_string();
     let mut scan = ScanApp::with_extras(&scenario, subject, None, |app: &mut App| {
         app.add_plugins((ImagingPlugin::default(), RecordPlugin))
-            .insert_resource(Recording::new(Sink::Episode(Some(recorder)), controller));
+            .insert_resource(
+                Recording::new(Sink::Episode(Some(recorder)), controller).with_detail(detail),
+            );
         set_decider(app, active);
     })?;
     let limits = RunLimits {
@@ -160,39 +168,79 @@ pub fn collect_episode(
     })
 }
 
-/// Records one carotid demonstration (see [`collect_episode`]).
+/// Records one carotid demonstration as a data set's episode (see [`collect_episode`]).
 pub fn collect_carotid_episode(
     subject: Subject,
     subject_seed: Option<u64>,
     seed: u64,
     path: &Path,
 ) -> Result<EpisodeOutcome> {
-    collect_episode(Task::Carotid, subject, subject_seed, seed, path)
+    collect_episode(
+        Task::Carotid,
+        subject,
+        subject_seed,
+        seed,
+        path,
+        Detail::Dataset,
+    )
 }
 
-/// `collect --task T --split S --episodes N`: subjects `first_subject_seed ..` of the split, one
-/// episode each, episode seeds `seed ..`.
+/// A `collect` run: subjects `first_subject_seed ..` of the split, one episode each, episode seeds
+/// `seed ..`, written to `out`.
+#[derive(Clone, Debug)]
+pub struct Collection {
+    pub task: Task,
+    pub split: Split,
+    pub episodes: usize,
+    pub first_subject_seed: u64,
+    pub seed: u64,
+    pub out: PathBuf,
+    /// What the episodes keep ([`Detail::Dataset`] unless told).
+    pub detail: Detail,
+}
+
+impl Collection {
+    /// Data-set episodes of `task` on `split`.
+    pub fn new(task: Task, split: Split, episodes: usize, out: &Path) -> Self {
+        Self {
+            task,
+            split,
+            episodes,
+            first_subject_seed: 0,
+            seed: 0,
+            out: out.to_path_buf(),
+            detail: Detail::Dataset,
+        }
+    }
+
+    /// The same from subject `first_subject_seed` and episode seed `seed` on.
+    pub fn seeds(self, first_subject_seed: u64, seed: u64) -> Self {
+        Self {
+            first_subject_seed,
+            seed,
+            ..self
+        }
+    }
+}
+
+/// Runs `c`, calling `on_episode` after each episode; writes `collect.json` with every outcome.
 pub fn collect(
-    task: Task,
-    split: Split,
-    episodes: usize,
-    first_subject_seed: u64,
-    seed: u64,
-    out: &Path,
+    c: &Collection,
     mut on_episode: impl FnMut(&EpisodeOutcome),
 ) -> Result<Vec<EpisodeOutcome>> {
+    let out = &c.out;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let mut outcomes = Vec::with_capacity(episodes);
-    for k in 0..episodes as u64 {
-        let subject_seed = first_subject_seed + k;
-        let subject = Subject::generate(split, subject_seed);
+    let mut outcomes = Vec::with_capacity(c.episodes);
+    for k in 0..c.episodes as u64 {
+        let subject_seed = c.first_subject_seed + k;
+        let subject = Subject::generate(c.split, subject_seed);
+        let seed = c.seed + k;
         let path = out.join(format!(
-            "{}-{}-{subject_seed:04}-seed{}.mcap",
-            task.as_str(),
-            split.as_str(),
-            seed + k
+            "{}-{}-{subject_seed:04}-seed{seed}.mcap",
+            c.task.as_str(),
+            c.split.as_str(),
         ));
-        let outcome = collect_episode(task, subject, Some(subject_seed), seed + k, &path)?;
+        let outcome = collect_episode(c.task, subject, Some(subject_seed), seed, &path, c.detail)?;
         on_episode(&outcome);
         outcomes.push(outcome);
     }
@@ -200,24 +248,4 @@ pub fn collect(
     std::fs::write(&summary, serde_json::to_string_pretty(&outcomes)? + "\n")
         .with_context(|| format!("cannot write {}", summary.display()))?;
     Ok(outcomes)
-}
-
-/// Carotid demonstrations (see [`collect`]).
-pub fn collect_carotid(
-    split: Split,
-    episodes: usize,
-    first_subject_seed: u64,
-    seed: u64,
-    out: &Path,
-    on_episode: impl FnMut(&EpisodeOutcome),
-) -> Result<Vec<EpisodeOutcome>> {
-    collect(
-        Task::Carotid,
-        split,
-        episodes,
-        first_subject_seed,
-        seed,
-        out,
-        on_episode,
-    )
 }

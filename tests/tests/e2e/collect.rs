@@ -2,17 +2,21 @@
 //! centred and reach the bifurcation; the episodes hold every topic; replaying the recorded operator
 //! input re-drives the simulation along the recorded trajectory.
 
+use sono_record::loader::episode_steps;
+use sono_record::plugin::Detail;
 use sono_record::prelude::*;
 use sono_record::schema::TOPICS;
-use sono_scan::collect::collect_carotid;
+use sono_scan::collect::{Collection, collect, collect_episode};
 use sono_scan::replay::replay_episode;
+use sono_scan::task::Task;
 use sono_sim::subject::{Split, Subject};
 
 #[test]
 fn scripted_carotid_demos_keep_the_artery_centred_and_replay_exactly() {
     let dir = tempfile::tempdir().unwrap();
     // Training subjects the demonstrator was not looked at on while it was written.
-    let outcomes = collect_carotid(Split::Train, 3, 40, 100, dir.path(), |_| {}).unwrap();
+    let collection = Collection::new(Task::Carotid, Split::Train, 3, dir.path()).seeds(40, 100);
+    let outcomes = collect(&collection, |_| {}).unwrap();
     let (mut frames, mut centred) = (0.0, 0.0);
     for o in &outcomes {
         eprintln!(
@@ -70,7 +74,8 @@ fn scripted_carotid_demos_keep_the_artery_centred_and_replay_exactly() {
     let marks: Vec<_> = ep.topic("/marks").collect();
     assert_eq!(marks.len(), 1);
 
-    // Open-loop replay of the recorded hand wrench and force target: the same trajectory.
+    // Open-loop replay of the recorded hand wrench and force target (a data set's episode keeps it
+    // at every step): the same trajectory.
     let r = replay_episode(path).unwrap();
     eprintln!(
         "replay: {} poses compared, max {:.2e} m, {:.2e} rad",
@@ -99,6 +104,28 @@ fn two_episodes_on_one_subject_are_different_demonstrations() {
     )
     .unwrap();
     assert!(a.success && b.success);
+    // The first again, every sample kept: the data set's episode is about a third of it and rebuilds
+    // the same decisions, frame for frame.
+    let full = collect_episode(
+        Task::Carotid,
+        Subject::generate(Split::Train, 41),
+        Some(41),
+        1,
+        &dir.path().join("a-full.mcap"),
+        Detail::Full,
+    )
+    .unwrap();
+    let size = |p: &std::path::Path| std::fs::metadata(p).unwrap().len();
+    eprintln!(
+        "data set's episode {:.1} MB, full {:.1} MB",
+        size(&a.path) as f64 * 1e-6,
+        size(&full.path) as f64 * 1e-6
+    );
+    assert!(size(&a.path) * 5 < size(&full.path) * 2);
+    let decisions = |p: &std::path::Path| episode_steps(&Episode::open(p).unwrap()).unwrap();
+    let (data, all) = (decisions(&a.path), decisions(&full.path));
+    assert!(data.steps.len() > 50);
+    assert_eq!(data.first_difference(&all), None);
     assert!((a.reaction_delay_s - b.reaction_delay_s).abs() > 1e-6);
     // Same subject, same start: the probe paths part by more than a millimetre somewhere.
     let poses = |p: &std::path::Path| -> Vec<(u64, nalgebra::Vector3<f64>)> {
@@ -128,10 +155,9 @@ fn two_episodes_on_one_subject_are_different_demonstrations() {
 
 #[test]
 fn the_scripted_liver_demo_visits_the_standard_planes() {
-    use sono_scan::collect::collect;
-    use sono_scan::task::Task;
     let dir = tempfile::tempdir().unwrap();
-    let outcomes = collect(Task::Liver, Split::Train, 1, 40, 100, dir.path(), |_| {}).unwrap();
+    let collection = Collection::new(Task::Liver, Split::Train, 1, dir.path()).seeds(40, 100);
+    let outcomes = collect(&collection, |_| {}).unwrap();
     let o = &outcomes[0];
     let found: Vec<u8> = o
         .planes
