@@ -14,6 +14,7 @@ use burn::nn::conv::{Conv1d, Conv1dConfig, ConvTranspose1d, ConvTranspose1dConfi
 use burn::nn::{GroupNorm, GroupNormConfig, Linear, LinearConfig, PaddingConfig1d};
 use burn::prelude::*;
 use burn::tensor::activation::mish;
+use burn::tensor::ops::PadMode;
 use rand::Rng;
 use rand_distr::StandardNormal;
 
@@ -86,6 +87,40 @@ impl UnetConfig {
     }
 }
 
+/// `conv` applied to `x` `[B, C_in, T]` (stride 1, no dilation or groups). One chunk (`B` = 1, a
+/// policy planning) goes as one matrix product of the weights `[C_out, C_in K]` with the input's K
+/// shifted copies stacked `[1, C_in K, T]` (im2col): the same values as `Conv1d::forward` within f32
+/// rounding, at a fraction of the cost of Flex's direct convolution, which was a third of a chunk's
+/// time. Batches (training) keep the direct convolution: with gradients it is the faster there (500
+/// training steps of batch 64 took 186 s through im2col against 143 s).
+fn conv1d(conv: &Conv1d, x: Tensor<3>) -> Tensor<3> {
+    debug_assert!(conv.stride == 1 && conv.dilation == 1 && conv.groups == 1);
+    let [b, c_in, t] = x.dims();
+    if b > 1 {
+        return conv.forward(x);
+    }
+    let w = conv.weight.val();
+    let [c_out, _, k] = w.dims();
+    let (left, right) = match conv.padding {
+        PaddingConfig1d::Explicit(l, r) => (l, r),
+        PaddingConfig1d::Valid => (0, 0),
+        PaddingConfig1d::Same => ((k - 1) / 2, k / 2),
+    };
+    let t_out = t + left + right + 1 - k;
+    let cols = if k == 1 && left == 0 && right == 0 {
+        x
+    } else {
+        let padded = x.pad([(left, right)], PadMode::Constant(0.0));
+        let shifted: Vec<Tensor<3>> = (0..k).map(|j| padded.clone().narrow(2, j, t_out)).collect();
+        Tensor::<3>::stack::<4>(shifted, 2).reshape([b, c_in * k, t_out])
+    };
+    let y = w.reshape([1, c_out, c_in * k]).matmul(cols);
+    match &conv.bias {
+        Some(bias) => y + bias.val().reshape([1, c_out, 1]),
+        None => y,
+    }
+}
+
 /// Convolution, group norm, Mish.
 #[derive(Module, Debug)]
 struct ConvBlock {
@@ -104,7 +139,7 @@ impl ConvBlock {
     }
 
     fn forward(&self, x: Tensor<3>) -> Tensor<3> {
-        mish(self.norm.forward(self.conv.forward(x)))
+        mish(self.norm.forward(conv1d(&self.conv, x)))
     }
 }
 
@@ -135,15 +170,31 @@ impl ResBlock {
         }
     }
 
-    fn forward(&self, x: Tensor<3>, film: Tensor<2>) -> Tensor<3> {
+    /// The observation's share of the FiLM layer's output, `[B, 2 C]`: its inputs after the step
+    /// embedding's `step_dim` (Mish is elementwise, so the layer splits into a step part and this).
+    fn film_of_cond(&self, mish_cond: Tensor<2>, step_dim: usize) -> Tensor<2> {
+        let w = self.film.weight.val();
+        let [d_in, d_out] = w.dims();
+        let y = mish_cond.matmul(w.narrow(0, step_dim, d_in - step_dim));
+        match &self.film.bias {
+            Some(bias) => y + bias.val().reshape([1, d_out]),
+            None => y,
+        }
+    }
+
+    /// `x` through the block, with the step embedding after Mish `mish_step` `[B, step_dim]` and the
+    /// observation's share of the FiLM output ([`Self::film_of_cond`]).
+    fn forward(&self, x: Tensor<3>, mish_step: Tensor<2>, film_cond: Tensor<2>) -> Tensor<3> {
         let h = self.first.forward(x.clone());
         let [b, c, _] = h.dims();
-        let scale_shift = self.film.forward(mish(film)).reshape([b, 2 * c, 1]);
+        let step_dim = mish_step.dims()[1];
+        let film_step = mish_step.matmul(self.film.weight.val().narrow(0, 0, step_dim));
+        let scale_shift = (film_step + film_cond).reshape([b, 2 * c, 1]);
         let scale = scale_shift.clone().narrow(1, 0, c);
         let shift = scale_shift.narrow(1, c, c);
         let h = self.second.forward(h * scale + shift);
         let skip = match &self.residual {
-            Some(conv) => conv.forward(x),
+            Some(conv) => conv1d(conv, x),
             None => x,
         };
         h + skip
@@ -176,39 +227,80 @@ pub struct Unet {
     final_conv: Conv1d,
 }
 
+/// The observation's share of every FiLM layer of a [`Unet`], for all the denoising steps of a
+/// chunk: computed once per observation ([`Unet::condition`]) instead of once per step.
+#[derive(Clone, Debug)]
+pub struct Conditioned {
+    /// One per residual block, in the order of [`Unet::blocks`]: `[B, 2 C]`.
+    film: Vec<Tensor<2>>,
+}
+
 impl Unet {
     /// The predicted noise `[B, A, T]` of chunks `noisy` at diffusion `steps` (one per chunk) given
     /// the features `cond` `[B, cond_dim]`.
     pub fn forward(&self, noisy: Tensor<3>, steps: &[usize], cond: Tensor<2>) -> Tensor<3> {
+        self.forward_conditioned(noisy, steps, &self.condition(cond))
+    }
+
+    /// The features `cond` `[B, cond_dim]` prepared for [`Self::forward_conditioned`].
+    pub fn condition(&self, cond: Tensor<2>) -> Conditioned {
+        let mish_cond = mish(cond);
+        let step_dim = self.step_dim();
+        Conditioned {
+            film: self
+                .blocks()
+                .map(|block| block.film_of_cond(mish_cond.clone(), step_dim))
+                .collect(),
+        }
+    }
+
+    /// [`Self::forward`] with the features prepared by [`Self::condition`] (the same values).
+    pub fn forward_conditioned(
+        &self,
+        noisy: Tensor<3>,
+        steps: &[usize],
+        cond: &Conditioned,
+    ) -> Tensor<3> {
         let device = noisy.device();
-        let step_dim = self.step_in.weight.dims()[0];
-        let embedding = step_embedding(steps, step_dim, &device);
-        let step = self.step_out.forward(mish(self.step_in.forward(embedding)));
-        let film = Tensor::cat(vec![step, cond], 1);
+        let embedding = step_embedding(steps, self.step_dim(), &device);
+        let step = mish(self.step_out.forward(mish(self.step_in.forward(embedding))));
+        let mut film = cond.film.iter().cloned();
+        let mut block = |b: &ResBlock, x: Tensor<3>| {
+            let f = film.next().expect("one FiLM share per block");
+            b.forward(x, step.clone(), f)
+        };
         let mut x = noisy;
         let mut skips = Vec::with_capacity(self.down.len());
         for level in &self.down {
-            x = level.first.forward(x, film.clone());
-            x = level.second.forward(x, film.clone());
+            x = block(&level.first, x);
+            x = block(&level.second, x);
+            skips.push(x.clone());
             if let Some(down) = &level.down {
-                skips.push(x.clone());
                 x = down.forward(x);
-            } else {
-                skips.push(x.clone());
             }
         }
-        for block in &self.mid {
-            x = block.forward(x, film.clone());
+        for b in &self.mid {
+            x = block(b, x);
         }
         for level in &self.up {
             let skip = skips.pop().expect("one skip per level");
-            x = level
-                .first
-                .forward(Tensor::cat(vec![x, skip], 1), film.clone());
-            x = level.second.forward(x, film.clone());
+            x = block(&level.first, Tensor::cat(vec![x, skip], 1));
+            x = block(&level.second, x);
             x = level.up.forward(x);
         }
-        self.final_conv.forward(self.final_block.forward(x))
+        conv1d(&self.final_conv, self.final_block.forward(x))
+    }
+
+    /// Length of the diffusion step's embedding.
+    fn step_dim(&self) -> usize {
+        self.step_in.weight.dims()[0]
+    }
+
+    /// The residual blocks in the order [`Self::forward_conditioned`] runs them.
+    fn blocks(&self) -> impl Iterator<Item = &ResBlock> {
+        let down = self.down.iter().flat_map(|l| [&l.first, &l.second]);
+        let up = self.up.iter().flat_map(|l| [&l.first, &l.second]);
+        down.chain(&self.mid).chain(up)
     }
 
     pub fn params(&self) -> usize {
@@ -302,9 +394,10 @@ impl Schedule {
     ) -> Tensor<3> {
         let [b, _, _] = noise.dims();
         let visits = self.ddim_steps(inference_steps);
+        let cond = model.condition(cond);
         let mut x = noise;
         for (i, &k) in visits.iter().enumerate() {
-            let eps = model.forward(x.clone(), &vec![k; b], cond.clone());
+            let eps = model.forward_conditioned(x.clone(), &vec![k; b], &cond);
             let a = self.alpha_bar[k];
             let a_prev = visits.get(i + 1).map_or(1.0, |&kp| self.alpha_bar[kp]);
             let x0 = ((x.clone() - eps * (1.0 - a).sqrt()) / a.sqrt()).clamp(-1.0, 1.0);
@@ -329,4 +422,45 @@ pub fn gaussian(rng: &mut impl Rng, shape: [usize; 3], device: &Device) -> Tenso
 /// The epsilon-prediction loss: mean squared error of the predicted noise.
 pub fn epsilon_loss(predicted: Tensor<3>, noise: Tensor<3>) -> Tensor<1> {
     (predicted - noise).powf_scalar(2.0).mean()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::Distribution;
+
+    #[test]
+    fn the_matrix_product_convolution_of_one_chunk_is_burns() {
+        let device = Device::flex();
+        for (c_in, c_out, k, t) in [(7, 32, 5, 16), (64, 32, 1, 8), (128, 128, 5, 4)] {
+            let conv = Conv1dConfig::new(c_in, c_out, k)
+                .with_padding(PaddingConfig1d::Explicit(k / 2, k / 2))
+                .init(&device);
+            let x = Tensor::<3>::random([1, c_in, t], Distribution::Normal(0.0, 1.0), &device);
+            let ours = conv1d(&conv, x.clone());
+            let burns = conv.forward(x);
+            assert_eq!(ours.dims(), burns.dims());
+            let err: f32 = (ours - burns.clone()).abs().max().into_scalar();
+            let scale: f32 = burns.abs().max().into_scalar();
+            assert!(
+                err < 1e-5 * scale,
+                "{c_in}->{c_out} k {k}: {err} of {scale}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_film_layer_split_into_step_and_observation_is_the_layer() {
+        let device = Device::flex();
+        let block = ResBlock::new(32, 64, 5, 8, 64 + 20, &device);
+        let step = Tensor::<2>::random([2, 64], Distribution::Normal(0.0, 1.0), &device);
+        let cond = Tensor::<2>::random([2, 20], Distribution::Normal(0.0, 1.0), &device);
+        let whole = block
+            .film
+            .forward(mish(Tensor::cat(vec![step.clone(), cond.clone()], 1)));
+        let w = block.film.weight.val();
+        let split = mish(step).matmul(w.narrow(0, 0, 64)) + block.film_of_cond(mish(cond), 64);
+        let err: f32 = (whole - split).abs().max().into_scalar();
+        assert!(err < 1e-5, "{err}");
+    }
 }
