@@ -1,5 +1,6 @@
 //! UltraDP's inference cost on one core:
-//! - `diffusion/ddim10_chunk_guided`: one DDIM-10 chunk of the shipped denoiser's shape (10 values
+//! - `diffusion/ddim10_chunk_guided`: one DDIM-10 chunk of a denoiser of the shipped one's shape, its
+//!   untrained weights saved and read back as a policy's are (10 values
 //!   per action: a pose increment, position and 6-D rotation, and the desired force; 16 actions) on
 //!   a 2-step history of frozen features (128 ultrasound, 64 wrist camera, 9 pose, 6 wrench per step),
 //!   with a guidance shift. Target: 25 ms or less (issue 13; the paper's reference needs 100 ms on a
@@ -34,7 +35,19 @@ fn bench(c: &mut Criterion) {
     // One core: the simulation has the other.
     sono_policies::set_threads(1);
     let device = sono_policies::cpu(0);
-    let model = UnetConfig::new(ACTION_DIM, HORIZON, COND_DIM).init(&device);
+    // Saved and read back, as a policy's weights are: a freshly initialised module's lazy parameters
+    // cost about a fifth more per chunk (27.0 against 22.4 ms, measured side by side).
+    let config = UnetConfig::new(ACTION_DIM, HORIZON, COND_DIM);
+    let dir = tempfile::tempdir().expect("a temporary folder");
+    let file = dir.path().join("denoiser.bpk");
+    config
+        .init(&device)
+        .save_file(&file)
+        .expect("the denoiser saved");
+    let model = config
+        .init(&device)
+        .try_load_file(&file)
+        .expect("the denoiser read back");
     let schedule = Schedule::squared_cosine(100);
     let cond = gaussian(&mut ChaCha8Rng::seed_from_u64(1), [1, 1, COND_DIM], &device)
         .reshape([1, COND_DIM]);
