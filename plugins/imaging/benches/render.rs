@@ -1,4 +1,5 @@
-//! One 256 x 256 linear-probe frame of the default subject's lower neck at 5 N (target: 4 ms or less),
+//! One 256 x 256 linear-probe frame of the default subject's lower neck at 5 N (target: 4 ms or less on
+//! one core; also timed on two threads, `_2threads`),
 //! one 256 x 256 curvilinear frame of liver plane 4 at 6 N (target: 8 ms or less),
 //! and the RGB-D cameras: the 96 x 72 wrist camera (target: 1 ms or less) and the 160 x 120 overhead one.
 
@@ -30,9 +31,20 @@ fn bench_view(c: &mut Criterion, name: &str, view_name: &str) {
         time_s: 0.0,
         pressing_force_n: v.pressing_force_n,
     };
-    c.bench_function(name, |b| {
-        b.iter(|| black_box(renderer.render(&anatomy, &ScatterField { seed: 1 }, &view)))
-    });
+    // The targets are for one core; the scanlines are formed in parallel where rayon has threads.
+    for (threads, suffix) in [(1, ""), (2, "_2threads")] {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .expect("thread pool");
+        c.bench_function(&format!("{name}{suffix}"), |b| {
+            b.iter(|| {
+                pool.install(|| {
+                    black_box(renderer.render(&anatomy, &ScatterField { seed: 1 }, &view))
+                })
+            })
+        });
+    }
 }
 
 fn bench(c: &mut Criterion) {

@@ -13,6 +13,7 @@
 //! The frame's ground truth (lumens, visible structures, plane class) is computed in [`crate::truth`].
 
 use nalgebra::{Isometry3, Point3, Vector3};
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use sono_sim::contact::ContactField;
 use sono_sim::probe::{FaceElement, ProbeFace, ProbeSpec};
@@ -379,7 +380,7 @@ impl BmodeRenderer {
         scatter: &ScatterField,
         view: &ProbeView,
     ) -> UltrasoundFrame {
-        SCRATCH.with_borrow_mut(|scratch| self.render_with(anatomy, scatter, view, scratch))
+        with_scratch(|scratch| self.render_with(anatomy, scatter, view, scratch))
     }
 
     /// [`BmodeRenderer::render`] with this thread's reusable buffers (no fresh pages per frame).
@@ -447,7 +448,7 @@ impl BmodeRenderer {
             pressing_force_n: view.pressing_force_n,
         });
         let (couple, press) = &coupling(view, c.scanlines, c.gel_gap_m);
-        SCRATCH.with_borrow_mut(|scratch| {
+        with_scratch(|scratch| {
             self.form_envelope(anatomy, frame, scatter, view, couple, press, scratch);
             (scratch.rf_i.clone(), scratch.labels_raw.clone())
         })
@@ -488,10 +489,17 @@ impl BmodeRenderer {
         tmp.resize(nl * ns, 0.0);
         interfaces.resize_with(nl, Vec::new);
         let interface_gain = c.interface_gain * INTERFACE_REFERENCE_SAMPLE_M / dz;
-        for (i, (start, dir, _)) in self.lines.iter().enumerate() {
+        // One scanline: its samples' echoes, labels and interfaces. The lines are independent (each has its
+        // own caches), so they are formed in parallel on rayon's pool; a line's arithmetic does not depend
+        // on which thread forms it, so the frame is the same bit for bit on any number of threads.
+        let form_line = |i: usize,
+                         line_i: &mut [f64],
+                         line_q: &mut [f64],
+                         line_labels: &mut [u8],
+                         line_interfaces: &mut Vec<Interface>| {
+            let (start, dir, _) = &self.lines[i];
             let origin = view.world_from_probe * start;
             let beam = view.world_from_probe.rotation * dir;
-            let line_interfaces = &mut interfaces[i];
             line_interfaces.clear();
             let mut transmit = 1.0;
             let mut prev = Tissue::Gel;
@@ -524,7 +532,7 @@ impl BmodeRenderer {
                 } else if behind_rib {
                     label = Label::RibShadow;
                 }
-                labels_raw[i * ns + k] = label as u8;
+                line_labels[k] = label as u8;
                 if tissue != prev {
                     let a = tissue.acoustics();
                     let (z1, z2) = (acoustics.impedance_mrayl, a.impedance_mrayl);
@@ -563,11 +571,20 @@ impl BmodeRenderer {
                 let (echo_i, echo_q) =
                     scatter.echo(&(p_tissue * lattice_per_m), &scattering, &mut echo_cache);
                 let gain = transmit * couple[i];
-                rf_i[i * ns + k] = echo_i * gain;
-                rf_q[i * ns + k] = echo_q * gain;
+                line_i[k] = echo_i * gain;
+                line_q[k] = echo_q * gain;
                 transmit *= step_loss;
             }
-        }
+        };
+        rf_i.par_chunks_mut(ns)
+            .zip(rf_q.par_chunks_mut(ns))
+            .zip(labels_raw.par_chunks_mut(ns))
+            .zip(interfaces.par_iter_mut())
+            .enumerate()
+            .with_min_len(LINES_PER_TASK)
+            .for_each(|(i, (((line_i, line_q), line_labels), line_interfaces))| {
+                form_line(i, line_i, line_q, line_labels, line_interfaces)
+            });
         // Interfaces: specular echoes weighed by their incidence angle and spread by the beam's width.
         add_interface_echoes(
             interfaces,
@@ -590,6 +607,9 @@ impl BmodeRenderer {
 }
 
 const NP_PER_DB: f64 = 1.0 / 8.686;
+
+/// Scanlines a task of the parallel envelope formation takes at least (a few tasks per thread).
+const LINES_PER_TASK: usize = 16;
 
 /// Bisection steps that place an interface between two samples (to 1/8 of a sample).
 const INTERFACE_BISECTIONS: usize = 3;
@@ -696,6 +716,16 @@ struct Scratch {
 
 thread_local! {
     static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::default();
+}
+
+/// Runs `f` with this thread's reusable buffers, taken out for the render and put back after (never
+/// borrowed across it): while a render waits for its scanlines, rayon may run another render on the
+/// same thread (work stealing), which then starts from empty buffers instead of finding them in use.
+fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
+    let mut scratch = SCRATCH.take();
+    let out = f(&mut scratch);
+    SCRATCH.set(scratch);
+    out
 }
 
 /// Convolves each scanline of `field` with `k` along depth into `out` (zero beyond the ends).

@@ -1,7 +1,8 @@
 //! The Bevy side of imaging: renders the ultrasound frame at its own rate (default 30 Hz) after the
 //! physics step, from the simulation's probe pose and per-element contact, into [`LatestUltrasound`],
 //! and the wrist RGB-D camera at the same instant into [`LatestWristCamera`]. Everything that shows or
-//! records images (the app's panels, the recorder, policies) reads those two resources.
+//! records images (the app's panels, the recorder, policies) reads those two resources. Both images are
+//! formed on rayon's pool, in parallel where it has threads to spare.
 
 use bevy::app::{App, FixedUpdate, Plugin};
 use bevy::ecs::prelude::*;
@@ -149,19 +150,27 @@ fn render_ultrasound(
         time_s: s.time_s,
         pressing_force_n: s.true_pressing_force_n().max(0.0),
     };
-    latest.frame = Some(
-        imager
-            .renderer
-            .render(&imager.anatomy, &imager.scatter, &view),
+    // The two images of one instant are independent: formed side by side on rayon's pool (the same
+    // frames on any number of threads).
+    let (ultrasound, wrist_frame) = rayon::join(
+        || {
+            imager
+                .renderer
+                .render(&imager.anatomy, &imager.scatter, &view)
+        },
+        || {
+            render_rgbd(
+                &CameraConfig::wrist(),
+                &(s.world_from_probe * probe_from_wrist_camera()),
+                &sim.0,
+                imager.scatter.seed,
+            )
+        },
     );
+    latest.frame = Some(ultrasound);
     latest.time_s = s.time_s;
     latest.frames_rendered += 1;
-    wrist.frame = Some(render_rgbd(
-        &CameraConfig::wrist(),
-        &(s.world_from_probe * probe_from_wrist_camera()),
-        &sim.0,
-        imager.scatter.seed,
-    ));
+    wrist.frame = Some(wrist_frame);
     wrist.time_s = s.time_s;
     wrist.frame_index = latest.frames_rendered;
 }

@@ -542,6 +542,51 @@ fn images_are_deterministic_per_seed() {
 }
 
 #[test]
+fn a_frame_is_the_same_on_any_number_of_threads() {
+    let subject = default_subject();
+    let v = place(&subject, "carotid-low");
+    let on = |threads: usize| {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap()
+            .install(|| render_view(&subject, &v, 3))
+    };
+    let one = on(1);
+    assert!(one.pixels.iter().any(|p| *p > 0), "a coupled view");
+    for threads in [2, 3, 8] {
+        assert_eq!(on(threads), one, "{threads} threads");
+    }
+}
+
+#[test]
+fn frames_rendered_side_by_side_on_a_pool_are_the_frames_rendered_alone() {
+    // Several threads hand renders to one pool, as parallel evaluation trials do: a worker waiting for
+    // its scanlines picks up another render on its own thread.
+    let subject = default_subject();
+    let v = place(&subject, "carotid-low");
+    let alone: Vec<UltrasoundFrame> = (0..3).map(|s| render_view(&subject, &v, s)).collect();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    std::thread::scope(|scope| {
+        let runs: Vec<_> = (0..4)
+            .map(|_| {
+                scope.spawn(|| {
+                    (0..3)
+                        .map(|s| pool.install(|| render_view(&subject, &v, s)))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        for run in runs {
+            assert!(run.join().unwrap() == alone, "the same frames");
+        }
+    });
+}
+
+#[test]
 fn the_plugin_renders_at_thirty_hertz_after_the_step() {
     use bevy::app::App;
     use bevy::time::TimeUpdateStrategy;
