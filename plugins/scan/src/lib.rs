@@ -15,7 +15,9 @@
 //!   [`live`]: an operator's session with devices and recording; [`teleop`]: one in real time;
 //! - [`eval`]: decision makers over unseen subjects, scored by the truth, with Wilson intervals;
 //!   [`album`]: a scan's frames along the neck and their similarity to the expert's;
-//! - [`metrics`]: one definition of each score; [`views`]: still views for the `image` command.
+//! - [`metrics`]: one definition of each score; [`views`]: still views for the `image` command;
+//! - [`region`]: the liver scan region and the planes' start points from body landmarks and the
+//!   overhead point cloud.
 
 pub mod album;
 pub mod collect;
@@ -30,6 +32,7 @@ pub mod liver;
 pub mod metrics;
 pub mod plot;
 pub mod policies;
+pub mod region;
 pub mod replay;
 pub mod scan;
 pub mod scenario;

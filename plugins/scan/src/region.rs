@@ -1,0 +1,530 @@
+//! The liver scan region and the planes' start points, planned from what the overhead camera sees (the
+//! abdominal paper's planning; `interpretation.md`): the xiphoid and the navel (body landmarks, in the
+//! world frame) and the body's point cloud.
+//!
+//! In the top view (world x along the body toward the head, y toward the patient's right):
+//! - the **costal line** runs from the xiphoid to the point of the body contour (the right flank's
+//!   edge in the point cloud) level with the navel;
+//! - the **parallel line** is the costal line moved [`RegionConfig::parallel_offset_m`] (6 cm) toward the
+//!   feet;
+//! - the **medial line** is the body axis through the xiphoid, from the costal line down to the parallel
+//!   line. `interpretation.md` reads the paper as "a vertical line through the xiphoid perpendicular to
+//!   the costal line"; a line perpendicular to the costal line runs from the xiphoid toward the
+//!   patient's *left* and would put the left abdomen into a region meant for the right lobe, so we take
+//!   the paper's "vertical" (the body axis, as its figure draws it);
+//! - the **region** is the quadrilateral of the three lines and the contour: xiphoid, the costal line's
+//!   contour end, the parallel line's contour end, and where the parallel line meets the medial line.
+//!
+//! Start points (paper): planes 1, 2, 3 and 7 at the xiphoid, 5 and 6 at 1/5 of the costal line from the
+//! xiphoid, 8 at 4/5. Plane 4 is not given; ours starts at 2/5, between the hepatic-vein planes (1/5) and
+//! the hepatorenal plane (4/5), where the porta hepatis lies below the margin (as the planes' targets in
+//! `sono_imaging::planes` place it). The intercostal search starts 8 cm from plane 7's start toward
+//! the patient's right (the paper's -y in its robot frame). Each start is lifted to the skin by a plane
+//! fitted to the point cloud around it, which also gives the skin normal the probe starts along.
+
+use nalgebra::{Matrix3, Point2, Point3, Vector2, Vector3};
+use serde::Serialize;
+use sono_sim::patient::body::PatientBody;
+use sono_sim::patient::landmarks::{SkinPoint, skin_point};
+use sono_sim::subject::Subject;
+
+/// Where the region's lines go.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RegionConfig {
+    /// The parallel line's distance toward the feet from the costal line (m).
+    pub parallel_offset_m: f64,
+    /// Points this high above the bed top (world z = 0) or higher are the body (m).
+    pub body_min_height_m: f64,
+    /// Half-width of the band across the body, level with the navel, whose points give the contour (m).
+    pub contour_band_m: f64,
+    /// The intercostal search's start, from plane 7's toward the patient's right (m).
+    pub intercostal_offset_m: f64,
+    /// Radius of the point-cloud patch a start point's skin plane is fitted to (m).
+    pub skin_patch_radius_m: f64,
+}
+
+impl Default for RegionConfig {
+    fn default() -> Self {
+        Self {
+            parallel_offset_m: 0.06,
+            body_min_height_m: 0.01,
+            contour_band_m: 0.01,
+            intercostal_offset_m: 0.08,
+            skin_patch_radius_m: 0.02,
+        }
+    }
+}
+
+/// Fraction along the costal line (from the xiphoid) of each plane's start; planes 1, 2, 3 and 7 start
+/// at the xiphoid (fraction 0).
+pub const START_FRACTIONS: [(u8, f64); 8] = [
+    (1, 0.0),
+    (2, 0.0),
+    (3, 0.0),
+    (4, 0.4),
+    (5, 0.2),
+    (6, 0.2),
+    (7, 0.0),
+    (8, 0.8),
+];
+
+/// The two body landmarks the region is planned from, on the skin (world frame, m).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct BodyLandmarks {
+    pub xiphoid_m: Point3<f64>,
+    pub navel_m: Point3<f64>,
+}
+
+impl BodyLandmarks {
+    /// The subject's true landmarks on the skin at end-exhale: the reference a detector is scored
+    /// against (never an input of a run that claims to plan from what it senses).
+    pub fn truth(subject: &Subject, body: &PatientBody) -> Option<Self> {
+        let t = &subject.torso;
+        Some(Self {
+            xiphoid_m: skin_point(body, t.xiphoid_x_m, 0.0)?.position_m,
+            navel_m: skin_point(body, t.navel_x_m, 0.0)?.position_m,
+        })
+    }
+}
+
+/// A segment in the top view (world x, y; m).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Segment {
+    pub from: Point2<f64>,
+    pub to: Point2<f64>,
+}
+
+impl Segment {
+    /// The point at fraction `f` from `from` to `to`.
+    pub fn at(&self, f: f64) -> Point2<f64> {
+        self.from + (self.to - self.from) * f
+    }
+
+    pub fn length_m(&self) -> f64 {
+        (self.to - self.from).norm()
+    }
+}
+
+/// Where a plane's search starts: its top-view point and the skin there (position and outward normal,
+/// from the point cloud).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StartPoint {
+    /// 1 to 8 for the standard planes, [`INTERCOSTAL`] for the intercostal search.
+    pub plane: u8,
+    pub top_m: Point2<f64>,
+    pub skin: SkinPoint,
+}
+
+/// [`StartPoint::plane`] of the intercostal search.
+pub const INTERCOSTAL: u8 = 0;
+
+/// The planned region.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ScanRegion {
+    pub landmarks: BodyLandmarks,
+    pub costal: Segment,
+    pub parallel: Segment,
+    pub medial: Segment,
+    /// The region's corners: xiphoid, the costal line's contour end, the parallel line's contour end, the
+    /// parallel line's medial end.
+    pub corners: [Point2<f64>; 4],
+    /// Planes 1 to 8 in order, then the intercostal search.
+    pub starts: Vec<StartPoint>,
+}
+
+impl ScanRegion {
+    /// The start of `plane` (1-8, or [`INTERCOSTAL`]).
+    pub fn start(&self, plane: u8) -> Option<&StartPoint> {
+        self.starts.iter().find(|s| s.plane == plane)
+    }
+
+    /// Whether a top-view point lies in the region (the quadrilateral, edges included).
+    pub fn contains(&self, p: &Point2<f64>) -> bool {
+        let c = &self.corners;
+        let side = |a: &Point2<f64>, b: &Point2<f64>| {
+            let (e, q) = (b - a, p - a);
+            e.x * q.y - e.y * q.x
+        };
+        let s: Vec<f64> = (0..4).map(|i| side(&c[i], &c[(i + 1) % 4])).collect();
+        s.iter().all(|v| *v >= -1e-12) || s.iter().all(|v| *v <= 1e-12)
+    }
+}
+
+/// Why a region cannot be planned.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RegionError {
+    #[error(
+        "no body points level with the navel (x = {x_m:.3} m): the point cloud misses the abdomen"
+    )]
+    NoContour { x_m: f64 },
+    #[error(
+        "the body contour level with the navel ({contour_y_m:.3} m) is not to the patient's right of the xiphoid ({xiphoid_y_m:.3} m)"
+    )]
+    ContourNotRight { contour_y_m: f64, xiphoid_y_m: f64 },
+    #[error(
+        "the navel ({navel_x_m:.3} m) is not below the xiphoid ({xiphoid_x_m:.3} m) along the body axis"
+    )]
+    LandmarksOutOfOrder { navel_x_m: f64, xiphoid_x_m: f64 },
+    #[error(
+        "only {points} body points within {radius_m} m of plane {plane}'s start ({x_m:.3}, {y_m:.3}): too few to find the skin"
+    )]
+    NoSkin {
+        plane: u8,
+        x_m: f64,
+        y_m: f64,
+        points: usize,
+        radius_m: f64,
+    },
+}
+
+/// Fewest points a skin patch is fitted to.
+const MIN_PATCH_POINTS: usize = 8;
+
+/// Plans the region from the landmarks and the body's point cloud (world frame; points of the bed and
+/// below [`RegionConfig::body_min_height_m`] are ignored).
+pub fn plan_region(
+    landmarks: &BodyLandmarks,
+    cloud_world: &[Point3<f64>],
+    config: &RegionConfig,
+) -> Result<ScanRegion, RegionError> {
+    let top = |p: &Point3<f64>| Point2::new(p.x, p.y);
+    let (xiphoid, navel) = (top(&landmarks.xiphoid_m), top(&landmarks.navel_m));
+    if !(navel.x < xiphoid.x) {
+        return Err(RegionError::LandmarksOutOfOrder {
+            navel_x_m: navel.x,
+            xiphoid_x_m: xiphoid.x,
+        });
+    }
+    let body: Vec<&Point3<f64>> = cloud_world
+        .iter()
+        .filter(|p| p.z >= config.body_min_height_m)
+        .collect();
+    let contour_y = body
+        .iter()
+        .filter(|p| (p.x - navel.x).abs() <= config.contour_band_m)
+        .map(|p| p.y)
+        .reduce(f64::max)
+        .ok_or(RegionError::NoContour { x_m: navel.x })?;
+    if !(contour_y > xiphoid.y) {
+        return Err(RegionError::ContourNotRight {
+            contour_y_m: contour_y,
+            xiphoid_y_m: xiphoid.y,
+        });
+    }
+    let contour = Point2::new(navel.x, contour_y);
+    let costal = Segment {
+        from: xiphoid,
+        to: contour,
+    };
+    let down = Vector2::new(-config.parallel_offset_m, 0.0);
+    let parallel = Segment {
+        from: xiphoid + down,
+        to: contour + down,
+    };
+    let medial = Segment {
+        from: xiphoid,
+        to: xiphoid + down,
+    };
+    let mut starts = Vec::with_capacity(START_FRACTIONS.len() + 1);
+    for (plane, f) in START_FRACTIONS {
+        starts.push(start_point(plane, costal.at(f), &body, config)?);
+    }
+    let intercostal = costal.at(0.0) + Vector2::new(0.0, config.intercostal_offset_m);
+    starts.push(start_point(INTERCOSTAL, intercostal, &body, config)?);
+    Ok(ScanRegion {
+        landmarks: *landmarks,
+        costal,
+        parallel,
+        medial,
+        corners: [xiphoid, contour, contour + down, xiphoid + down],
+        starts,
+    })
+}
+
+/// The skin at a top-view point: a plane `z = a + b x + c y` fitted to the body points around it.
+fn start_point(
+    plane: u8,
+    top_m: Point2<f64>,
+    body: &[&Point3<f64>],
+    config: &RegionConfig,
+) -> Result<StartPoint, RegionError> {
+    let r2 = config.skin_patch_radius_m.powi(2);
+    let patch: Vec<&Point3<f64>> = body
+        .iter()
+        .copied()
+        .filter(|p| (p.x - top_m.x).powi(2) + (p.y - top_m.y).powi(2) <= r2)
+        .collect();
+    let no_skin = || RegionError::NoSkin {
+        plane,
+        x_m: top_m.x,
+        y_m: top_m.y,
+        points: patch.len(),
+        radius_m: config.skin_patch_radius_m,
+    };
+    if patch.len() < MIN_PATCH_POINTS {
+        return Err(no_skin());
+    }
+    // Least squares in coordinates about the start point (well conditioned).
+    let mut ata = Matrix3::zeros();
+    let mut atz = Vector3::zeros();
+    for p in &patch {
+        let row = Vector3::new(1.0, p.x - top_m.x, p.y - top_m.y);
+        ata += row * row.transpose();
+        atz += row * p.z;
+    }
+    let coef = ata.lu().solve(&atz).ok_or_else(no_skin)?;
+    Ok(StartPoint {
+        plane,
+        top_m,
+        skin: SkinPoint {
+            position_m: Point3::new(top_m.x, top_m.y, coef.x),
+            normal: Vector3::new(-coef.y, -coef.z, 1.0).normalize(),
+        },
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A flat body top 0.2 m over the bed, x in [0, 0.5], y in [-0.15, 0.15], on a 5 mm grid.
+    fn box_cloud() -> Vec<Point3<f64>> {
+        let mut out = Vec::new();
+        for i in 0..=100 {
+            for j in 0..=60 {
+                out.push(Point3::new(i as f64 * 0.005, -0.15 + j as f64 * 0.005, 0.2));
+            }
+        }
+        // The bed around it.
+        out.push(Point3::new(0.2, 0.3, 0.0));
+        out
+    }
+
+    fn close(a: &Point2<f64>, b: [f64; 2]) -> bool {
+        (a.x - b[0]).abs() < 1e-9 && (a.y - b[1]).abs() < 1e-9
+    }
+
+    #[test]
+    fn a_box_gives_the_hand_computed_lines_and_starts() {
+        let landmarks = BodyLandmarks {
+            xiphoid_m: Point3::new(0.4, 0.0, 0.2),
+            navel_m: Point3::new(0.2, 0.0, 0.2),
+        };
+        let r = plan_region(&landmarks, &box_cloud(), &RegionConfig::default()).unwrap();
+        // Contour level with the navel: the box's right edge, y = 0.15 (the bed point is lower).
+        assert!(close(&r.costal.from, [0.4, 0.0]) && close(&r.costal.to, [0.2, 0.15]));
+        assert!((r.costal.length_m() - 0.25).abs() < 1e-12);
+        assert!(close(&r.parallel.from, [0.34, 0.0]) && close(&r.parallel.to, [0.14, 0.15]));
+        assert!(close(&r.medial.from, [0.4, 0.0]) && close(&r.medial.to, [0.34, 0.0]));
+        // Starts along the costal line X + f (C - X), C - X = (-0.2, 0.15).
+        let expect = [
+            (1, [0.4, 0.0]),
+            (2, [0.4, 0.0]),
+            (3, [0.4, 0.0]),
+            (4, [0.32, 0.06]),
+            (5, [0.36, 0.03]),
+            (6, [0.36, 0.03]),
+            (7, [0.4, 0.0]),
+            (8, [0.24, 0.12]),
+            (INTERCOSTAL, [0.4, 0.08]),
+        ];
+        assert_eq!(r.starts.len(), expect.len());
+        for (plane, xy) in expect {
+            let s = r.start(plane).unwrap();
+            assert!(close(&s.top_m, xy), "plane {plane}: {:?}", s.top_m);
+            assert!((s.skin.position_m.z - 0.2).abs() < 1e-9);
+            assert!((s.skin.normal - Vector3::z()).norm() < 1e-9);
+        }
+        assert!(r.contains(&Point2::new(0.3, 0.05)));
+        assert!(!r.contains(&Point2::new(0.3, -0.01)), "left of the midline");
+        assert!(
+            !r.contains(&Point2::new(0.39, 0.1)),
+            "above the costal line"
+        );
+    }
+
+    #[test]
+    fn a_tilted_skin_gives_its_normal() {
+        // z = 0.2 + 0.1 y: the skin rises toward the right; the normal leans left.
+        let cloud: Vec<Point3<f64>> = box_cloud()
+            .into_iter()
+            .map(|p| {
+                if p.z > 0.1 {
+                    Point3::new(p.x, p.y, 0.2 + 0.1 * p.y)
+                } else {
+                    p
+                }
+            })
+            .collect();
+        let landmarks = BodyLandmarks {
+            xiphoid_m: Point3::new(0.4, 0.0, 0.2),
+            navel_m: Point3::new(0.2, 0.0, 0.2),
+        };
+        let r = plan_region(&landmarks, &cloud, &RegionConfig::default()).unwrap();
+        let s = r.start(8).unwrap();
+        assert!((s.skin.position_m.z - (0.2 + 0.1 * 0.12)).abs() < 1e-9);
+        let n = Vector3::new(0.0, -0.1, 1.0).normalize();
+        assert!((s.skin.normal - n).norm() < 1e-9);
+    }
+
+    fn shipped_subject(name: &str) -> Subject {
+        Subject::load(&sono_sim::assets::subject(name)).unwrap()
+    }
+
+    /// The body's surfaces at end-exhale on a 5 mm grid over the abdomen and lower chest.
+    fn surface_cloud(subject: &Subject, body: &PatientBody) -> Vec<Point3<f64>> {
+        let t = &subject.torso;
+        let mut out = Vec::new();
+        let (x0, x1) = (t.navel_x_m - 0.15, t.xiphoid_x_m + 0.05);
+        let n = ((x1 - x0) / 0.005) as usize;
+        for i in 0..=n {
+            for j in 0..=120 {
+                let (x, y) = (x0 + i as f64 * 0.005, -0.3 + j as f64 * 0.005);
+                if let Some(z) = body.surface_height_m(x, y, 0.0) {
+                    out.push(Point3::new(x, y, z));
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn two_subjects_give_the_lines_their_anatomy_says() {
+        for name in ["default", "high_bmi"] {
+            let subject = shipped_subject(name);
+            let body = PatientBody::from_subject(&subject);
+            let t = &subject.torso;
+            let lm = BodyLandmarks::truth(&subject, &body).unwrap();
+            let r = plan_region(
+                &lm,
+                &surface_cloud(&subject, &body),
+                &RegionConfig::default(),
+            )
+            .unwrap();
+            // By hand: the abdomen's surface ends at 0.95 of its half-width (`PatientBody`; its height
+            // map's last cell reaches a little past), where the superellipse still stands 0.43 of its
+            // height (about 8 cm) over the bed, so the contour level with the navel is that edge, to the
+            // 5 mm grid.
+            let edge_y = 0.95 * t.abdomen_half_width_m;
+            assert!(close(&r.costal.from, [t.xiphoid_x_m, 0.0]), "{name}");
+            assert!((r.costal.to.x - t.navel_x_m).abs() < 1e-12, "{name}");
+            assert!(
+                (r.costal.to.y - edge_y).abs() <= 0.005,
+                "{name}: contour {} m, edge {edge_y} m",
+                r.costal.to.y
+            );
+            assert!(
+                close(&r.parallel.from, [t.xiphoid_x_m - 0.06, 0.0]),
+                "{name}"
+            );
+            // Each start on the skin, facing out as the surface does there. A plane over a 2 cm patch:
+            // toward the flank the skin curves within it (millimetres of sagitta), and where the chest's
+            // surface meets the abdomen's below the xiphoid it bends.
+            for s in &r.starts {
+                let truth = skin_point(&body, s.top_m.x, s.top_m.y).unwrap();
+                let dz = s.skin.position_m.z - truth.position_m.z;
+                assert!(dz.abs() < 3e-3, "{name} plane {}: {dz} m", s.plane);
+                let angle_deg = s.skin.normal.angle(&truth.normal).to_degrees();
+                assert!(angle_deg < 8.0, "{name} plane {}: {angle_deg} deg", s.plane);
+            }
+            // How far each start is from the plane's target site (`sono_imaging::planes`, placed on the
+            // true anatomy): the distance a plane's search has to cover (printed, not bounded).
+            let planes = sono_imaging::planes::LiverPlanes::new(
+                &subject,
+                &body,
+                &sono_imaging::torso::TorsoAnatomy::new(&subject),
+            );
+            for target in &planes.targets {
+                let site = target.skin.position_m;
+                let start = r.start(target.plane).unwrap().top_m;
+                eprintln!(
+                    "{name} plane {}: start {:.0} mm from the target site",
+                    target.plane,
+                    1e3 * (start - Point2::new(site.x, site.y)).norm()
+                );
+            }
+            let s8 = r.start(8).unwrap().top_m;
+            let c = r.costal;
+            assert!((s8 - (c.from + (c.to - c.from) * 0.8)).norm() < 1e-12);
+            // Every plane's start lies in the region or on its edge; the intercostal start above it.
+            for s in r.starts.iter().filter(|s| s.plane != INTERCOSTAL) {
+                assert!(r.contains(&s.top_m), "{name} plane {}", s.plane);
+            }
+        }
+    }
+
+    #[test]
+    fn the_overhead_camera_gives_the_region_the_surfaces_give() {
+        use sono_imaging::camera::{CameraConfig, render_rgbd, world_from_overhead_camera};
+        use sono_imaging::raster::{robot_solids, without_robot};
+        for name in ["default", "high_bmi"] {
+            let world = sono_sim::world::shipped_world("curvilinear_c5_2", name, 0).unwrap();
+            let t = world.subject.torso;
+            let camera = world_from_overhead_camera(0.5 * (t.navel_x_m + t.xiphoid_x_m));
+            let frame = render_rgbd(&CameraConfig::overhead(), &camera, &world, 1);
+            // The arm's own points go, as the breathing map does it (the arm knows its pose).
+            let cloud = without_robot(frame.point_cloud_world(), &robot_solids(&world), 0.02);
+            let lm = BodyLandmarks::truth(&world.subject, &world.body).unwrap();
+            let config = RegionConfig::default();
+            let seen = plan_region(&lm, &cloud, &config).unwrap();
+            let exact =
+                plan_region(&lm, &surface_cloud(&world.subject, &world.body), &config).unwrap();
+            // The camera's pixels are about 1 cm apart on the body; the flank is seen at a grazing angle.
+            let contour_err = (seen.costal.to - exact.costal.to).norm();
+            eprintln!(
+                "{name}: contour {:.1} mm from the surfaces' ",
+                1e3 * contour_err
+            );
+            assert!(contour_err < 0.025, "{name}: contour {contour_err} m off");
+            for (a, b) in seen.starts.iter().zip(&exact.starts) {
+                // The start moves with the contour; on the skin there, the camera's patch fit against
+                // the surfaces.
+                let truth = skin_point(&world.body, a.top_m.x, a.top_m.y).unwrap();
+                let moved = (a.top_m - b.top_m).norm();
+                let dz = a.skin.position_m.z - truth.position_m.z;
+                let deg = a.skin.normal.angle(&truth.normal).to_degrees();
+                eprintln!(
+                    "{name} plane {}: start {:.1} mm from the surfaces' plan; on the skin {:.1} mm, normal {deg:.1} deg",
+                    a.plane,
+                    1e3 * moved,
+                    1e3 * dz
+                );
+                assert!(moved <= contour_err + 1e-9, "{name} plane {}", a.plane);
+                assert!(dz.abs() < 0.003, "{name} plane {}: {dz} m", a.plane);
+                assert!(deg < 15.0, "{name} plane {}: {deg} deg", a.plane);
+            }
+        }
+    }
+
+    #[test]
+    fn bad_input_gives_errors_that_say_what_is_missing() {
+        let landmarks = BodyLandmarks {
+            xiphoid_m: Point3::new(0.4, 0.0, 0.2),
+            navel_m: Point3::new(0.2, 0.0, 0.2),
+        };
+        let config = RegionConfig::default();
+        let swapped = BodyLandmarks {
+            xiphoid_m: landmarks.navel_m,
+            navel_m: landmarks.xiphoid_m,
+        };
+        assert!(matches!(
+            plan_region(&swapped, &box_cloud(), &config),
+            Err(RegionError::LandmarksOutOfOrder { .. })
+        ));
+        let far: Vec<Point3<f64>> = box_cloud().into_iter().filter(|p| p.x > 0.3).collect();
+        let e = plan_region(&landmarks, &far, &config).unwrap_err();
+        assert!(e.to_string().contains("level with the navel"), "{e}");
+        let left: Vec<Point3<f64>> = box_cloud().into_iter().filter(|p| p.y < -0.01).collect();
+        assert!(matches!(
+            plan_region(&landmarks, &left, &config),
+            Err(RegionError::ContourNotRight { .. })
+        ));
+        // A hole where plane 8 starts.
+        let holed: Vec<Point3<f64>> = box_cloud()
+            .into_iter()
+            .filter(|p| (p.x - 0.24).hypot(p.y - 0.12) > 0.03)
+            .collect();
+        let e = plan_region(&landmarks, &holed, &config).unwrap_err();
+        assert!(matches!(e, RegionError::NoSkin { plane: 8, .. }), "{e}");
+    }
+}
