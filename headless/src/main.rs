@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod eval;
 mod image;
+mod region;
 mod train;
 use sono_scan::scan::{RunLimits, ScanOptions, run_scan};
 use sono_scan::scenario::{Scenario, SubjectChoice};
@@ -148,6 +149,19 @@ enum Command {
         /// Longest the policy drives before the episode ends unfinished (simulated s).
         #[arg(long, default_value_t = 40.0, value_parser = bounded(0.1, 3600.0, "s"))]
         max_s: f64,
+    },
+    /// Plan the liver scan region (the costal, parallel and medial lines and the planes' start points)
+    /// from the overhead camera on a subject; writes region.json and region.png (the plan drawn on the
+    /// camera's image). The landmarks are the subject's true ones until the body-landmark detector ships.
+    Region {
+        #[command(flatten)]
+        who: SubjectArgs,
+        /// Camera noise seed.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Output folder.
+        #[arg(long, default_value = "out/region")]
+        out: PathBuf,
     },
     /// Re-drive the simulation open loop with an episode's recorded operator input and compare the
     /// probe trajectory with the recorded one.
@@ -443,6 +457,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     failed.reason
                 );
             }
+            Ok(())
+        }
+        Command::Region { who, seed, out } => {
+            outln!("{}", region::run(who.resolve()?, seed, &out)?);
             Ok(())
         }
         Command::Policy {

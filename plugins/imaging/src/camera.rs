@@ -71,6 +71,18 @@ impl CameraConfig {
         self.rays().at(u, v)
     }
 
+    /// The pixel (u, v) a point in the camera frame projects to; `None` behind the camera.
+    pub fn project(&self, p_camera: &Point3<f64>) -> Option<[f64; 2]> {
+        if !(p_camera.z > 0.0) {
+            return None;
+        }
+        let (fx, fy) = self.focal_px();
+        Some([
+            fx * p_camera.x / p_camera.z + self.width_px as f64 / 2.0,
+            fy * p_camera.y / p_camera.z + self.height_px as f64 / 2.0,
+        ])
+    }
+
     /// The ray directions of this camera, with the focal lengths computed once.
     pub fn rays(&self) -> PixelRays {
         let (fx, fy) = self.focal_px();

@@ -22,11 +22,14 @@
 //! the patient's right (the paper's -y in its robot frame). Each start is lifted to the skin by a plane
 //! fitted to the point cloud around it, which also gives the skin normal the probe starts along.
 
-use nalgebra::{Matrix3, Point2, Point3, Vector2, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point2, Point3, Vector2, Vector3};
 use serde::Serialize;
+use sono_imaging::camera::{CameraConfig, RgbdFrame, render_rgbd, world_from_overhead_camera};
+use sono_imaging::raster::{robot_solids, without_robot};
 use sono_sim::patient::body::PatientBody;
 use sono_sim::patient::landmarks::{SkinPoint, skin_point};
 use sono_sim::subject::Subject;
+use sono_sim::world::SimWorld;
 
 /// Where the region's lines go.
 #[derive(Clone, Debug, PartialEq)]
@@ -239,6 +242,79 @@ pub fn plan_region(
         corners: [xiphoid, contour, contour + down, xiphoid + down],
         starts,
     })
+}
+
+/// The overhead camera as planning uses it: over the torso, midway between the navel and the xiphoid.
+pub fn planning_camera(subject: &Subject) -> Isometry3<f64> {
+    let t = &subject.torso;
+    world_from_overhead_camera(0.5 * (t.navel_x_m + t.xiphoid_x_m))
+}
+
+/// Distance of the arm's solids within which cloud points are the arm's own (m), as for the breathing map.
+pub const ROBOT_MARGIN_M: f64 = 0.02;
+
+/// Plans the region as a run does: the overhead camera's frame of `world` as it is now ([`planning_camera`],
+/// noise from `seed`), the arm's own points removed (it knows its pose), and `landmarks`. Returns the
+/// frame too, for showing the plan on it.
+pub fn plan_from_overhead(
+    world: &SimWorld,
+    landmarks: &BodyLandmarks,
+    seed: u64,
+    config: &RegionConfig,
+) -> Result<(ScanRegion, RgbdFrame), RegionError> {
+    let frame = render_rgbd(
+        &CameraConfig::overhead(),
+        &planning_camera(&world.subject),
+        world,
+        seed,
+    );
+    let cloud = without_robot(
+        frame.point_cloud_world(),
+        &robot_solids(world),
+        ROBOT_MARGIN_M,
+    );
+    Ok((plan_region(landmarks, &cloud, config)?, frame))
+}
+
+impl ScanRegion {
+    /// The plan as JSON (metres, world frame), with each plane start's distance from that plane's
+    /// target site on the skin (`targets`: plane number and world position), where one is given.
+    pub fn report(&self, targets: &[(u8, Point3<f64>)]) -> serde_json::Value {
+        let xy = |p: &Point2<f64>| [p.x, p.y];
+        let seg = |s: &Segment| serde_json::json!({ "from_m": xy(&s.from), "to_m": xy(&s.to) });
+        let starts: Vec<serde_json::Value> = self
+            .starts
+            .iter()
+            .map(|s| {
+                let target = targets.iter().find(|(plane, _)| *plane == s.plane);
+                let what = if s.plane == INTERCOSTAL {
+                    "intercostal search"
+                } else {
+                    "standard plane"
+                };
+                serde_json::json!({
+                    "plane": s.plane,
+                    "what": what,
+                    "top_m": xy(&s.top_m),
+                    "skin_m": [s.skin.position_m.x, s.skin.position_m.y, s.skin.position_m.z],
+                    "normal": [s.skin.normal.x, s.skin.normal.y, s.skin.normal.z],
+                    "target_distance_m": target.map(|(_, t)| (s.top_m - Point2::new(t.x, t.y)).norm()),
+                })
+            })
+            .collect();
+        let l = &self.landmarks;
+        serde_json::json!({
+            "landmarks": {
+                "xiphoid_m": [l.xiphoid_m.x, l.xiphoid_m.y, l.xiphoid_m.z],
+                "navel_m": [l.navel_m.x, l.navel_m.y, l.navel_m.z],
+            },
+            "costal": seg(&self.costal),
+            "parallel": seg(&self.parallel),
+            "medial": seg(&self.medial),
+            "corners_m": self.corners.iter().map(xy).collect::<Vec<_>>(),
+            "starts": starts,
+        })
+    }
 }
 
 /// The skin at a top-view point: a plane `z = a + b x + c y` fitted to the body points around it.
@@ -455,18 +531,12 @@ mod tests {
 
     #[test]
     fn the_overhead_camera_gives_the_region_the_surfaces_give() {
-        use sono_imaging::camera::{CameraConfig, render_rgbd, world_from_overhead_camera};
-        use sono_imaging::raster::{robot_solids, without_robot};
         for name in ["default", "high_bmi"] {
             let world = sono_sim::world::shipped_world("curvilinear_c5_2", name, 0).unwrap();
-            let t = world.subject.torso;
-            let camera = world_from_overhead_camera(0.5 * (t.navel_x_m + t.xiphoid_x_m));
-            let frame = render_rgbd(&CameraConfig::overhead(), &camera, &world, 1);
-            // The arm's own points go, as the breathing map does it (the arm knows its pose).
-            let cloud = without_robot(frame.point_cloud_world(), &robot_solids(&world), 0.02);
             let lm = BodyLandmarks::truth(&world.subject, &world.body).unwrap();
             let config = RegionConfig::default();
-            let seen = plan_region(&lm, &cloud, &config).unwrap();
+            let (seen, frame) = plan_from_overhead(&world, &lm, 1, &config).unwrap();
+            assert_eq!(frame.width, CameraConfig::overhead().width_px);
             let exact =
                 plan_region(&lm, &surface_cloud(&world.subject, &world.body), &config).unwrap();
             // The camera's pixels are about 1 cm apart on the body; the flank is seen at a grazing angle.
@@ -494,6 +564,24 @@ mod tests {
                 assert!(deg < 15.0, "{name} plane {}: {deg} deg", a.plane);
             }
         }
+    }
+
+    #[test]
+    fn the_report_holds_every_line_and_start_with_its_distance_to_a_target() {
+        let landmarks = BodyLandmarks {
+            xiphoid_m: Point3::new(0.4, 0.0, 0.2),
+            navel_m: Point3::new(0.2, 0.0, 0.2),
+        };
+        let r = plan_region(&landmarks, &box_cloud(), &RegionConfig::default()).unwrap();
+        let j = r.report(&[(8, Point3::new(0.24, 0.15, 0.2))]);
+        assert_eq!(j["costal"]["to_m"], serde_json::json!([0.2, 0.15]));
+        let starts = j["starts"].as_array().unwrap();
+        assert_eq!(starts.len(), 9);
+        let eight = starts.iter().find(|s| s["plane"] == 8).unwrap();
+        let d = eight["target_distance_m"].as_f64().unwrap();
+        assert!((d - 0.03).abs() < 1e-9, "{d}");
+        assert!(starts[0]["target_distance_m"].is_null());
+        assert_eq!(starts[8]["what"], "intercostal search");
     }
 
     #[test]
