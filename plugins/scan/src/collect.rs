@@ -18,7 +18,7 @@ use crate::demo::scripted_sonographer;
 use crate::liver::{LiverConfig, PlaneVisit};
 use crate::metrics::TaskScore;
 use crate::scan::{RunLimits, ScanApp};
-use crate::scenario::Landmark;
+use crate::scenario::{Landmark, Scenario};
 use crate::sonographer::SonographerConfig;
 use crate::status::Ending;
 use crate::task::{Task, demo_scenario};
@@ -49,6 +49,36 @@ pub struct EpisodeOutcome {
     pub safety_events: usize,
 }
 
+/// An episode's metadata from its scenario: the task, the subject, the seeds, who drove it and with what
+/// (`(operator, device)`), the probe and controller, and under `extra` the scenario's name and, for a
+/// start given as a skin point, its coordinates (what `replay` rebuilds the scene from).
+pub fn episode_meta(
+    task: Task,
+    subject: &Subject,
+    subject_seed: Option<u64>,
+    seed: u64,
+    (operator, device): (&str, &str),
+    scenario: &Scenario,
+) -> EpisodeMeta {
+    let mut meta = EpisodeMeta {
+        task: task.as_str().into(),
+        subject: subject.id.clone(),
+        split: subject.split.as_str().into(),
+        subject_seed,
+        seed,
+        operator: operator.into(),
+        device: device.into(),
+        probe: scenario.probe.clone(),
+        controller: scenario.controller.as_str().into(),
+        extra: [("scenario".to_string(), scenario.name.clone())].into(),
+    };
+    if let Landmark::SkinAbove { x_m, y_m } = scenario.landmark {
+        meta.extra.insert("landmark_x_m".into(), format!("{x_m:?}"));
+        meta.extra.insert("landmark_y_m".into(), format!("{y_m:?}"));
+    }
+    meta
+}
+
 /// Records one demonstration of the scripted sonographer on `task` to `path`, keeping `detail`.
 pub fn collect_episode(
     task: Task,
@@ -59,24 +89,14 @@ pub fn collect_episode(
     detail: Detail,
 ) -> Result<EpisodeOutcome> {
     let scenario = demo_scenario(task, &subject, seed)?;
-    let mut extra: std::collections::BTreeMap<String, String> =
-        [("scenario".to_string(), scenario.name.clone())].into();
-    if let Landmark::SkinAbove { x_m, y_m } = scenario.landmark {
-        extra.insert("landmark_x_m".into(), format!("{x_m:?}"));
-        extra.insert("landmark_y_m".into(), format!("{y_m:?}"));
-    }
-    let meta = EpisodeMeta {
-        task: task.as_str().into(),
-        subject: subject.id.clone(),
-        split: subject.split.as_str().into(),
+    let meta = episode_meta(
+        task,
+        &subject,
         subject_seed,
         seed,
-        operator: "scripted-sonographer".into(),
-        device: "scripted".into(),
-        probe: scenario.probe.clone(),
-        controller: scenario.controller.as_str().into(),
-        extra,
-    };
+        ("scripted-sonographer", "scripted"),
+        &scenario,
+    );
     let sonographer = scripted_sonographer(task, &subject, seed)?;
     let active = ActiveDecider::demonstrator(sonographer, subject.id.clone(), seed);
     let max_demo_s = match task {

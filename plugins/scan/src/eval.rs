@@ -18,10 +18,11 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use anyhow::Result;
 use serde::Serialize;
 use sono_decide::Task;
-use sono_record::prelude::{EpisodeMeta, EpisodeRecorder, EpisodeResult, RecorderConfig};
+use sono_record::prelude::{EpisodeRecorder, EpisodeResult, RecorderConfig};
 use sono_sim::subject::{Split, Subject};
 
 use crate::album::{FrameAlbum, expert_similarity};
+use crate::collect::episode_meta;
 use crate::decide::{
     ActiveDecider, DECISION_PERIOD_S, PolicyOutcome, run_decider, run_decider_recorded,
 };
@@ -75,18 +76,16 @@ impl EvalPlan {
             return Ok(None);
         };
         let scenario = demo_scenario(self.task, subject, trial)?;
-        let meta = EpisodeMeta {
-            task: self.task.as_str().into(),
-            subject: subject.id.clone(),
-            split: subject.split.as_str().into(),
-            subject_seed: Some(self.first_subject_seed + trial),
-            seed: trial,
-            operator: method.into(),
-            device: "policy".into(),
-            probe: scenario.probe.clone(),
-            controller: scenario.controller.as_str().into(),
-            extra: [("evaluation_trial".to_string(), trial.to_string())].into(),
-        };
+        let mut meta = episode_meta(
+            self.task,
+            subject,
+            Some(self.first_subject_seed + trial),
+            trial,
+            (method, "policy"),
+            &scenario,
+        );
+        meta.extra
+            .insert("evaluation_trial".to_string(), trial.to_string());
         Ok(Some(EpisodeRecorder::create(
             &path,
             &meta,

@@ -288,18 +288,14 @@ pub fn live_app(o: &LiveOptions) -> Result<ScanApp> {
         Decider::Operator => (o.operator.clone(), "teleop"),
         Decider::Policy(name) => (name.clone(), "policy"),
     };
-    let meta = EpisodeMeta {
-        task: o.task.as_str().into(),
-        subject: o.subject.id.clone(),
-        split: o.subject.split.as_str().into(),
-        subject_seed: o.subject_seed,
-        seed: o.seed,
-        operator,
-        device: device.into(),
-        probe: scenario.probe.clone(),
-        controller: scenario.controller.as_str().into(),
-        extra: [("scenario".to_string(), scenario.name.clone())].into(),
-    };
+    let meta = crate::collect::episode_meta(
+        o.task,
+        &o.subject,
+        o.subject_seed,
+        o.seed,
+        (&operator, device),
+        &scenario,
+    );
     let session = RecordingSession::new(&o.out, meta, RecorderConfig::default())?;
     let controller = scenario.controller.as_str().to_string();
     let devices = o.devices.clone();
