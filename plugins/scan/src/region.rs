@@ -376,16 +376,21 @@ mod tests {
         out
     }
 
+    /// The box's landmarks: the xiphoid at x = 0.4 m, the navel at 0.2 m, on the midline.
+    fn box_landmarks() -> BodyLandmarks {
+        BodyLandmarks {
+            xiphoid_m: Point3::new(0.4, 0.0, 0.2),
+            navel_m: Point3::new(0.2, 0.0, 0.2),
+        }
+    }
+
     fn close(a: &Point2<f64>, b: [f64; 2]) -> bool {
         (a.x - b[0]).abs() < 1e-9 && (a.y - b[1]).abs() < 1e-9
     }
 
     #[test]
     fn a_box_gives_the_hand_computed_lines_and_starts() {
-        let landmarks = BodyLandmarks {
-            xiphoid_m: Point3::new(0.4, 0.0, 0.2),
-            navel_m: Point3::new(0.2, 0.0, 0.2),
-        };
+        let landmarks = box_landmarks();
         let r = plan_region(&landmarks, &box_cloud(), &RegionConfig::default()).unwrap();
         // Contour level with the navel: the box's right edge, y = 0.15 (the bed point is lower).
         assert!(close(&r.costal.from, [0.4, 0.0]) && close(&r.costal.to, [0.2, 0.15]));
@@ -432,10 +437,7 @@ mod tests {
                 }
             })
             .collect();
-        let landmarks = BodyLandmarks {
-            xiphoid_m: Point3::new(0.4, 0.0, 0.2),
-            navel_m: Point3::new(0.2, 0.0, 0.2),
-        };
+        let landmarks = box_landmarks();
         let r = plan_region(&landmarks, &cloud, &RegionConfig::default()).unwrap();
         let s = r.start(8).unwrap();
         assert!((s.skin.position_m.z - (0.2 + 0.1 * 0.12)).abs() < 1e-9);
@@ -568,10 +570,7 @@ mod tests {
 
     #[test]
     fn the_report_holds_every_line_and_start_with_its_distance_to_a_target() {
-        let landmarks = BodyLandmarks {
-            xiphoid_m: Point3::new(0.4, 0.0, 0.2),
-            navel_m: Point3::new(0.2, 0.0, 0.2),
-        };
+        let landmarks = box_landmarks();
         let r = plan_region(&landmarks, &box_cloud(), &RegionConfig::default()).unwrap();
         let j = r.report(&[(8, Point3::new(0.24, 0.15, 0.2))]);
         assert_eq!(j["costal"]["to_m"], serde_json::json!([0.2, 0.15]));
@@ -586,10 +585,7 @@ mod tests {
 
     #[test]
     fn bad_input_gives_errors_that_say_what_is_missing() {
-        let landmarks = BodyLandmarks {
-            xiphoid_m: Point3::new(0.4, 0.0, 0.2),
-            navel_m: Point3::new(0.2, 0.0, 0.2),
-        };
+        let landmarks = box_landmarks();
         let config = RegionConfig::default();
         let swapped = BodyLandmarks {
             xiphoid_m: landmarks.navel_m,
