@@ -6,7 +6,9 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use nalgebra::Point3;
 use sono_imaging::camera::RgbdFrame;
-use sono_scan::region::{BodyLandmarks, INTERCOSTAL, RegionConfig, ScanRegion, plan_from_overhead};
+use sono_scan::region::{
+    BodyLandmarks, INTERCOSTAL, RegionConfig, ScanRegion, plan_from_overhead, plane_targets,
+};
 use sono_sim::subject::Subject;
 
 /// The curvilinear probe the liver is scanned with (it rides on the arm in the camera's view).
@@ -29,16 +31,7 @@ pub fn run(subject: Subject, seed: u64, out: &Path) -> Result<String> {
     })?;
     let (region, frame) = plan_from_overhead(&world, &landmarks, seed, &RegionConfig::default())
         .with_context(|| format!("subject {}: no scan region", world.subject.id))?;
-    let planes = sono_imaging::planes::LiverPlanes::new(
-        &world.subject,
-        &world.body,
-        &sono_imaging::torso::TorsoAnatomy::new(&world.subject),
-    );
-    let targets: Vec<(u8, Point3<f64>)> = planes
-        .targets
-        .iter()
-        .map(|t| (t.plane, t.skin.position_m))
-        .collect();
+    let targets = plane_targets(&world.subject, &world.body);
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let png = out.join("region.png");
     draw(&frame, &region, &png)?;
@@ -57,10 +50,7 @@ pub fn run(subject: Subject, seed: u64, out: &Path) -> Result<String> {
     let farthest = region
         .starts
         .iter()
-        .filter_map(|s| {
-            let (_, t) = targets.iter().find(|(plane, _)| *plane == s.plane)?;
-            Some((s.plane, (s.top_m - nalgebra::Point2::new(t.x, t.y)).norm()))
-        })
+        .filter_map(|s| Some((s.plane, s.target_distance_m(&targets)?)))
         .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
     Ok(format!(
         "region: subject {} (BMI {:.1}), costal line {:.0} mm, {} starts, the farthest from its target \

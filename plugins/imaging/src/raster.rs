@@ -516,11 +516,12 @@ pub fn draw_solids(
             continue;
         }
         // Pixel bounds of the sphere (the whole image when it reaches the camera plane).
-        let (u0, u1, v0, v1) = if c.z - radius > NEAR_CLIP_M {
-            let (cu, cv) = (
-                fx * c.x / c.z + image.width as f64 / 2.0,
-                fy * c.y / c.z + image.height as f64 / 2.0,
-            );
+        let centre_px = if c.z - radius > NEAR_CLIP_M {
+            config.project(&c)
+        } else {
+            None
+        };
+        let (u0, u1, v0, v1) = if let Some([cu, cv]) = centre_px {
             let (ru, rv) = (fx * radius / (c.z - radius), fy * radius / (c.z - radius));
             (
                 floor_i64(cu - ru).max(0),

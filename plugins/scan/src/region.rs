@@ -118,6 +118,29 @@ pub struct StartPoint {
     pub skin: SkinPoint,
 }
 
+impl StartPoint {
+    /// Top-view distance from this start to its plane's target site (`targets`: plane number and world
+    /// position), where `targets` has one.
+    pub fn target_distance_m(&self, targets: &[(u8, Point3<f64>)]) -> Option<f64> {
+        let (_, t) = targets.iter().find(|(plane, _)| *plane == self.plane)?;
+        Some((self.top_m - Point2::new(t.x, t.y)).norm())
+    }
+}
+
+/// Each standard plane's target site on the skin (`sono_imaging::planes`, placed on the subject's true
+/// anatomy): what [`StartPoint::target_distance_m`] measures a start against, for reports.
+pub fn plane_targets(subject: &Subject, body: &PatientBody) -> Vec<(u8, Point3<f64>)> {
+    sono_imaging::planes::LiverPlanes::new(
+        subject,
+        body,
+        &sono_imaging::torso::TorsoAnatomy::new(subject),
+    )
+    .targets
+    .iter()
+    .map(|t| (t.plane, t.skin.position_m))
+    .collect()
+}
+
 /// [`StartPoint::plane`] of the intercostal search.
 pub const INTERCOSTAL: u8 = 0;
 
@@ -286,7 +309,6 @@ impl ScanRegion {
             .starts
             .iter()
             .map(|s| {
-                let target = targets.iter().find(|(plane, _)| *plane == s.plane);
                 let what = if s.plane == INTERCOSTAL {
                     "intercostal search"
                 } else {
@@ -298,7 +320,7 @@ impl ScanRegion {
                     "top_m": xy(&s.top_m),
                     "skin_m": [s.skin.position_m.x, s.skin.position_m.y, s.skin.position_m.z],
                     "normal": [s.skin.normal.x, s.skin.normal.y, s.skin.normal.z],
-                    "target_distance_m": target.map(|(_, t)| (s.top_m - Point2::new(t.x, t.y)).norm()),
+                    "target_distance_m": s.target_distance_m(targets),
                 })
             })
             .collect();
@@ -507,18 +529,17 @@ mod tests {
             }
             // How far each start is from the plane's target site (`sono_imaging::planes`, placed on the
             // true anatomy): the distance a plane's search has to cover (printed, not bounded).
-            let planes = sono_imaging::planes::LiverPlanes::new(
-                &subject,
-                &body,
-                &sono_imaging::torso::TorsoAnatomy::new(&subject),
-            );
-            for target in &planes.targets {
-                let site = target.skin.position_m;
-                let start = r.start(target.plane).unwrap().top_m;
+            let targets = plane_targets(&subject, &body);
+            assert_eq!(targets.len(), 8);
+            for (plane, _) in &targets {
+                let d = r
+                    .start(*plane)
+                    .unwrap()
+                    .target_distance_m(&targets)
+                    .unwrap();
                 eprintln!(
-                    "{name} plane {}: start {:.0} mm from the target site",
-                    target.plane,
-                    1e3 * (start - Point2::new(site.x, site.y)).norm()
+                    "{name} plane {plane}: start {:.0} mm from the target site",
+                    1e3 * d
                 );
             }
             let s8 = r.start(8).unwrap().top_m;
