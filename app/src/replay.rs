@@ -98,7 +98,7 @@ impl Replay {
             modes: Vec::new(),
             log: Vec::new(),
             safety: Vec::new(),
-            body: Arc::new(world.body.clone()),
+            body: Arc::clone(&world.body),
             world,
         };
         let mut truths: Vec<(f64, FrameTruth)> = Vec::new();

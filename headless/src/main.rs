@@ -149,6 +149,10 @@ enum Command {
         /// Longest the policy drives before the episode ends unfinished (simulated s).
         #[arg(long, default_value_t = 40.0, value_parser = bounded(0.1, 3600.0, "s"))]
         max_s: f64,
+        /// Form each frame in the step it is due, as a recorded episode does, instead of while the
+        /// simulation steps on: the same episode in more wall time (to compare).
+        #[arg(long)]
+        immediate_frames: bool,
     },
     /// Plan the liver scan region (the costal, parallel and medial lines and the planes' start points)
     /// from the overhead camera on a subject; writes region.json and region.png (the plan drawn on the
@@ -469,10 +473,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             who,
             seed,
             max_s,
+            immediate_frames,
         } => {
+            use sono_scan::decide::{ActiveDecider, DECISION_PERIOD_S, run_decider};
             let task = task.parse()?;
             let policy = sono_scan::policies::PolicyRegistry::builtin().make(&name, task)?;
-            let outcome = sono_scan::decide::run_policy(task, who.resolve()?, seed, policy, max_s)?;
+            let subject = who.resolve()?;
+            let mut active =
+                ActiveDecider::policy(policy, task, subject.id.clone(), seed, DECISION_PERIOD_S);
+            if immediate_frames {
+                active = active.immediate_frames();
+            }
+            let outcome = run_decider(task, subject, seed, active, max_s)?;
             out(&serde_json::to_string_pretty(&outcome)?);
             Ok(())
         }

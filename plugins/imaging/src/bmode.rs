@@ -403,22 +403,39 @@ impl BmodeRenderer {
         let (w, h) = (c.width_px, c.height_px);
         let mut pixels = vec![0u8; w * h];
         let mut labels = vec![0u8; w * h];
-        let mut label_pixels = [0usize; Label::COUNT];
-        let mut inside = 0usize;
-        for (n, taps) in self.taps.iter().enumerate() {
-            let Some(t) = taps else { continue };
-            let a: f64 = t
-                .index
-                .iter()
-                .zip(&t.weight)
-                .map(|(i, w)| env[*i as usize] * f64::from(*w))
-                .sum();
-            pixels[n] = self.grey(a);
-            let l = labels_raw[t.nearest as usize];
-            labels[n] = l;
-            label_pixels[l as usize] += 1;
-            inside += 1;
-        }
+        // Row by row in parallel; the label counts are integers, summed exactly in any order.
+        let (label_pixels, inside) = pixels
+            .par_chunks_exact_mut(w)
+            .zip(labels.par_chunks_exact_mut(w))
+            .zip(self.taps.par_chunks_exact(w))
+            .with_min_len(ROWS_PER_TASK)
+            .map(|((row_pixels, row_labels), row_taps)| {
+                let mut label_pixels = [0usize; Label::COUNT];
+                let mut inside = 0usize;
+                for ((p, l), taps) in row_pixels.iter_mut().zip(row_labels).zip(row_taps) {
+                    let Some(t) = taps else { continue };
+                    let a: f64 = t
+                        .index
+                        .iter()
+                        .zip(&t.weight)
+                        .map(|(i, w)| env[*i as usize] * f64::from(*w))
+                        .sum();
+                    *p = self.grey(a);
+                    *l = labels_raw[t.nearest as usize];
+                    label_pixels[*l as usize] += 1;
+                    inside += 1;
+                }
+                (label_pixels, inside)
+            })
+            .reduce(
+                || ([0usize; Label::COUNT], 0usize),
+                |(mut a, n), (b, m)| {
+                    for (x, y) in a.iter_mut().zip(b) {
+                        *x += y;
+                    }
+                    (a, n + m)
+                },
+            );
         let label_share: Vec<f64> = label_pixels
             .iter()
             .map(|n| *n as f64 / inside.max(1) as f64)
@@ -600,9 +617,14 @@ impl BmodeRenderer {
             blur_axial(field, tmp, ns, &self.kernel_axial);
             blur_lateral(tmp, field, nl, ns, &self.lateral);
         }
-        for (idx, (i, q)) in rf_i.iter_mut().zip(rf_q.iter()).enumerate() {
-            *i = (*i * *i + q * q).sqrt() * self.tgc[idx % ns];
-        }
+        rf_i.par_chunks_exact_mut(ns)
+            .zip(rf_q.par_chunks_exact(ns))
+            .with_min_len(LINES_PER_TASK)
+            .for_each(|(line_i, line_q)| {
+                for ((i, q), tgc) in line_i.iter_mut().zip(line_q).zip(&self.tgc) {
+                    *i = (*i * *i + q * q).sqrt() * tgc;
+                }
+            });
     }
 }
 
@@ -610,6 +632,9 @@ const NP_PER_DB: f64 = 1.0 / 8.686;
 
 /// Scanlines a task of the parallel envelope formation takes at least (a few tasks per thread).
 const LINES_PER_TASK: usize = 16;
+
+/// Image rows a task of the parallel scan conversion takes at least.
+const ROWS_PER_TASK: usize = 32;
 
 /// Bisection steps that place an interface between two samples (to 1/8 of a sample).
 const INTERFACE_BISECTIONS: usize = 3;
@@ -731,7 +756,7 @@ fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
 /// Convolves each scanline of `field` with `k` along depth into `out` (zero beyond the ends).
 fn blur_axial(field: &[f64], out: &mut [f64], ns: usize, k: &[f64]) {
     let h = k.len() / 2;
-    for (line, dst) in field.chunks_exact(ns).zip(out.chunks_exact_mut(ns)) {
+    let blur_line = |(line, dst): (&[f64], &mut [f64])| {
         for (kk, d) in dst.iter_mut().enumerate() {
             if kk >= h && kk + h < ns {
                 // Interior: the whole kernel over the line, no bounds to check.
@@ -751,26 +776,35 @@ fn blur_axial(field: &[f64], out: &mut [f64], ns: usize, k: &[f64]) {
                     .sum();
             }
         }
-    }
+    };
+    // Line by line in parallel: each output sample is one line's sum, in the same order on any thread.
+    field
+        .par_chunks_exact(ns)
+        .zip(out.par_chunks_exact_mut(ns))
+        .with_min_len(LINES_PER_TASK)
+        .for_each(blur_line);
 }
 
 /// Convolves `field` across its `nl` scanlines with the depth-dependent kernels `k` into `out`.
 fn blur_lateral(field: &[f64], out: &mut [f64], nl: usize, ns: usize, k: &DepthKernels) {
     let h = k.radius as i64;
-    out.fill(0.0);
-    for i in 0..nl {
-        let dst = &mut out[i * ns..(i + 1) * ns];
-        for j in 0..=2 * k.radius {
-            let ii = i as i64 + j as i64 - h;
-            if !(0..nl as i64).contains(&ii) {
-                continue;
+    // Output line by output line in parallel (the same sums in the same order on any thread).
+    out.par_chunks_exact_mut(ns)
+        .enumerate()
+        .with_min_len(LINES_PER_TASK)
+        .for_each(|(i, dst)| {
+            dst.fill(0.0);
+            for j in 0..=2 * k.radius {
+                let ii = i as i64 + j as i64 - h;
+                if !(0..nl as i64).contains(&ii) {
+                    continue;
+                }
+                let src = &field[ii as usize * ns..(ii as usize + 1) * ns];
+                for ((d, s), w) in dst.iter_mut().zip(src).zip(k.tap(j)) {
+                    *d += w * s;
+                }
             }
-            let src = &field[ii as usize * ns..(ii as usize + 1) * ns];
-            for ((d, s), w) in dst.iter_mut().zip(src).zip(k.tap(j)) {
-                *d += w * s;
-            }
-        }
-    }
+        });
 }
 
 #[cfg(test)]

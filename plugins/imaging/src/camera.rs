@@ -8,9 +8,11 @@
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use serde::{Deserialize, Serialize};
+use sono_sim::patient::body::PatientBody;
 use sono_sim::world::SimWorld;
+use std::sync::Arc;
 
-use crate::raster::{Surface, draw_solids, rasterize, robot_solids};
+use crate::raster::{Solid, Surface, draw_solids, rasterize, robot_solids};
 use crate::speckle::{mix, unit};
 
 #[derive(Clone, Debug, Deserialize, Serialize, PartialEq)]
@@ -183,6 +185,30 @@ impl RgbdFrame {
     }
 }
 
+/// What a camera sees of the world at one instant, owned, so that a frame can be formed on another
+/// thread while the world steps on: the patient's surfaces at `time_s` and the robot's solids.
+#[derive(Clone, Debug)]
+pub struct CameraScene {
+    pub body: Arc<PatientBody>,
+    pub time_s: f64,
+    /// The world's step count, which drives the noise with the seed.
+    pub step: u64,
+    pub solids: Vec<Solid>,
+}
+
+impl CameraScene {
+    /// `world` in its current state.
+    pub fn of(world: &SimWorld) -> Self {
+        let s = world.state();
+        Self {
+            body: Arc::clone(&world.body),
+            time_s: s.time_s,
+            step: s.step,
+            solids: robot_solids(world),
+        }
+    }
+}
+
 /// Renders a camera at `world_from_camera` in the world's current state; `seed` and the frame index
 /// drive the noise.
 pub fn render_rgbd(
@@ -191,13 +217,23 @@ pub fn render_rgbd(
     world: &SimWorld,
     seed: u64,
 ) -> RgbdFrame {
+    render_scene(config, world_from_camera, &CameraScene::of(world), seed)
+}
+
+/// Renders a camera at `world_from_camera` in `scene`; `seed` and the scene's step drive the noise.
+pub fn render_scene(
+    config: &CameraConfig,
+    world_from_camera: &Isometry3<f64>,
+    scene_at: &CameraScene,
+    seed: u64,
+) -> RgbdFrame {
     let (w, h) = (config.width_px, config.height_px);
     let mut depth_m = vec![f32::NAN; w * h];
     let mut rgb = vec![0u8; w * h * 3];
     let light = Vector3::new(0.3, 0.2, 1.0).normalize();
-    let stream = mix(seed ^ world.state().step);
-    let mut scene = rasterize(config, world_from_camera, &world.body, world.state().time_s);
-    draw_solids(&mut scene, config, world_from_camera, &robot_solids(world));
+    let stream = mix(seed ^ scene_at.step);
+    let mut scene = rasterize(config, world_from_camera, &scene_at.body, scene_at.time_s);
+    draw_solids(&mut scene, config, world_from_camera, &scene_at.solids);
     let rays = config.rays();
     for v in 0..h {
         for u in 0..w {

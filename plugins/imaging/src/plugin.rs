@@ -3,22 +3,45 @@
 //! and the wrist RGB-D camera at the same instant into [`LatestWristCamera`]. Everything that shows or
 //! records images (the app's panels, the recorder, policies) reads those two resources. Both images are
 //! formed on rayon's pool, in parallel where it has threads to spare.
+//!
+//! How a frame reaches its readers is the [`FrameDelivery`]: at once (every reader sees each frame in
+//! the next step), or pipelined: the frame is formed on rayon's pool while the simulation steps on, and
+//! published when its reader asks for it ([`settle_frames`]). A policy looks at frames only when it
+//! decides, so its episodes pipeline: the same frames, formed from the same instants, seen at the same
+//! decisions, in less wall time.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::sync::Mutex;
+use std::sync::mpsc::{Receiver, sync_channel};
 
 use bevy::app::{App, FixedUpdate, Plugin};
 use bevy::ecs::prelude::*;
+use nalgebra::Isometry3;
 use sono_sim::plugin::{Sim, SimCore, SimSystems, require};
 
 use crate::anatomy::PatientAnatomy;
 use crate::bmode::{BmodeRenderer, ProbeView, UltrasoundFrame};
-use crate::camera::{CameraConfig, RgbdFrame, probe_from_wrist_camera, render_rgbd};
+use crate::camera::{CameraConfig, CameraScene, RgbdFrame, probe_from_wrist_camera, render_scene};
 use crate::speckle::ScatterField;
 
-/// What the imager needs that does not change during an episode. The app inserts it.
-#[derive(Resource, Debug)]
+/// What the imager needs that does not change during an episode. The app inserts it. Shared, so that
+/// a frame can be formed on another thread (pipelined delivery).
+#[derive(Resource, Debug, Clone)]
 pub struct UltrasoundImager {
-    pub renderer: BmodeRenderer,
-    pub anatomy: PatientAnatomy,
+    pub renderer: Arc<BmodeRenderer>,
+    pub anatomy: Arc<PatientAnatomy>,
     pub scatter: ScatterField,
+}
+
+impl UltrasoundImager {
+    pub fn new(renderer: BmodeRenderer, anatomy: PatientAnatomy, scatter: ScatterField) -> Self {
+        Self {
+            renderer: Arc::new(renderer),
+            anatomy: Arc::new(anatomy),
+            scatter,
+        }
+    }
 }
 
 /// The newest frame, with the simulation time it shows.
@@ -26,6 +49,10 @@ pub struct UltrasoundImager {
 pub struct LatestUltrasound {
     pub frame: Option<UltrasoundFrame>,
     pub time_s: f64,
+    /// The true probe pose the frame was formed at.
+    pub world_from_probe: Isometry3<f64>,
+    /// The world's step the frame shows.
+    pub step: u64,
     pub frames_rendered: u64,
 }
 
@@ -36,6 +63,164 @@ pub struct LatestWristCamera {
     pub time_s: f64,
     /// The [`LatestUltrasound::frames_rendered`] count it goes with.
     pub frame_index: u64,
+}
+
+/// How frames reach their readers.
+#[derive(Resource, Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FrameDelivery {
+    /// Formed in the step they are due and published at once: every reader sees each frame in the
+    /// next step (the app, the recorder, a demonstrator that reacts to every frame).
+    #[default]
+    Immediate,
+    /// Formed on rayon's pool while the simulation steps on (at most two frames in the making), and
+    /// published, in order, only by [`settle_frames`]: for a reader that asks for frames when it needs
+    /// them and handles every published one (the decision door with a policy). Nobody else sees them.
+    Pipelined,
+}
+
+/// Frames in the making or made and not yet published (pipelined delivery), oldest first.
+#[derive(Resource, Default)]
+pub struct FramesInFlight {
+    jobs: VecDeque<FrameJob>,
+}
+
+impl FramesInFlight {
+    /// No frame in the making or waiting to be published.
+    pub fn is_empty(&self) -> bool {
+        self.jobs.is_empty()
+    }
+}
+
+impl std::fmt::Debug for FramesInFlight {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FramesInFlight")
+            .field("frames", &self.jobs.len())
+            .finish()
+    }
+}
+
+type Formed = (UltrasoundFrame, RgbdFrame);
+
+struct FrameJob {
+    time_s: f64,
+    step: u64,
+    world_from_probe: Isometry3<f64>,
+    made: Made,
+}
+
+enum Made {
+    /// On the pool; a panic there comes back as its payload, to be raised here.
+    Forming(Mutex<Receiver<std::thread::Result<Formed>>>),
+    Done(Box<Formed>),
+}
+
+impl FrameJob {
+    /// Waits for the frame if it is still forming.
+    fn wait(&mut self) {
+        if let Made::Forming(rx) = &self.made {
+            let result = rx
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .recv()
+                .expect("a frame job always sends its result");
+            self.made = Made::Done(Box::new(
+                result.unwrap_or_else(|panic| std::panic::resume_unwind(panic)),
+            ));
+        }
+    }
+
+    /// Whether the frame is formed, without waiting.
+    fn poll(&mut self) -> bool {
+        if let Made::Forming(rx) = &self.made {
+            let received = rx
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner)
+                .try_recv();
+            match received {
+                Ok(result) => {
+                    self.made = Made::Done(Box::new(
+                        result.unwrap_or_else(|panic| std::panic::resume_unwind(panic)),
+                    ))
+                }
+                Err(_) => return false,
+            }
+        }
+        true
+    }
+}
+
+/// Frames in the making at once with pipelined delivery: one while the next forms.
+const MAX_FORMING: usize = 2;
+
+/// Which frames in flight [`settle_frames`] publishes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Settle {
+    /// Those already formed, without waiting.
+    Ready,
+    /// Every frame formed from a state before `step`, waiting for them (`u64::MAX`: all).
+    Before(u64),
+}
+
+/// Publishes frames in flight into [`LatestUltrasound`] and [`LatestWristCamera`], oldest first, and
+/// calls `each` after each one, so that the reader sees every frame as it would have one step after
+/// its instant with immediate delivery. Returns the number published.
+pub fn settle_frames(
+    in_flight: &mut FramesInFlight,
+    latest: &mut LatestUltrasound,
+    wrist: &mut LatestWristCamera,
+    settle: Settle,
+    mut each: impl FnMut(&LatestUltrasound, &LatestWristCamera),
+) -> usize {
+    let mut published = 0;
+    while let Some(job) = in_flight.jobs.front_mut() {
+        let ready = match settle {
+            Settle::Ready => job.poll(),
+            Settle::Before(step) if job.step < step => {
+                job.wait();
+                true
+            }
+            Settle::Before(_) => false,
+        };
+        if !ready {
+            break;
+        }
+        let job = in_flight.jobs.pop_front().expect("the front job exists");
+        let Made::Done(formed) = job.made else {
+            unreachable!("a ready job is done")
+        };
+        let (ultrasound, wrist_frame) = *formed;
+        publish(
+            latest,
+            wrist,
+            ultrasound,
+            wrist_frame,
+            job.time_s,
+            job.step,
+            job.world_from_probe,
+        );
+        each(latest, wrist);
+        published += 1;
+    }
+    published
+}
+
+fn publish(
+    latest: &mut LatestUltrasound,
+    wrist: &mut LatestWristCamera,
+    ultrasound: UltrasoundFrame,
+    wrist_frame: RgbdFrame,
+    time_s: f64,
+    step: u64,
+    world_from_probe: Isometry3<f64>,
+) {
+    latest.frame = Some(ultrasound);
+    latest.time_s = time_s;
+    latest.step = step;
+    latest.world_from_probe = world_from_probe;
+    latest.frames_rendered += 1;
+    wrist.frame = Some(wrist_frame);
+    wrist.time_s = time_s;
+    wrist.frame_index = latest.frames_rendered;
 }
 
 /// Renders at `rate_hz` of simulated time.
@@ -86,6 +271,9 @@ impl Plugin for ImagingPlugin {
             .init_resource::<ImagingHealth>()
             .init_resource::<LatestUltrasound>()
             .init_resource::<LatestWristCamera>()
+            .init_resource::<FrameDelivery>()
+            .init_resource::<FramesInFlight>()
+            .init_resource::<FrameClock>()
             .configure_sets(
                 FixedUpdate,
                 ImagingSystems::Render
@@ -111,12 +299,25 @@ pub enum ImagingSystems {
     Render,
 }
 
+/// When the newest frame was due (formed or in the making).
+#[derive(Resource, Debug, Default)]
+struct FrameClock {
+    last_s: Option<f64>,
+}
+
 /// `Step` (after the physics): a new frame when one is due.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "a Bevy system's parameters are its data access"
+)]
 fn render_ultrasound(
     sim: Res<Sim>,
     imager: Option<Res<UltrasoundImager>>,
     rate: Res<ImagingRate>,
     fault: Res<ImagingFault>,
+    delivery: Res<FrameDelivery>,
+    mut clock: ResMut<FrameClock>,
+    mut in_flight: ResMut<FramesInFlight>,
     mut latest: ResMut<LatestUltrasound>,
     mut wrist: ResMut<LatestWristCamera>,
     mut health: ResMut<ImagingHealth>,
@@ -126,7 +327,9 @@ fn render_ultrasound(
     };
     let s = sim.0.state();
     let period_s = 1.0 / rate.0;
-    let due = latest.frame.is_none() || s.time_s - latest.time_s >= period_s - 1e-9;
+    let due = clock
+        .last_s
+        .is_none_or(|last_s| s.time_s - last_s >= period_s - 1e-9);
     if !due {
         return;
     }
@@ -134,43 +337,101 @@ fn render_ultrasound(
         .dropout_s
         .is_some_and(|(from, to)| (from..to).contains(&s.time_s));
     if dropped {
-        let late =
-            latest.frame.is_some() && s.time_s - latest.time_s > MISSING_AFTER_PERIODS * period_s;
+        let late = clock
+            .last_s
+            .is_some_and(|last_s| s.time_s - last_s > MISSING_AFTER_PERIODS * period_s);
         if late && health.missing_since_s.is_none() {
-            health.missing_since_s = Some(latest.time_s + period_s);
+            health.missing_since_s = clock.last_s.map(|last_s| last_s + period_s);
             health.gaps += 1;
         }
         return;
     }
     health.missing_since_s = None;
-    let view = ProbeView {
-        world_from_probe: &s.world_from_probe,
-        face: &sim.0.face,
-        contact: &s.contact,
+    clock.last_s = Some(s.time_s);
+    let form = FrameInputs {
+        imager: imager.clone(),
+        world_from_probe: s.world_from_probe,
+        face: sim.0.face.clone(),
+        contact: s.contact.clone(),
         time_s: s.time_s,
         pressing_force_n: s.true_pressing_force_n().max(0.0),
+        world_from_camera: s.world_from_probe * probe_from_wrist_camera(),
+        scene: CameraScene::of(&sim.0),
     };
-    // The two images of one instant are independent: formed side by side on rayon's pool (the same
-    // frames on any number of threads).
-    let (ultrasound, wrist_frame) = rayon::join(
-        || {
-            imager
-                .renderer
-                .render(&imager.anatomy, &imager.scatter, &view)
-        },
-        || {
-            render_rgbd(
-                &CameraConfig::wrist(),
-                &(s.world_from_probe * probe_from_wrist_camera()),
-                &sim.0,
-                imager.scatter.seed,
-            )
-        },
-    );
-    latest.frame = Some(ultrasound);
-    latest.time_s = s.time_s;
-    latest.frames_rendered += 1;
-    wrist.frame = Some(wrist_frame);
-    wrist.time_s = s.time_s;
-    wrist.frame_index = latest.frames_rendered;
+    match *delivery {
+        FrameDelivery::Immediate => {
+            let (ultrasound, wrist_frame) = form.form();
+            publish(
+                &mut latest,
+                &mut wrist,
+                ultrasound,
+                wrist_frame,
+                s.time_s,
+                s.step,
+                s.world_from_probe,
+            );
+        }
+        FrameDelivery::Pipelined => {
+            // At most two frames in the making: the simulation waits for the imager when it is slower.
+            let forming = |job: &&mut FrameJob| matches!(job.made, Made::Forming(_));
+            if in_flight.jobs.iter_mut().filter(forming).count() >= MAX_FORMING
+                && let Some(oldest) = in_flight.jobs.iter_mut().find(forming)
+            {
+                oldest.wait();
+            }
+            let (tx, rx) = sync_channel(1);
+            rayon::spawn(move || {
+                let formed = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| form.form()));
+                // The receiver is gone only when the app is: nobody wants the frame then.
+                let _ = tx.send(formed);
+            });
+            in_flight.jobs.push_back(FrameJob {
+                time_s: s.time_s,
+                step: s.step,
+                world_from_probe: s.world_from_probe,
+                made: Made::Forming(Mutex::new(rx)),
+            });
+        }
+    }
+}
+
+/// Everything one instant's two images are formed from, owned.
+struct FrameInputs {
+    imager: UltrasoundImager,
+    world_from_probe: Isometry3<f64>,
+    face: Vec<sono_sim::probe::FaceElement>,
+    contact: sono_sim::contact::ContactField,
+    time_s: f64,
+    pressing_force_n: f64,
+    world_from_camera: Isometry3<f64>,
+    scene: CameraScene,
+}
+
+impl FrameInputs {
+    /// The two images of one instant are independent: formed side by side on rayon's pool (the same
+    /// frames on any number of threads).
+    fn form(&self) -> Formed {
+        let view = ProbeView {
+            world_from_probe: &self.world_from_probe,
+            face: &self.face,
+            contact: &self.contact,
+            time_s: self.time_s,
+            pressing_force_n: self.pressing_force_n,
+        };
+        rayon::join(
+            || {
+                self.imager
+                    .renderer
+                    .render(&self.imager.anatomy, &self.imager.scatter, &view)
+            },
+            || {
+                render_scene(
+                    &CameraConfig::wrist(),
+                    &self.world_from_camera,
+                    &self.scene,
+                    self.imager.scatter.seed,
+                )
+            },
+        )
+    }
 }

@@ -586,11 +586,11 @@ fn frames_rendered_side_by_side_on_a_pool_are_the_frames_rendered_alone() {
     });
 }
 
-#[test]
-fn the_plugin_renders_at_thirty_hertz_after_the_step() {
+/// The imaging plugin on the default subject with the arm at home, stepped `updates` times by 10 ms.
+fn imaging_app(delivery: sono_imaging::plugin::FrameDelivery, updates: usize) -> bevy::app::App {
     use bevy::app::App;
     use bevy::time::TimeUpdateStrategy;
-    use sono_imaging::plugin::{ImagingPlugin, LatestUltrasound, UltrasoundImager};
+    use sono_imaging::plugin::{ImagingPlugin, UltrasoundImager};
     use sono_sim::plugin::{Sim, SimPlugin};
 
     let world = sono_sim::world::shipped_world("linear_l11_5", "default", 0).unwrap();
@@ -601,17 +601,27 @@ fn the_plugin_renders_at_thirty_hertz_after_the_step() {
         .insert_resource(TimeUpdateStrategy::ManualDuration(
             std::time::Duration::from_millis(10),
         ))
-        .insert_resource(UltrasoundImager {
-            renderer: BmodeRenderer::new(ImagingConfig::linear()),
+        .insert_resource(UltrasoundImager::new(
+            BmodeRenderer::new(ImagingConfig::linear()),
             anatomy,
-            scatter: ScatterField { seed: 0 },
-        })
+            ScatterField { seed: 0 },
+        ))
+        .insert_resource(delivery)
         .insert_resource(Sim(world));
     app.finish();
     app.cleanup();
-    for _ in 0..101 {
+    for _ in 0..updates {
         app.update();
     }
+    app
+}
+
+#[test]
+fn the_plugin_renders_at_thirty_hertz_after_the_step() {
+    use sono_imaging::plugin::{FrameDelivery, LatestUltrasound};
+    use sono_sim::plugin::Sim;
+
+    let app = imaging_app(FrameDelivery::Immediate, 101);
     let latest = app.world().resource::<LatestUltrasound>();
     let t = app.world().resource::<Sim>().0.state().time_s;
     // One frame per 1/30 s of simulated time (the first at the first step).
@@ -626,4 +636,56 @@ fn the_plugin_renders_at_thirty_hertz_after_the_step() {
     // The arm is at home, in the air: no coupled scanline, a black image.
     assert!(f.truth.coupled_fraction < 1e-12);
     assert!(f.pixels.iter().all(|p| *p == 0));
+}
+
+/// Pipelined frames are published only when their reader settles them, all of them, in order, the
+/// same frames as immediate delivery forms.
+#[test]
+fn pipelined_frames_wait_for_their_reader_and_are_the_immediate_ones() {
+    use sono_imaging::plugin::{
+        FrameDelivery, FramesInFlight, LatestUltrasound, LatestWristCamera, Settle, settle_frames,
+    };
+
+    let immediate = imaging_app(FrameDelivery::Immediate, 31);
+    let mut pipelined = imaging_app(FrameDelivery::Pipelined, 31);
+    let world = pipelined.world_mut();
+    assert_eq!(world.resource::<LatestUltrasound>().frames_rendered, 0);
+    let mut in_flight = world.remove_resource::<FramesInFlight>().unwrap();
+    let mut latest = world.remove_resource::<LatestUltrasound>().unwrap();
+    let mut wrist = world.remove_resource::<LatestWristCamera>().unwrap();
+    assert!(!in_flight.is_empty());
+    let mut seen = Vec::new();
+    let published = settle_frames(
+        &mut in_flight,
+        &mut latest,
+        &mut wrist,
+        Settle::Before(u64::MAX),
+        |latest, wrist| seen.push((latest.frames_rendered, latest.time_s, wrist.frame_index)),
+    );
+    assert!(in_flight.is_empty());
+    let reference = immediate.world().resource::<LatestUltrasound>();
+    assert!(
+        reference.frames_rendered >= 9,
+        "{}",
+        reference.frames_rendered
+    );
+    assert_eq!(published as u64, reference.frames_rendered);
+    for (k, (index, time_s, wrist_index)) in seen.iter().enumerate() {
+        assert_eq!((*index, *wrist_index), (k as u64 + 1, k as u64 + 1));
+        if k > 0 {
+            assert!(*time_s > seen[k - 1].1);
+        }
+    }
+    assert_eq!(latest.time_s.to_bits(), reference.time_s.to_bits());
+    assert_eq!(latest.step, reference.step);
+    // Debug text: a truth without an artery in view holds NaN, equal only as text.
+    assert_eq!(
+        format!("{:?}", latest.frame),
+        format!("{:?}", reference.frame)
+    );
+    let reference_wrist = immediate.world().resource::<LatestWristCamera>();
+    assert_eq!(
+        format!("{:?}", wrist.frame),
+        format!("{:?}", reference_wrist.frame)
+    );
 }

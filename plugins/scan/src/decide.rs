@@ -45,7 +45,10 @@ use sono_decide::{
     Action, ContactGuess, Decision, EpisodeContext, Explanation, Observation, PlannedPath, Policy,
     RgbdImage, Sensed, Task, UltrasoundImage,
 };
-use sono_imaging::plugin::{ImagingPlugin, LatestUltrasound, LatestWristCamera, UltrasoundImager};
+use sono_imaging::plugin::{
+    FrameDelivery, FramesInFlight, ImagingPlugin, LatestUltrasound, LatestWristCamera, Settle,
+    UltrasoundImager, settle_frames,
+};
 use sono_record::plugin::{Marks, RecordPlugin, Recording, Sink};
 use sono_record::prelude::EpisodeRecorder;
 use sono_sim::plugin::{Sensors, Sim};
@@ -117,6 +120,8 @@ pub struct ActiveDecider {
     /// ([`ActiveDecider::keeping_frames`]; the evaluation's comparison with the expert).
     pub album: Option<FrameAlbum>,
     frames_seen: u64,
+    /// Frames formed in the step they are due even for a policy ([`ActiveDecider::immediate_frames`]).
+    immediate_frames: bool,
     ultrasound: Option<Arc<UltrasoundImage>>,
     wrist: Option<Arc<RgbdImage>>,
 }
@@ -190,12 +195,71 @@ impl ActiveDecider {
             score: task.map(TaskScore::new),
             album: None,
             frames_seen: 0,
+            immediate_frames: false,
             ultrasound: None,
             wrist: None,
         }
     }
 
     /// Keeps the scan's frames in [`ActiveDecider::album`].
+    /// Whether this decision maker's frames may wait to be published until it decides (pipelined
+    /// delivery): a policy driving on its own, which looks at frames only then. Anyone who reacts to
+    /// every frame (a demonstrator, an operator who took the probe) gets them at once.
+    fn may_wait_for_frames(&self, mode: DriveMode) -> bool {
+        matches!(self.occupant, Occupant::Policy(_))
+            && self.stage == Stage::Driving
+            && mode == DriveMode::Autonomous
+    }
+
+    /// The newest published frame, if it is new and the decision maker is past the hand-over: its
+    /// truth to the score and the album, its images (and the wrist camera's of the same instant) to a
+    /// policy.
+    fn take_frame(&mut self, latest: &LatestUltrasound, wrist: &LatestWristCamera) {
+        if self.stage == Stage::Waiting || latest.frames_rendered <= self.frames_seen {
+            return;
+        }
+        let Some(frame) = latest.frame.as_ref() else {
+            return;
+        };
+        let (time_s, index) = (latest.time_s, latest.frames_rendered);
+        self.frames_seen = index;
+        if let Some(score) = &mut self.score {
+            score.push(&frame.truth, frame.width, time_s);
+        }
+        if let Some(album) = &mut self.album {
+            let along_m = latest.world_from_probe.translation.vector.x;
+            album.offer(along_m, time_s, frame.width, frame.height, &frame.pixels);
+        }
+        if matches!(self.occupant, Occupant::Policy(_)) {
+            self.ultrasound = Some(Arc::new(UltrasoundImage {
+                time_s,
+                index,
+                width: frame.width,
+                height: frame.height,
+                pixels: frame.pixels.clone(),
+            }));
+            self.wrist = (wrist.frame_index == index)
+                .then_some(wrist.frame.as_ref())
+                .flatten()
+                .map(|w| {
+                    Arc::new(RgbdImage {
+                        time_s: wrist.time_s,
+                        width: w.width,
+                        height: w.height,
+                        rgb: w.rgb.clone(),
+                        depth_m: w.depth_m.clone(),
+                    })
+                });
+        }
+    }
+
+    /// A policy's frames formed in the step they are due and handed over in the next, as for every
+    /// other decision maker, instead of pipelined (the same episode, more wall time: for comparison).
+    pub fn immediate_frames(mut self) -> Self {
+        self.immediate_frames = true;
+        self
+    }
+
     pub fn keeping_frames(mut self) -> Self {
         self.album = Some(FrameAlbum::default());
         self
@@ -375,8 +439,9 @@ fn drive_decider(
     controllers: Res<Controllers>,
     sense: Res<ContactSense>,
     // A scan without imaging (the routine alone, a replay) has no frames.
-    latest: Option<Res<LatestUltrasound>>,
-    wrist: Option<Res<LatestWristCamera>>,
+    mut latest: Option<ResMut<LatestUltrasound>>,
+    mut wrist: Option<ResMut<LatestWristCamera>>,
+    mut in_flight: Option<ResMut<FramesInFlight>>,
     // A live session images from the first step; otherwise imaging starts at the hand-over.
     imager: Option<Res<UltrasoundImager>>,
 ) {
@@ -429,23 +494,28 @@ fn drive_decider(
             commands.insert_resource(imager_for(&sim.0, a.seed));
         }
     }
-    // A new frame: its truth feeds the score (and a demonstrator); a policy gets the image only.
-    let new_frame = latest.as_ref().and_then(|latest| {
-        (a.stage != Stage::Waiting && latest.frames_rendered > a.frames_seen)
-            .then_some(latest.frame.as_ref())
-            .flatten()
-            .map(|f| (latest.time_s, latest.frames_rendered, f))
-    });
-    if let Some((time_s, index, frame)) = new_frame {
-        a.frames_seen = index;
-        if let Some(score) = &mut a.score {
-            score.push(&frame.truth, frame.width, time_s);
+    // New frames: their truth feeds the score (and a demonstrator); a policy gets the images only.
+    // With pipelined delivery a policy's frames are published as they are formed, and all of them
+    // before it decides; everyone else's at once.
+    let seen_before = a.frames_seen;
+    if let (Some(latest), Some(wrist)) = (latest.as_mut(), wrist.as_mut()) {
+        if let Some(in_flight) = in_flight.as_deref_mut().filter(|f| !f.is_empty()) {
+            let decides_now = now + 1e-9 >= a.next_action_s && a.queue.is_empty();
+            let settle = if a.may_wait_for_frames(door.operator.mode) && !decides_now {
+                Settle::Ready
+            } else {
+                Settle::Before(u64::MAX)
+            };
+            settle_frames(in_flight, latest, wrist, settle, |latest, wrist| {
+                a.take_frame(latest, wrist);
+            });
         }
-        if let Some(album) = &mut a.album {
-            let along_m = sensors.world_from_probe.translation.vector.x;
-            album.offer(along_m, time_s, frame.width, frame.height, &frame.pixels);
-        }
+        a.take_frame(latest, wrist);
     }
+    let new_frame = latest
+        .as_deref()
+        .filter(|_| a.frames_seen > seen_before)
+        .and_then(|latest| latest.frame.as_ref().map(|f| (latest.time_s, f)));
     if a.stage == Stage::Driving
         && let Some(score) = &mut a.score
     {
@@ -467,7 +537,7 @@ fn drive_decider(
             let truth = Privileged {
                 time_s: now,
                 world_from_probe: s.world_from_probe,
-                new_frame: new_frame.map(|(t, _, f)| (t, &f.truth, f.width)),
+                new_frame: new_frame.map(|(t, f)| (t, &f.truth, f.width)),
             };
             door.operator.input = d.act(&truth, sim.0.config.dt_s);
             door.marks.0.extend(d.take_marks());
@@ -503,28 +573,6 @@ fn drive_decider(
             }
         }
         Occupant::Policy(policy) => {
-            if let Some((time_s, index, frame)) = new_frame {
-                a.ultrasound = Some(Arc::new(UltrasoundImage {
-                    time_s,
-                    index,
-                    width: frame.width,
-                    height: frame.height,
-                    pixels: frame.pixels.clone(),
-                }));
-                a.wrist = wrist
-                    .as_ref()
-                    .filter(|wrist| wrist.frame_index == index)
-                    .and_then(|wrist| wrist.frame.as_ref().map(|w| (wrist.time_s, w)))
-                    .map(|(time_s, w)| {
-                        Arc::new(RgbdImage {
-                            time_s,
-                            width: w.width,
-                            height: w.height,
-                            rgb: w.rgb.clone(),
-                            depth_m: w.depth_m.clone(),
-                        })
-                    });
-            }
             let Some(mut target) = a.target else { return };
             // An operator may take the probe at any moment (the devices' mode leaves autonomous):
             // the policy is not asked meanwhile, and continues from where the probe was left.
@@ -702,6 +750,10 @@ pub fn run_decider_recorded(
 ) -> Result<(PolicyOutcome, Option<EpisodeRecorder>)> {
     let scenario = demo_scenario(task, &subject, seed)?;
     let recording = recorder.is_some();
+    // A policy's frames are formed while the simulation steps on, unless every frame is recorded as
+    // it comes.
+    let pipelined =
+        !recording && !active.immediate_frames && matches!(active.occupant, Occupant::Policy(_));
     let controller = scenario.controller.as_str().to_string();
     let mut scan = ScanApp::with_extras(&scenario, subject, None, |app| {
         if let Some(recorder) = recorder {
@@ -709,6 +761,9 @@ pub fn run_decider_recorded(
                 .insert_resource(Recording::new(Sink::Episode(Some(recorder)), controller));
         }
         set_decider(app, active);
+        if pipelined {
+            app.insert_resource(FrameDelivery::Pipelined);
+        }
     })?;
     let limits = RunLimits {
         max_sim_s: Some(scan.expected_duration_s() + max_driven_s + 10.0),
@@ -729,6 +784,7 @@ pub fn run_decider_recorded(
         },
         |_| {},
     )?;
+    hand_over_formed_frames(scan.app.world_mut());
     let recorder = if recording {
         match &mut scan.app.world_mut().resource_mut::<Recording>().sink {
             Sink::Episode(r) => r.take(),
@@ -758,6 +814,29 @@ pub fn run_decider_recorded(
         album: a.album.take(),
     };
     Ok((outcome, recorder))
+}
+
+/// At the end of a pipelined episode: the frames formed before its last step go to the decision
+/// maker (its score), as immediate delivery hands each over in the step after its instant; a frame of
+/// the last step was never seen there either.
+fn hand_over_formed_frames(world: &mut World) {
+    let Some(mut in_flight) = world.remove_resource::<FramesInFlight>() else {
+        return;
+    };
+    let step = world.resource::<Sim>().0.state().step;
+    world.resource_scope(|world, mut latest: Mut<LatestUltrasound>| {
+        world.resource_scope(|world, mut wrist: Mut<LatestWristCamera>| {
+            let mut active = world.resource_mut::<ActiveDecider>();
+            settle_frames(
+                &mut in_flight,
+                &mut latest,
+                &mut wrist,
+                Settle::Before(step),
+                |latest, wrist| active.take_frame(latest, wrist),
+            );
+        });
+    });
+    world.insert_resource(in_flight);
 }
 
 #[cfg(test)]

@@ -182,11 +182,11 @@ pub fn scripted_sonographer(
 
 /// The ultrasound imager of the sim's probe and subject (imaging starts when it is inserted).
 pub fn imager_for(world: &sono_sim::world::SimWorld, scatter_seed: u64) -> UltrasoundImager {
-    UltrasoundImager {
-        renderer: BmodeRenderer::new(ImagingConfig::for_probe(&world.probe)),
-        anatomy: PatientAnatomy::new(&world.subject),
-        scatter: ScatterField { seed: scatter_seed },
-    }
+    UltrasoundImager::new(
+        BmodeRenderer::new(ImagingConfig::for_probe(&world.probe)),
+        PatientAnatomy::new(&world.subject),
+        ScatterField { seed: scatter_seed },
+    )
 }
 
 /// Assist mode from now on: Control then gives the force-impedance controller every stiffness and

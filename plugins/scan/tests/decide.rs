@@ -5,7 +5,7 @@ use std::sync::{Arc, Mutex};
 
 use nalgebra::{Isometry3, Vector3};
 use sono_decide::{Action, Decision, EpisodeContext, Observation, Policy, Task};
-use sono_scan::decide::{ActiveDecider, DECISION_PERIOD_S, run_policy, set_decider};
+use sono_scan::decide::{ActiveDecider, DECISION_PERIOD_S, run_decider, run_policy, set_decider};
 use sono_scan::policies::PolicyRegistry;
 use sono_scan::scan::ScanApp;
 use sono_scan::scenario::resolve_subject;
@@ -520,4 +520,52 @@ fn an_evaluation_records_each_trial_with_its_verdict() {
     assert_eq!(Some(result.notes.as_str()), trial.failure.as_deref());
     let decisions = episode.topic("/action").count();
     assert!(decisions >= 10, "{decisions} decisions recorded");
+}
+
+/// A policy's frames pipelined (formed while the simulation steps on, the default without a recorder)
+/// make the same episode as frames formed in the step they are due: the same observations at the same
+/// decisions, the same score and album, to an ending at the driving limit (where the frames still in
+/// the making are handed over as the immediate delivery hands them over).
+#[test]
+fn pipelined_frames_make_the_same_episode_as_immediate_ones() {
+    let run = |immediate: bool| {
+        let policy = Slide::new(0.0005, 4, None);
+        let seen = policy.seen.clone();
+        let subject = subject();
+        let mut active = ActiveDecider::policy(
+            Box::new(policy),
+            Task::Carotid,
+            subject.id.clone(),
+            0,
+            DECISION_PERIOD_S,
+        )
+        .keeping_frames();
+        if immediate {
+            active = active.immediate_frames();
+        }
+        let outcome = run_decider(Task::Carotid, subject, 0, active, 1.5).unwrap();
+        let seen = seen.lock().unwrap().clone();
+        (outcome, seen)
+    };
+    let (pipelined, pipelined_seen) = run(false);
+    let (immediate, immediate_seen) = run(true);
+    assert!(immediate.decisions >= 4, "{immediate:?}");
+    assert!(immediate.score.frames >= 40, "{:?}", immediate.score);
+    assert_eq!(
+        serde_json::to_value(&pipelined).unwrap(),
+        serde_json::to_value(&immediate).unwrap()
+    );
+    // Debug text: the wrist depth's invalid pixels are NaN, equal only as text.
+    assert_eq!(format!("{pipelined_seen:?}"), format!("{immediate_seen:?}"));
+    let album = |o: &sono_scan::decide::PolicyOutcome| {
+        o.album
+            .as_ref()
+            .unwrap()
+            .frames
+            .iter()
+            .map(|f| (f.along_m, f.time_s, f.pixels.clone()))
+            .collect::<Vec<_>>()
+    };
+    assert!(!album(&immediate).is_empty());
+    assert_eq!(album(&pipelined), album(&immediate));
 }

@@ -138,7 +138,8 @@ pub struct SimWorld {
     pub probe: ProbeSpec,
     pub face: Vec<FaceElement>,
     pub subject: Subject,
-    pub body: PatientBody,
+    /// Shared, so that a camera frame formed on another thread can read it while the world steps on.
+    pub body: std::sync::Arc<PatientBody>,
     world_from_base: Isometry3<f64>,
     probe_frame: ToolFrame,
     mount_frame: ToolFrame,
@@ -279,7 +280,7 @@ impl SimWorld {
             model,
             probe,
             subject,
-            body,
+            body: std::sync::Arc::new(body),
             world_from_base,
             probe_frame,
             mount_frame,
