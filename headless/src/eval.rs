@@ -2,7 +2,9 @@
 //! - `--task carotid`: decision makers of the registry (`--methods`), UltraDP's success criterion
 //!   and metrics (`sono_scan::eval`);
 //! - `--task landmarks`: the shipped landmark encoder on frames at random neck poses (presence
-//!   accuracy, lateral error in mm, bifurcation F1).
+//!   accuracy, lateral error in mm, bifurcation F1);
+//! - `--task body`: the shipped body-keypoint detector on overhead frames, each keypoint lifted to 3-D
+//!   with the depth there and compared with the subject's truth (error in mm by BMI bin).
 
 use std::path::PathBuf;
 
@@ -22,14 +24,14 @@ use crate::train::bar;
 #[derive(Args, Debug)]
 pub struct EvalArgs {
     /// What to evaluate: decision makers on the carotid scan, or the landmark encoder.
-    #[arg(long, value_parser = ["carotid", "landmarks"])]
+    #[arg(long, value_parser = ["carotid", "landmarks", "body"])]
     task: String,
     /// Decision makers (registered names, comma separated) for `--task carotid`.
     #[arg(long, value_delimiter = ',', default_value = "vs")]
     methods: Vec<String>,
     #[arg(long, value_parser = ["train", "val", "unseen"], default_value = "unseen")]
     split: String,
-    /// Trials per method (carotid), or subjects (landmarks, 100 frames each).
+    /// Trials per method (carotid), or subjects (landmarks: 100 frames each; body: 4 each).
     #[arg(long, default_value_t = 100)]
     trials: u64,
     /// Trial i uses subject S + i of the split.
@@ -41,7 +43,8 @@ pub struct EvalArgs {
     /// Longest a method drives before its episode ends unfinished (simulated s).
     #[arg(long, default_value_t = 40.0, value_parser = crate::bounded(1.0, 3600.0, "s"))]
     max_s: f64,
-    /// Weights of the encoder (`--task landmarks`; default: the shipped ones).
+    /// Weights of the encoder (`--task landmarks`) or the body-keypoint detector (`--task body`;
+    /// default: the shipped ones).
     #[arg(long)]
     weights: Option<PathBuf>,
     #[arg(long, default_value = "out/eval")]
@@ -62,6 +65,7 @@ pub fn run(a: &EvalArgs, command_line: &str) -> Result<()> {
     let start = std::time::Instant::now();
     let (json, table) = match a.task.as_str() {
         "carotid" => carotid(a, split)?,
+        "body" => body(a, split)?,
         _ => landmarks(a, split)?,
     };
     let report = Report {
@@ -177,5 +181,138 @@ fn landmarks(a: &EvalArgs, split: Split) -> Result<(serde_json::Value, String)> 
         report.lateral_error_p95_mm,
         metrics.bifurcation_f1
     );
+    Ok((serde_json::to_value(&report)?, table))
+}
+
+/// Frames per subject of the body-keypoint evaluation (spread over the breath).
+const BODY_FRAMES_PER_SUBJECT: usize = 4;
+
+/// BMI bins of the body-keypoint table: lower edges (the paper's normal-vector threshold is 24).
+const BMI_EDGES: [f64; 4] = [0.0, 24.0, 28.0, 32.0];
+
+/// One keypoint's errors in one BMI bin.
+#[derive(Debug, Default, Serialize)]
+struct KeypointErrors {
+    keypoint: &'static str,
+    bmi_from: f64,
+    bmi_to: Option<f64>,
+    frames: usize,
+    /// Detections whose pixel had no valid depth around it.
+    not_lifted: usize,
+    error_mean_mm: f64,
+    error_p95_mm: f64,
+    pixel_error_mean: f64,
+    #[serde(skip)]
+    errors_mm: Vec<f64>,
+    #[serde(skip)]
+    pixel_sum: f64,
+}
+
+#[derive(Serialize)]
+struct BodyReport {
+    weights: PathBuf,
+    split: Split,
+    subjects: u64,
+    first_subject_seed: u64,
+    frames_per_subject: usize,
+    bins: Vec<KeypointErrors>,
+}
+
+fn body(a: &EvalArgs, split: Split) -> Result<(serde_json::Value, String)> {
+    use sono_policies::body::{BODY_MODEL, BodyDetector, KEYPOINTS};
+    use sono_scan::body_frames::for_each_body_frame;
+    use sono_scan::region::LIFT_RADIUS_PX;
+    use sono_sim::patient::landmarks::BodyKeypoints;
+    sono_policies::set_threads(a.jobs);
+    let weights = a
+        .weights
+        .clone()
+        .unwrap_or_else(|| sono_policies::weights::path(BODY_MODEL));
+    let detector = BodyDetector::load(&weights)?;
+    let bin_of = |bmi: f64| BMI_EDGES.iter().rposition(|e| bmi >= *e).unwrap_or(0);
+    let mut bins: Vec<KeypointErrors> = (0..BMI_EDGES.len() * KEYPOINTS)
+        .map(|i| {
+            let (b, k) = (i / KEYPOINTS, i % KEYPOINTS);
+            KeypointErrors {
+                keypoint: BodyKeypoints::NAMES[k],
+                bmi_from: BMI_EDGES[b],
+                bmi_to: BMI_EDGES.get(b + 1).copied(),
+                ..KeypointErrors::default()
+            }
+        })
+        .collect();
+    let bar = bar(a.quiet, a.trials, "subjects");
+    let mut failure = None;
+    // A seed of its own, so the frames differ from training's even on a split it saw.
+    for_each_body_frame(
+        split,
+        a.first_subject_seed..a.first_subject_seed + a.trials,
+        BODY_FRAMES_PER_SUBJECT,
+        0x5eed_b0d7,
+        |f| {
+            let pixels = match detector.detect(
+                &f.frame.rgb,
+                &f.frame.depth_m,
+                f.frame.width,
+                f.frame.height,
+            ) {
+                Ok(p) => p,
+                Err(e) => {
+                    failure.get_or_insert(e);
+                    return;
+                }
+            };
+            let truth = sono_scan::body_frames::body_target(&f.frame, f.keypoints);
+            let b = bin_of(f.subject.bmi);
+            for (k, [u, v]) in pixels.into_iter().enumerate() {
+                let cell = &mut bins[b * KEYPOINTS + k];
+                cell.frames += 1;
+                let [tu, tv] = truth.pixel[k].map(f64::from);
+                cell.pixel_sum += (u - tu).hypot(v - tv);
+                match f.frame.lift(u, v, LIFT_RADIUS_PX) {
+                    Some(p) => cell
+                        .errors_mm
+                        .push((p - f.keypoints.points[k].position_m).norm() * 1e3),
+                    None => cell.not_lifted += 1,
+                }
+            }
+        },
+        |_| bar.inc(1),
+    )?;
+    bar.finish_and_clear();
+    if let Some(e) = failure {
+        return Err(e.into());
+    }
+    for cell in &mut bins {
+        let mut e = std::mem::take(&mut cell.errors_mm);
+        e.sort_by(f64::total_cmp);
+        if !e.is_empty() {
+            cell.error_mean_mm = e.iter().sum::<f64>() / e.len() as f64;
+            cell.error_p95_mm = e[((e.len() - 1) as f64 * 0.95).round() as usize];
+        }
+        cell.pixel_error_mean = cell.pixel_sum / cell.frames.max(1) as f64;
+    }
+    let mut table = String::from(
+        "| keypoint | BMI | frames | error mean / p95 (mm) | pixel error | not lifted |\n|---|---|---|---|---|---|\n",
+    );
+    for c in bins.iter().filter(|c| c.frames > 0) {
+        let bmi = match c.bmi_to {
+            Some(to) if c.bmi_from == 0.0 => format!("< {to:.0}"),
+            Some(to) => format!("{:.0}-{to:.0}", c.bmi_from),
+            None => format!(">= {:.0}", c.bmi_from),
+        };
+        table += &format!(
+            "| {} | {bmi} | {} | {:.1} / {:.1} | {:.2} | {} |\n",
+            c.keypoint, c.frames, c.error_mean_mm, c.error_p95_mm, c.pixel_error_mean, c.not_lifted
+        );
+    }
+    let report = BodyReport {
+        weights,
+        split,
+        subjects: a.trials,
+        first_subject_seed: a.first_subject_seed,
+        frames_per_subject: BODY_FRAMES_PER_SUBJECT,
+        bins,
+    };
     Ok((serde_json::to_value(&report)?, table))
 }

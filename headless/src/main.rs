@@ -156,13 +156,17 @@ enum Command {
     },
     /// Plan the liver scan region (the costal, parallel and medial lines and the planes' start points)
     /// from the overhead camera on a subject; writes region.json and region.png (the plan drawn on the
-    /// camera's image). The landmarks are the subject's true ones until the body-landmark detector ships.
+    /// camera's image). The landmarks are the shipped body-keypoint detector's (or the true ones, --true-landmarks).
     Region {
         #[command(flatten)]
         who: SubjectArgs,
         /// Camera noise seed.
         #[arg(long, default_value_t = 0)]
         seed: u64,
+        /// Plan from the subject's true xiphoid and navel instead of the shipped body-keypoint
+        /// detector's (to see the planning alone).
+        #[arg(long)]
+        true_landmarks: bool,
         /// Output folder.
         #[arg(long, default_value = "out/region")]
         out: PathBuf,
@@ -463,8 +467,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        Command::Region { who, seed, out } => {
-            outln!("{}", region::run(who.resolve()?, seed, &out)?);
+        Command::Region {
+            who,
+            seed,
+            true_landmarks,
+            out,
+        } => {
+            outln!(
+                "{}",
+                region::run(who.resolve()?, seed, true_landmarks, &out)?
+            );
             Ok(())
         }
         Command::Policy {

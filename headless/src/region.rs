@@ -6,8 +6,10 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use nalgebra::Point3;
 use sono_imaging::camera::RgbdFrame;
+use sono_policies::body::BodyDetector;
 use sono_scan::region::{
-    BodyLandmarks, INTERCOSTAL, RegionConfig, ScanRegion, plan_from_overhead, plane_targets,
+    BodyLandmarks, INTERCOSTAL, LandmarkSource, RegionConfig, ScanRegion, plan_from_overhead,
+    plane_targets,
 };
 use sono_sim::subject::Subject;
 
@@ -19,18 +21,21 @@ const SCALE: u32 = 4;
 
 /// Plans the region for `subject`, writes `region.json` and `region.png` into `out`, and returns a
 /// one-line summary.
-pub fn run(subject: Subject, seed: u64, out: &Path) -> Result<String> {
+pub fn run(subject: Subject, seed: u64, truth: bool, out: &Path) -> Result<String> {
     let robot = sono_sim::robot::config::RobotConfig::load(&sono_sim::assets::robot())?;
     let probe = sono_sim::probe::ProbeSpec::load(&sono_sim::assets::probe(LIVER_PROBE))?;
     let world = sono_sim::world::SimWorld::new(&robot, probe, subject, Default::default(), seed)?;
-    let landmarks = BodyLandmarks::truth(&world.subject, &world.body).with_context(|| {
-        format!(
-            "subject {}: its xiphoid or navel is not on its body surfaces",
-            world.subject.id
-        )
-    })?;
-    let (region, frame) = plan_from_overhead(&world, &landmarks, seed, &RegionConfig::default())
+    let detector = if truth {
+        None
+    } else {
+        Some(BodyDetector::shipped()?)
+    };
+    let source = detector
+        .as_ref()
+        .map_or(LandmarkSource::Truth, LandmarkSource::Detected);
+    let (region, frame) = plan_from_overhead(&world, source, seed, &RegionConfig::default())
         .with_context(|| format!("subject {}: no scan region", world.subject.id))?;
+    let true_landmarks = BodyLandmarks::truth(&world.subject, &world.body);
     let targets = plane_targets(&world.subject, &world.body);
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let png = out.join("region.png");
@@ -39,9 +44,14 @@ pub fn run(subject: Subject, seed: u64, out: &Path) -> Result<String> {
     let mut report = region.report(&targets);
     report["subject"] = world.subject.id.clone().into();
     report["bmi"] = world.subject.bmi.into();
-    report["landmarks"]["source"] =
-        "truth: the subject's xiphoid and navel (the body-landmark detector is not built yet)"
-            .into();
+    let source_name = if truth { "truth" } else { "detected" };
+    report["landmarks"]["source"] = source_name.into();
+    if let (Some(t), false) = (true_landmarks, truth) {
+        report["landmarks"]["xiphoid_error_mm"] =
+            (1e3 * (region.landmarks.xiphoid_m - t.xiphoid_m).norm()).into();
+        report["landmarks"]["navel_error_mm"] =
+            (1e3 * (region.landmarks.navel_m - t.navel_m).norm()).into();
+    }
     report["target_distance"] =
         "from each plane's target site on the true anatomy (sono_imaging::planes), top view".into();
     report["files"] = serde_json::json!([json.display().to_string(), png.display().to_string()]);
@@ -54,7 +64,7 @@ pub fn run(subject: Subject, seed: u64, out: &Path) -> Result<String> {
         .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
     Ok(format!(
         "region: subject {} (BMI {:.1}), costal line {:.0} mm, {} starts, the farthest from its target \
-         plane {} at {:.0} mm (landmarks: truth); wrote {} and {}",
+         plane {} at {:.0} mm (landmarks: {source_name}); wrote {} and {}",
         world.subject.id,
         world.subject.bmi,
         1e3 * region.costal.length_m(),

@@ -1,18 +1,22 @@
 //! `train`: the models' training commands over the session library's data and `sono_policies`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
+use sono_policies::body::{BODY_MODEL, BodyKeypointConfig, BodyTraining};
 use sono_policies::checkpoint::RunFiles;
 use sono_policies::encoder::{LandmarkEncoderConfig, LandmarkSet};
 use sono_policies::manifest::{DataSummary, Manifest};
-use sono_policies::train::{ENCODER_MODEL, TrainSettings, data_hash, train_encoder};
+use sono_policies::train::{
+    ENCODER_MODEL, EncoderTraining, Outcome, Supervised, TrainSettings, train_supervised,
+};
 use sono_policies::ultradp::data::ChunkSet;
 use sono_policies::ultradp::features::Inputs;
 use sono_policies::ultradp::model::{ChunkModelConfig, Method};
 use sono_policies::ultradp::train::{ChunkTrainSettings, train_chunk_model};
+use sono_scan::body_frames::body_frames;
 use sono_scan::demo_chunks::{demo_chunks, episode_files};
 use sono_scan::landmark_frames::landmark_frames;
 use sono_sim::subject::Split;
@@ -22,6 +26,9 @@ pub enum TrainModel {
     /// The landmark encoder: frames at random neck poses of `train` subjects (validation: `val`
     /// subjects), labelled from the frame truth. Resumes from a checkpoint in --out.
     Encoder(EncoderArgs),
+    /// The body-keypoint detector (xiphoid, navel, nipples) on overhead RGB-D frames of `train`
+    /// subjects (validation: `val` subjects), labelled from the subjects' truth. Resumes from --out.
+    Body(BodyArgs),
     /// UltraDP's diffusion policy on recorded carotid demonstrations (`collect`), with the shipped
     /// landmark encoder frozen; `--without wrench` (or pose) trains an ablation. Resumes from --out.
     Ultradp(ChunkArgs),
@@ -98,9 +105,39 @@ pub struct EncoderArgs {
     quiet: bool,
 }
 
+#[derive(Args, Debug)]
+pub struct BodyArgs {
+    /// Training subjects: `train` seeds 0 to N-1.
+    #[arg(long, default_value_t = 240)]
+    train_subjects: u64,
+    /// Validation subjects: `val` seeds 0 to N-1.
+    #[arg(long, default_value_t = 40)]
+    val_subjects: u64,
+    #[arg(long, default_value_t = 12)]
+    frames_per_subject: usize,
+    #[arg(long, default_value_t = 30)]
+    epochs: usize,
+    #[arg(long, default_value_t = 32)]
+    batch: usize,
+    #[arg(long, default_value_t = 2e-3)]
+    learning_rate: f64,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Threads for the training (the frames are made on one).
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Run folder: checkpoints, loss.csv, the trained weights and their manifest.
+    #[arg(long, default_value = "out/train/body")]
+    out: PathBuf,
+    /// No progress bars.
+    #[arg(long)]
+    quiet: bool,
+}
+
 pub fn run(model: TrainModel, command_line: &str) -> Result<()> {
     match model {
         TrainModel::Encoder(args) => encoder(&args, command_line),
+        TrainModel::Body(args) => body(&args, command_line),
         TrainModel::Ultradp(args) => chunk_model(Method::Diffusion, &args, command_line),
         TrainModel::Bc(args) => chunk_model(Method::Bc, &args, command_line),
         TrainModel::Curves { run } => {
@@ -151,18 +188,29 @@ fn encoder(a: &EncoderArgs, command_line: &str) -> Result<()> {
         weight_decay: 1e-4,
         seed: a.seed,
     };
-    let batches = train.len().div_ceil(a.batch) as u64;
-    let bar = bar(a.quiet, batches * a.epochs as u64, "training");
-    let outcome = train_encoder(&config, &train, &val, &settings, &a.out, |p| {
-        bar.set_position((p.epoch as u64) * batches + p.batch as u64);
-        bar.set_message(format!(
-            "epoch {}/{} loss {:.3}",
-            p.epoch + 1,
-            p.epochs,
-            p.loss
-        ));
-    })?;
-    bar.finish_and_clear();
+    let description = format!(
+        "linear-probe frames at random neck poses (sono_scan::landmark_frames): train seeds 0-{} x {}, val seeds 0-{} x {}, seed {}",
+        a.train_subjects.saturating_sub(1),
+        a.frames_per_subject,
+        a.val_subjects.saturating_sub(1),
+        a.frames_per_subject,
+        a.seed
+    );
+    let shipped = train_and_ship::<EncoderTraining>(
+        &config,
+        &train,
+        &val,
+        &settings,
+        &Run {
+            out: &a.out,
+            quiet: a.quiet,
+            model: ENCODER_MODEL,
+            description,
+            command_line,
+            params: config.init(&sono_policies::cpu(0)).params(),
+        },
+    )?;
+    let outcome = &shipped.outcome;
     // The lateral head's shares of the image width, in mm.
     let width_mm = sono_scan::policies::carotid_image_width_m()? * 1e3;
     for e in &outcome.log {
@@ -177,51 +225,159 @@ fn encoder(a: &EncoderArgs, command_line: &str) -> Result<()> {
             e.seconds
         );
     }
-    let weights = a.out.join("landmark_encoder.bpk");
-    copy_weights(&outcome.weights, &weights)?;
-    let manifest = Manifest {
-        model: ENCODER_MODEL.into(),
-        config: serde_json::to_value(&config)?,
-        params: config.init(&sono_policies::cpu(0)).params(),
-        command: command_line.to_string(),
-        data: DataSummary {
-            description: format!(
-                "linear-probe frames at random neck poses (sono_scan::landmark_frames): train seeds 0-{} x {}, val seeds 0-{} x {}, seed {}",
-                a.train_subjects.saturating_sub(1),
-                a.frames_per_subject,
-                a.val_subjects.saturating_sub(1),
-                a.frames_per_subject,
-                a.seed
-            ),
-            hash: format!("{:016x}", data_hash(&train, &val)),
-            train_frames: train.len(),
-            validation_frames: val.len(),
-        },
-        commit: commit(),
-        seed: a.seed,
-        epoch: outcome.best_epoch,
-        epochs_run: outcome.log.len(),
-        train_seconds: outcome.log.iter().map(|e| e.seconds).sum(),
-        validation: serde_json::to_value(outcome.best)?,
-    };
-    manifest.save(&Manifest::path_for(&weights))?;
-    let files = RunFiles { dir: a.out.clone() };
-    let curves = files.curves_png();
-    sono_scan::plot::loss_curves(
-        &files.log_csv(),
-        &curves,
-        ENCODER_MODEL,
-        Some(outcome.best_epoch as f64),
-    )?;
-    println!("wrote {}", curves.display());
     println!(
         "wrote {} (epoch {}: validation presence {:.3}, lateral {:.2} mm mean / {:.2} mm p95, bifurcation F1 {:.3})",
-        weights.display(),
+        shipped.weights.display(),
         outcome.best_epoch,
         outcome.best.presence_accuracy,
         outcome.best.lateral_error_mean * width_mm,
         outcome.best.lateral_error_p95 * width_mm,
         outcome.best.bifurcation_f1
+    );
+    Ok(())
+}
+
+/// What a supervised run ships under.
+struct Run<'a> {
+    out: &'a Path,
+    quiet: bool,
+    /// The manifest's model name; the weights go to OUT/MODEL.bpk.
+    model: &'a str,
+    /// The data, for the manifest.
+    description: String,
+    command_line: &'a str,
+    params: usize,
+}
+
+/// A finished and shipped run.
+struct Shipped<M> {
+    outcome: Outcome<M>,
+    weights: PathBuf,
+}
+
+/// Trains a [`Supervised`] model with a progress bar, copies its best epoch's weights to
+/// OUT/MODEL.bpk with their manifest, and draws the loss curves.
+fn train_and_ship<T: Supervised>(
+    config: &T::Config,
+    train: &T::Set,
+    val: &T::Set,
+    settings: &TrainSettings,
+    run: &Run,
+) -> Result<Shipped<T::Metrics>> {
+    let batches = T::len(train).div_ceil(settings.batch) as u64;
+    let bar = bar(run.quiet, batches * settings.epochs as u64, "training");
+    let outcome = train_supervised::<T>(config, train, val, settings, run.out, |p| {
+        bar.set_position((p.epoch as u64) * batches + p.batch as u64);
+        bar.set_message(format!(
+            "epoch {}/{} loss {:.3}",
+            p.epoch + 1,
+            p.epochs,
+            p.loss
+        ));
+    })?;
+    bar.finish_and_clear();
+    let weights = run.out.join(format!("{}.bpk", run.model));
+    copy_weights(&outcome.weights, &weights)?;
+    let manifest = Manifest {
+        model: run.model.into(),
+        config: serde_json::to_value(config)?,
+        params: run.params,
+        command: run.command_line.to_string(),
+        data: DataSummary {
+            description: run.description.clone(),
+            hash: format!("{:016x}", T::data_hash(train, val)),
+            train_frames: T::len(train),
+            validation_frames: T::len(val),
+        },
+        commit: commit(),
+        seed: settings.seed,
+        epoch: outcome.best_epoch,
+        epochs_run: outcome.log.len(),
+        train_seconds: outcome.log.iter().map(|e| e.seconds).sum(),
+        validation: serde_json::to_value(&outcome.best)?,
+    };
+    manifest.save(&Manifest::path_for(&weights))?;
+    let files = RunFiles {
+        dir: run.out.to_path_buf(),
+    };
+    let curves = files.curves_png();
+    sono_scan::plot::loss_curves(
+        &files.log_csv(),
+        &curves,
+        run.model,
+        Some(outcome.best_epoch as f64),
+    )?;
+    println!("wrote {}", curves.display());
+    Ok(Shipped { outcome, weights })
+}
+
+fn body(a: &BodyArgs, command_line: &str) -> Result<()> {
+    sono_policies::set_threads(a.threads);
+    let config = BodyKeypointConfig::new();
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let frames = |split: Split, subjects: u64, name: &str| {
+        let bar = bar(a.quiet, subjects, &format!("{name} frames"));
+        let set = body_frames(split, 0..subjects, a.frames_per_subject, a.seed, |_| {
+            bar.inc(1)
+        });
+        bar.finish_and_clear();
+        set
+    };
+    let train = frames(Split::Train, a.train_subjects, "train")?;
+    let val = frames(Split::Val, a.val_subjects, "val")?;
+    let settings = TrainSettings {
+        epochs: a.epochs,
+        batch: a.batch,
+        learning_rate: a.learning_rate,
+        weight_decay: 1e-4,
+        seed: a.seed,
+    };
+    let description = format!(
+        "overhead RGB-D frames over the breath, the camera jittered (sono_scan::body_frames): train seeds 0-{} x {}, val seeds 0-{} x {}, seed {}",
+        a.train_subjects.saturating_sub(1),
+        a.frames_per_subject,
+        a.val_subjects.saturating_sub(1),
+        a.frames_per_subject,
+        a.seed
+    );
+    let shipped = train_and_ship::<BodyTraining>(
+        &config,
+        &train,
+        &val,
+        &settings,
+        &Run {
+            out: &a.out,
+            quiet: a.quiet,
+            model: BODY_MODEL,
+            description,
+            command_line,
+            params: config.init(&sono_policies::cpu(0)).params(),
+        },
+    )?;
+    let outcome = &shipped.outcome;
+    let px = |m: &sono_policies::body::BodyMetrics| {
+        m.pixel_error_mean
+            .iter()
+            .map(|e| format!("{e:.2}"))
+            .collect::<Vec<_>>()
+            .join(" / ")
+    };
+    for e in &outcome.log {
+        println!(
+            "epoch {:>2}: train loss {:.4}, validation loss {:.4}, pixel error xiphoid / navel / nipples {} ({:.0} s)",
+            e.epoch,
+            e.train_loss,
+            e.validation.loss,
+            px(&e.validation),
+            e.seconds
+        );
+    }
+    println!(
+        "wrote {} (epoch {}: validation pixel error xiphoid / navel / nipples {})",
+        shipped.weights.display(),
+        outcome.best_epoch,
+        px(&outcome.best)
     );
     Ok(())
 }

@@ -77,16 +77,16 @@ pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), PolicyErro
 }
 
 /// Writes a log as CSV: the `header`, then one row of numbers per entry.
-pub fn write_csv<const N: usize>(
+pub fn write_csv<R: AsRef<[f64]>>(
     path: &Path,
-    header: [&str; N],
-    rows: impl IntoIterator<Item = [f64; N]>,
+    header: &[&str],
+    rows: impl IntoIterator<Item = R>,
 ) -> Result<(), PolicyError> {
     let err = file_error(path);
     let mut w = csv::Writer::from_path(path).map_err(|e| err(e.to_string()))?;
     w.write_record(header).map_err(|e| err(e.to_string()))?;
     for row in rows {
-        w.write_record(row.map(|x| x.to_string()))
+        w.write_record(row.as_ref().iter().map(|x| x.to_string()))
             .map_err(|e| err(e.to_string()))?;
     }
     w.flush().map_err(|e| err(e.to_string()))
@@ -106,7 +106,7 @@ mod tests {
         let e = read_json::<Vec<u32>>(&state).unwrap_err().to_string();
         assert!(e.contains("state.json"), "{e}");
         let log = dir.path().join("loss.csv");
-        write_csv(&log, ["step", "loss"], [[1.0, 0.5], [2.0, 0.25]]).unwrap();
+        write_csv(&log, &["step", "loss"], [[1.0, 0.5], [2.0, 0.25]]).unwrap();
         assert_eq!(
             std::fs::read_to_string(&log).unwrap(),
             "step,loss\n1,0.5\n2,0.25\n"

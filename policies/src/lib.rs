@@ -18,6 +18,7 @@
 //! Models run on [`cpu`]: Flex, one thread by default (batch-1 inference gains nothing from a second
 //! one and the simulation needs it), seeded for determinism.
 
+pub mod body;
 pub mod checkpoint;
 pub mod diffusion;
 pub mod encoder;

@@ -109,11 +109,12 @@ fn a_resumed_run_is_the_run_without_the_break() {
     // The same run asked for three epochs goes on from the checkpoint: one more epoch.
     let rest = train_encoder(&config(), &train, &val, &settings(3), broken.path(), |_| {}).unwrap();
     assert_eq!(rest.epochs_run_now, 1);
-    let losses = |log: &[sono_policies::train::EpochLog]| {
-        log.iter()
-            .map(|e| (e.train_loss, e.validation.loss))
-            .collect::<Vec<_>>()
-    };
+    let losses =
+        |log: &[sono_policies::train::EpochLog<sono_policies::encoder::EncoderMetrics>]| {
+            log.iter()
+                .map(|e| (e.train_loss, e.validation.loss))
+                .collect::<Vec<_>>()
+        };
     assert_eq!(losses(&whole.log), losses(&rest.log));
     // The same weights (the files also hold each parameter's run-specific id): the same outputs.
     let device = sono_policies::cpu(0);

@@ -168,6 +168,32 @@ pub struct RgbdFrame {
 }
 
 impl RgbdFrame {
+    /// The world point pixel `(u, v)` sees (pixel units, 0 at the image's corner): along the pixel's ray
+    /// at the median of the valid depths within `radius_px` pixels. `None` where none is valid.
+    pub fn lift(&self, u: f64, v: f64, radius_px: usize) -> Option<Point3<f64>> {
+        let (cu, cv) = (u.floor() as i64, v.floor() as i64);
+        let r = radius_px as i64;
+        let mut depths: Vec<f32> = Vec::new();
+        for dv in -r..=r {
+            for du in -r..=r {
+                let (x, y) = (cu + du, cv + dv);
+                if (0..self.width as i64).contains(&x) && (0..self.height as i64).contains(&y) {
+                    let d = self.depth_m[y as usize * self.width + x as usize];
+                    if d.is_finite() {
+                        depths.push(d);
+                    }
+                }
+            }
+        }
+        if depths.is_empty() {
+            return None;
+        }
+        depths.sort_by(f32::total_cmp);
+        let z = f64::from(depths[depths.len() / 2]);
+        let p = self.config.rays().at_unit_depth(u, v) * z;
+        Some(self.world_from_camera * Point3::from(p))
+    }
+
     /// Valid pixels as points in the world frame.
     pub fn point_cloud_world(&self) -> Vec<Point3<f64>> {
         let mut out = Vec::new();
@@ -185,6 +211,100 @@ impl RgbdFrame {
     }
 }
 
+/// Areola and nipple radii (m).
+pub const AREOLA_RADIUS_M: f64 = 0.018;
+pub const NIPPLE_RADIUS_M: f64 = 0.005;
+/// The navel's semi-axes along and across the body (m), and its rim's scale.
+pub const NAVEL_SEMI_AXES_M: [f64; 2] = [0.008, 0.006];
+const NAVEL_RIM: f64 = 1.5;
+/// Half-width of the costal margins' shadow (m) and how far it runs from the midline (m).
+const COSTAL_SHADOW_HALF_WIDTH_M: f64 = 0.012;
+const COSTAL_SHADOW_REACH_M: f64 = 0.12;
+
+/// What marks the skin's colour, so that an RGB keypoint model has something to find: the areolae and
+/// nipples, the navel, and on lean subjects the faint shadow of the costal margins meeting at the
+/// xiphoid (the infrasternal angle; fat hides it: full below BMI 20, none above 30). The marks sit at
+/// the keypoints' top-view (x, y); breathing lifts the skin under them by millimetres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SkinMarks {
+    nipples: [[f64; 2]; 2],
+    navel: [f64; 2],
+    xiphoid: [f64; 2],
+    costal_shadow: f64,
+    /// The top-view box outside which no mark tints the skin: `[x_min, x_max, y_min, y_max]`.
+    bounds: [f64; 4],
+}
+
+impl SkinMarks {
+    /// The marks of `world`'s subject; `None` where its keypoints miss the body (a malformed subject).
+    pub fn of(world: &SimWorld) -> Option<Self> {
+        use sono_sim::patient::landmarks::BodyKeypoints;
+        let k = BodyKeypoints::of(&world.subject, &world.body)?;
+        let xy = |i: usize| [k.points[i].position_m.x, k.points[i].position_m.y];
+        let (nipples, navel, xiphoid) = (
+            [xy(2), xy(3)],
+            xy(BodyKeypoints::NAVEL),
+            xy(BodyKeypoints::XIPHOID),
+        );
+        let costal_shadow = ((30.0 - world.subject.bmi) / 10.0).clamp(0.0, 1.0);
+        let reach = NAVEL_SEMI_AXES_M[0] * NAVEL_RIM;
+        let lowest_shadow_x = xiphoid[0]
+            - crate::torso::COSTAL_SLOPE * COSTAL_SHADOW_REACH_M
+            - COSTAL_SHADOW_HALF_WIDTH_M * (1.0 + crate::torso::COSTAL_SLOPE.powi(2)).sqrt();
+        let bounds = [
+            (navel[0] - reach).min(lowest_shadow_x),
+            nipples[0][0].max(nipples[1][0]) + AREOLA_RADIUS_M,
+            nipples[0][1].min(nipples[1][1]).min(-COSTAL_SHADOW_REACH_M) - AREOLA_RADIUS_M,
+            nipples[0][1].max(nipples[1][1]).max(COSTAL_SHADOW_REACH_M) + AREOLA_RADIUS_M,
+        ];
+        Some(Self {
+            nipples,
+            navel,
+            xiphoid,
+            costal_shadow,
+            bounds,
+        })
+    }
+
+    /// The colour factors (R, G, B) at a top-view point; 1 is plain skin.
+    pub fn tint(&self, x: f64, y: f64) -> [f64; 3] {
+        let mut t = [1.0; 3];
+        let [x0, x1, y0, y1] = self.bounds;
+        if !(x0..=x1).contains(&x) || !(y0..=y1).contains(&y) {
+            return t;
+        }
+        let mut times = |f: [f64; 3]| {
+            for (a, b) in t.iter_mut().zip(f) {
+                *a *= b;
+            }
+        };
+        for [nx, ny] in self.nipples {
+            let d = (x - nx).hypot(y - ny);
+            if d < NIPPLE_RADIUS_M {
+                times([0.55, 0.45, 0.45]);
+            } else if d < AREOLA_RADIUS_M {
+                times([0.80, 0.66, 0.62]);
+            }
+        }
+        let [a, b] = NAVEL_SEMI_AXES_M;
+        let e = ((x - self.navel[0]) / a).powi(2) + ((y - self.navel[1]) / b).powi(2);
+        if e < 1.0 {
+            times([0.45, 0.38, 0.38]);
+        } else if e < NAVEL_RIM * NAVEL_RIM {
+            times([0.85, 0.82, 0.82]);
+        }
+        if self.costal_shadow > 0.0 && y.abs() < COSTAL_SHADOW_REACH_M && x < self.xiphoid[0] {
+            let margin_x = self.xiphoid[0] - crate::torso::COSTAL_SLOPE * y.abs();
+            let d = (x - margin_x).abs() / (1.0 + crate::torso::COSTAL_SLOPE.powi(2)).sqrt();
+            if d < COSTAL_SHADOW_HALF_WIDTH_M {
+                let f = 1.0 - 0.1 * self.costal_shadow * (1.0 - d / COSTAL_SHADOW_HALF_WIDTH_M);
+                times([f; 3]);
+            }
+        }
+        t
+    }
+}
+
 /// What a camera sees of the world at one instant, owned, so that a frame can be formed on another
 /// thread while the world steps on: the patient's surfaces at `time_s` and the robot's solids.
 #[derive(Clone, Debug)]
@@ -194,6 +314,8 @@ pub struct CameraScene {
     /// The world's step count, which drives the noise with the seed.
     pub step: u64,
     pub solids: Vec<Solid>,
+    /// The skin's colour marks (none for a malformed subject).
+    pub marks: Option<SkinMarks>,
 }
 
 impl CameraScene {
@@ -205,6 +327,7 @@ impl CameraScene {
             time_s: s.time_s,
             step: s.step,
             solids: robot_solids(world),
+            marks: SkinMarks::of(world),
         }
     }
 }
@@ -250,8 +373,16 @@ pub fn render_scene(
                 Surface::Robot => [235.0, 235.0, 240.0],
                 _ => [224.0, 172.0, 150.0],
             };
-            for (c, b) in rgb[idx * 3..idx * 3 + 3].iter_mut().zip(base) {
-                *c = (b * shade).min(255.0) as u8;
+            let tint = match (&scene_at.marks, scene.surface[idx]) {
+                (Some(m), Surface::Skin) => {
+                    let p = world_from_camera
+                        * Point3::from(rays.at_unit_depth(u as f64 + 0.5, v as f64 + 0.5) * z);
+                    m.tint(p.x, p.y)
+                }
+                _ => [1.0; 3],
+            };
+            for ((c, b), t) in rgb[idx * 3..idx * 3 + 3].iter_mut().zip(base).zip(tint) {
+                *c = (b * t * shade).min(255.0) as u8;
             }
             let grazing = normal.dot(&(-ray)) < 0.15;
             let r = mix(stream ^ (idx as u64).wrapping_mul(0x9e37_79b9_7f4a_7c15));

@@ -17,9 +17,11 @@
 //!   [`album`]: a scan's frames along the neck and their similarity to the expert's;
 //! - [`metrics`]: one definition of each score; [`views`]: still views for the `image` command;
 //! - [`region`]: the liver scan region and the planes' start points from body landmarks and the
-//!   overhead point cloud.
+//!   overhead point cloud; [`body_frames`]: overhead frames labelled with the body keypoints, the
+//!   detector's training and evaluation data.
 
 pub mod album;
+pub mod body_frames;
 pub mod collect;
 pub mod decide;
 pub mod demo;

@@ -26,6 +26,7 @@ use nalgebra::{Isometry3, Matrix3, Point2, Point3, Vector2, Vector3};
 use serde::Serialize;
 use sono_imaging::camera::{CameraConfig, RgbdFrame, render_rgbd, world_from_overhead_camera};
 use sono_imaging::raster::{robot_solids, without_robot};
+use sono_policies::body::BodyDetector;
 use sono_sim::patient::body::PatientBody;
 use sono_sim::patient::landmarks::{SkinPoint, skin_point};
 use sono_sim::subject::Subject;
@@ -88,7 +89,33 @@ impl BodyLandmarks {
             navel_m: skin_point(body, t.navel_x_m, 0.0)?.position_m,
         })
     }
+
+    /// The xiphoid and the navel as the body-keypoint detector finds them on an overhead frame,
+    /// lifted to 3-D with the depth around each pixel (as the paper does).
+    pub fn detected(frame: &RgbdFrame, detector: &BodyDetector) -> Result<Self, RegionError> {
+        use sono_sim::patient::landmarks::BodyKeypoints;
+        let pixels = detector
+            .detect(&frame.rgb, &frame.depth_m, frame.width, frame.height)
+            .map_err(|e| RegionError::Detector(e.to_string()))?;
+        let lift = |k: usize| {
+            let [u, v] = pixels[k];
+            frame
+                .lift(u, v, LIFT_RADIUS_PX)
+                .ok_or(RegionError::NoDepth {
+                    keypoint: BodyKeypoints::NAMES[k],
+                    u_px: u,
+                    v_px: v,
+                })
+        };
+        Ok(Self {
+            xiphoid_m: lift(BodyKeypoints::XIPHOID)?,
+            navel_m: lift(BodyKeypoints::NAVEL)?,
+        })
+    }
 }
+
+/// Pixels around a detected keypoint whose depths lift it to 3-D (their median).
+pub const LIFT_RADIUS_PX: usize = 2;
 
 /// A segment in the top view (world x, y; m).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -179,6 +206,18 @@ impl ScanRegion {
 /// Why a region cannot be planned.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum RegionError {
+    #[error("the subject's xiphoid or navel is not on its body surfaces")]
+    NoTruth,
+    #[error("the body-keypoint detector: {0}")]
+    Detector(String),
+    #[error(
+        "no valid depth within {LIFT_RADIUS_PX} px of the detected {keypoint} at pixel ({u_px:.1}, {v_px:.1})"
+    )]
+    NoDepth {
+        keypoint: &'static str,
+        u_px: f64,
+        v_px: f64,
+    },
     #[error(
         "no body points level with the navel (x = {x_m:.3} m): the point cloud misses the abdomen"
     )]
@@ -267,36 +306,50 @@ pub fn plan_region(
     })
 }
 
-/// The overhead camera as planning uses it: over the torso, midway between the navel and the xiphoid.
-pub fn planning_camera(subject: &Subject) -> Isometry3<f64> {
-    let t = &subject.torso;
-    world_from_overhead_camera(0.5 * (t.navel_x_m + t.xiphoid_x_m))
+/// The overhead camera as planning uses it (and the body-keypoint detector sees the patient through).
+pub fn planning_camera() -> Isometry3<f64> {
+    world_from_overhead_camera(OVERHEAD_CAMERA_X_M)
 }
+
+/// Where along the bed the overhead camera hangs (m): over the upper abdomen of a patient of average
+/// height (xiphoid about 0.32 m and navel about 0.15 m from the shoulders' line); it sees the whole
+/// torso of every subject generated, and it is fixed, since a run knows nothing of the patient yet.
+pub const OVERHEAD_CAMERA_X_M: f64 = 0.24;
 
 /// Distance of the arm's solids within which cloud points are the arm's own (m), as for the breathing map.
 pub const ROBOT_MARGIN_M: f64 = 0.02;
 
+/// Where a plan's two landmarks come from.
+#[derive(Clone, Copy, Debug)]
+pub enum LandmarkSource<'a> {
+    /// The subject's true ones (for checks of the planning alone).
+    Truth,
+    /// The body-keypoint detector on the overhead frame, lifted to 3-D with its depth: what a run does.
+    Detected(&'a BodyDetector),
+}
+
 /// Plans the region as a run does: the overhead camera's frame of `world` as it is now ([`planning_camera`],
-/// noise from `seed`), the arm's own points removed (it knows its pose), and `landmarks`. Returns the
-/// frame too, for showing the plan on it.
+/// noise from `seed`), the landmarks from `source`, the arm's own points removed (it knows its pose).
+/// Returns the frame too, for showing the plan on it.
 pub fn plan_from_overhead(
     world: &SimWorld,
-    landmarks: &BodyLandmarks,
+    source: LandmarkSource,
     seed: u64,
     config: &RegionConfig,
 ) -> Result<(ScanRegion, RgbdFrame), RegionError> {
-    let frame = render_rgbd(
-        &CameraConfig::overhead(),
-        &planning_camera(&world.subject),
-        world,
-        seed,
-    );
+    let frame = render_rgbd(&CameraConfig::overhead(), &planning_camera(), world, seed);
+    let landmarks = match source {
+        LandmarkSource::Truth => {
+            BodyLandmarks::truth(&world.subject, &world.body).ok_or(RegionError::NoTruth)?
+        }
+        LandmarkSource::Detected(detector) => BodyLandmarks::detected(&frame, detector)?,
+    };
     let cloud = without_robot(
         frame.point_cloud_world(),
         &robot_solids(world),
         ROBOT_MARGIN_M,
     );
-    Ok((plan_region(landmarks, &cloud, config)?, frame))
+    Ok((plan_region(&landmarks, &cloud, config)?, frame))
 }
 
 impl ScanRegion {
@@ -552,13 +605,60 @@ mod tests {
         }
     }
 
+    /// The shipped body-keypoint detector on the shipped subjects (no generated subject it trained
+    /// on): the xiphoid and the navel it finds, lifted with the camera's depth, near the true ones,
+    /// and the region planned from them near the one the true landmarks give.
+    #[test]
+    fn the_shipped_detector_finds_the_landmarks_the_region_is_planned_from() {
+        let detector = BodyDetector::shipped().unwrap();
+        let config = RegionConfig::default();
+        for name in ["default", "high_bmi"] {
+            let world = sono_sim::world::shipped_world("curvilinear_c5_2", name, 0).unwrap();
+            let truth = BodyLandmarks::truth(&world.subject, &world.body).unwrap();
+            let (found, _) =
+                plan_from_overhead(&world, LandmarkSource::Detected(&detector), 1, &config)
+                    .unwrap();
+            let (planned, _) =
+                plan_from_overhead(&world, LandmarkSource::Truth, 1, &config).unwrap();
+            let xiphoid_mm = 1e3 * (found.landmarks.xiphoid_m - truth.xiphoid_m).norm();
+            let navel_mm = 1e3 * (found.landmarks.navel_m - truth.navel_m).norm();
+            let start_mm = found
+                .starts
+                .iter()
+                .zip(&planned.starts)
+                .map(|(a, b)| 1e3 * (a.top_m - b.top_m).norm())
+                .fold(0.0, f64::max);
+            eprintln!(
+                "{name}: xiphoid {xiphoid_mm:.1} mm, navel {navel_mm:.1} mm, starts within {start_mm:.1} mm of the truth's plan"
+            );
+            assert!(
+                xiphoid_mm < DETECTED_WITHIN_MM,
+                "{name}: xiphoid {xiphoid_mm} mm off"
+            );
+            assert!(
+                navel_mm < DETECTED_WITHIN_MM,
+                "{name}: navel {navel_mm} mm off"
+            );
+            assert!(
+                start_mm < 2.0 * DETECTED_WITHIN_MM,
+                "{name}: a start {start_mm} mm off"
+            );
+        }
+    }
+
+    /// What the detector must reach on a subject: a bound above its unseen p95 (README, "The body
+    /// keypoints"), so that the test fails for a detector that lost its way, not for one subject's
+    /// noise.
+    const DETECTED_WITHIN_MM: f64 = 40.0;
+
     #[test]
     fn the_overhead_camera_gives_the_region_the_surfaces_give() {
         for name in ["default", "high_bmi"] {
             let world = sono_sim::world::shipped_world("curvilinear_c5_2", name, 0).unwrap();
             let lm = BodyLandmarks::truth(&world.subject, &world.body).unwrap();
             let config = RegionConfig::default();
-            let (seen, frame) = plan_from_overhead(&world, &lm, 1, &config).unwrap();
+            let (seen, frame) =
+                plan_from_overhead(&world, LandmarkSource::Truth, 1, &config).unwrap();
             assert_eq!(frame.width, CameraConfig::overhead().width_px);
             let exact =
                 plan_region(&lm, &surface_cloud(&world.subject, &world.body), &config).unwrap();
@@ -583,7 +683,7 @@ mod tests {
                     1e3 * dz
                 );
                 assert!(moved <= contour_err + 1e-9, "{name} plane {}", a.plane);
-                assert!(dz.abs() < 0.003, "{name} plane {}: {dz} m", a.plane);
+                assert!(dz.abs() < 0.005, "{name} plane {}: {dz} m", a.plane);
                 assert!(deg < 15.0, "{name} plane {}: {deg} deg", a.plane);
             }
         }

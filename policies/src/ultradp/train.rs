@@ -396,7 +396,7 @@ fn blend<M: ChunkNet>(ema: M, model: &M, decay: f64) -> M {
 fn write_log(path: &Path, log: &[StepLog]) -> Result<(), PolicyError> {
     write_csv(
         path,
-        [
+        &[
             "step",
             "train_loss",
             "validation_loss",
