@@ -76,63 +76,104 @@ pub struct ChunkArgs {
     quiet: bool,
 }
 
-#[derive(Args, Debug)]
-pub struct EncoderArgs {
-    /// Training subjects: `train` seeds 0 to N-1.
-    #[arg(long, default_value_t = 200)]
-    train_subjects: u64,
-    /// Validation subjects: `val` seeds 0 to N-1.
-    #[arg(long, default_value_t = 40)]
-    val_subjects: u64,
-    #[arg(long, default_value_t = 100)]
-    frames_per_subject: usize,
-    #[arg(long, default_value_t = 12)]
-    epochs: usize,
-    #[arg(long, default_value_t = 64)]
-    batch: usize,
-    #[arg(long, default_value_t = 1e-3)]
-    learning_rate: f64,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Threads for the training (the data generation uses one).
-    #[arg(long, default_value_t = 2)]
-    threads: usize,
-    /// Run folder: frames, checkpoints, loss.csv, the trained weights and their manifest.
-    #[arg(long, default_value = "out/train/encoder")]
-    out: PathBuf,
-    /// No progress bars.
-    #[arg(long)]
-    quiet: bool,
+/// The arguments of a model trained on simulated frames (`EncoderArgs`, `BodyArgs`): one definition,
+/// each command with its own defaults (those of its shipped weights), and the settings and data
+/// description a run takes from them.
+macro_rules! frame_model_args {
+    ($name:ident {
+        train_subjects: $train:expr,
+        frames_per_subject: $frames:expr,
+        epochs: $epochs:expr,
+        batch: $batch:expr,
+        learning_rate: $lr:expr,
+        out: $out:expr,
+    }) => {
+        #[derive(Args, Debug)]
+        pub struct $name {
+            /// Training subjects: `train` seeds 0 to N-1.
+            #[arg(long, default_value_t = $train)]
+            train_subjects: u64,
+            /// Validation subjects: `val` seeds 0 to N-1.
+            #[arg(long, default_value_t = 40)]
+            val_subjects: u64,
+            #[arg(long, default_value_t = $frames)]
+            frames_per_subject: usize,
+            #[arg(long, default_value_t = $epochs)]
+            epochs: usize,
+            #[arg(long, default_value_t = $batch)]
+            batch: usize,
+            #[arg(long, default_value_t = $lr)]
+            learning_rate: f64,
+            #[arg(long, default_value_t = 0)]
+            seed: u64,
+            /// Threads for the training (the data generation uses one).
+            #[arg(long, default_value_t = 2)]
+            threads: usize,
+            /// Run folder: checkpoints, loss.csv, the trained weights and their manifest.
+            #[arg(long, default_value = $out)]
+            out: PathBuf,
+            /// No progress bars.
+            #[arg(long)]
+            quiet: bool,
+        }
+
+        impl $name {
+            fn settings(&self) -> TrainSettings {
+                TrainSettings {
+                    epochs: self.epochs,
+                    batch: self.batch,
+                    learning_rate: self.learning_rate,
+                    weight_decay: 1e-4,
+                    seed: self.seed,
+                }
+            }
+
+            /// How `model` ships: the data (`frames`, as generated from these arguments) in its
+            /// manifest.
+            fn run<'a>(
+                &'a self,
+                model: &'a str,
+                frames: &str,
+                command_line: &'a str,
+                params: usize,
+            ) -> Run<'a> {
+                Run {
+                    out: &self.out,
+                    quiet: self.quiet,
+                    model,
+                    description: format!(
+                        "{frames}: train seeds 0-{} x {}, val seeds 0-{} x {}, seed {}",
+                        self.train_subjects.saturating_sub(1),
+                        self.frames_per_subject,
+                        self.val_subjects.saturating_sub(1),
+                        self.frames_per_subject,
+                        self.seed
+                    ),
+                    command_line,
+                    params,
+                }
+            }
+        }
+    };
 }
 
-#[derive(Args, Debug)]
-pub struct BodyArgs {
-    /// Training subjects: `train` seeds 0 to N-1.
-    #[arg(long, default_value_t = 240)]
-    train_subjects: u64,
-    /// Validation subjects: `val` seeds 0 to N-1.
-    #[arg(long, default_value_t = 40)]
-    val_subjects: u64,
-    #[arg(long, default_value_t = 12)]
-    frames_per_subject: usize,
-    #[arg(long, default_value_t = 30)]
-    epochs: usize,
-    #[arg(long, default_value_t = 32)]
-    batch: usize,
-    #[arg(long, default_value_t = 2e-3)]
-    learning_rate: f64,
-    #[arg(long, default_value_t = 0)]
-    seed: u64,
-    /// Threads for the training (the frames are made on one).
-    #[arg(long, default_value_t = 2)]
-    threads: usize,
-    /// Run folder: checkpoints, loss.csv, the trained weights and their manifest.
-    #[arg(long, default_value = "out/train/body")]
-    out: PathBuf,
-    /// No progress bars.
-    #[arg(long)]
-    quiet: bool,
-}
+frame_model_args!(EncoderArgs {
+    train_subjects: 200,
+    frames_per_subject: 100,
+    epochs: 12,
+    batch: 64,
+    learning_rate: 1e-3,
+    out: "out/train/encoder",
+});
+
+frame_model_args!(BodyArgs {
+    train_subjects: 200,
+    frames_per_subject: 10,
+    epochs: 20,
+    batch: 32,
+    learning_rate: 2e-3,
+    out: "out/train/body",
+});
 
 pub fn run(model: TrainModel, command_line: &str) -> Result<()> {
     match model {
@@ -181,35 +222,10 @@ fn encoder(a: &EncoderArgs, command_line: &str) -> Result<()> {
     };
     let train = frames(Split::Train, a.train_subjects, "train")?;
     let val = frames(Split::Val, a.val_subjects, "val")?;
-    let settings = TrainSettings {
-        epochs: a.epochs,
-        batch: a.batch,
-        learning_rate: a.learning_rate,
-        weight_decay: 1e-4,
-        seed: a.seed,
-    };
-    let description = format!(
-        "linear-probe frames at random neck poses (sono_scan::landmark_frames): train seeds 0-{} x {}, val seeds 0-{} x {}, seed {}",
-        a.train_subjects.saturating_sub(1),
-        a.frames_per_subject,
-        a.val_subjects.saturating_sub(1),
-        a.frames_per_subject,
-        a.seed
-    );
-    let shipped = train_and_ship::<EncoderTraining>(
-        &config,
-        &train,
-        &val,
-        &settings,
-        &Run {
-            out: &a.out,
-            quiet: a.quiet,
-            model: ENCODER_MODEL,
-            description,
-            command_line,
-            params: config.init(&sono_policies::cpu(0)).params(),
-        },
-    )?;
+    let params = config.init(&sono_policies::cpu(0)).params();
+    let frames = "linear-probe frames at random neck poses (sono_scan::landmark_frames)";
+    let run = a.run(ENCODER_MODEL, frames, command_line, params);
+    let shipped = train_and_ship::<EncoderTraining>(&config, &train, &val, &a.settings(), &run)?;
     let outcome = &shipped.outcome;
     // The lateral head's shares of the image width, in mm.
     let width_mm = sono_scan::policies::carotid_image_width_m()? * 1e3;
@@ -326,35 +342,11 @@ fn body(a: &BodyArgs, command_line: &str) -> Result<()> {
     };
     let train = frames(Split::Train, a.train_subjects, "train")?;
     let val = frames(Split::Val, a.val_subjects, "val")?;
-    let settings = TrainSettings {
-        epochs: a.epochs,
-        batch: a.batch,
-        learning_rate: a.learning_rate,
-        weight_decay: 1e-4,
-        seed: a.seed,
-    };
-    let description = format!(
-        "overhead RGB-D frames over the breath, the camera jittered (sono_scan::body_frames): train seeds 0-{} x {}, val seeds 0-{} x {}, seed {}",
-        a.train_subjects.saturating_sub(1),
-        a.frames_per_subject,
-        a.val_subjects.saturating_sub(1),
-        a.frames_per_subject,
-        a.seed
-    );
-    let shipped = train_and_ship::<BodyTraining>(
-        &config,
-        &train,
-        &val,
-        &settings,
-        &Run {
-            out: &a.out,
-            quiet: a.quiet,
-            model: BODY_MODEL,
-            description,
-            command_line,
-            params: config.init(&sono_policies::cpu(0)).params(),
-        },
-    )?;
+    let params = config.init(&sono_policies::cpu(0)).params();
+    let frames =
+        "overhead RGB-D frames over the breath, the camera jittered (sono_scan::body_frames)";
+    let run = a.run(BODY_MODEL, frames, command_line, params);
+    let shipped = train_and_ship::<BodyTraining>(&config, &train, &val, &a.settings(), &run)?;
     let outcome = &shipped.outcome;
     let px = |m: &sono_policies::body::BodyMetrics| {
         m.pixel_error_mean
