@@ -58,6 +58,15 @@ pub struct EvalArgs {
     quiet: bool,
 }
 
+impl EvalArgs {
+    /// `--weights`, or the shipped weights of `model`.
+    fn weights_or_shipped(&self, model: &str) -> PathBuf {
+        self.weights
+            .clone()
+            .unwrap_or_else(|| sono_policies::weights::path(model))
+    }
+}
+
 pub fn run(a: &EvalArgs, command_line: &str) -> Result<()> {
     let split: Split = a.split.parse()?;
     std::fs::create_dir_all(&a.out)
@@ -140,10 +149,7 @@ const LANDMARK_FRAMES_PER_SUBJECT: usize = 100;
 
 fn landmarks(a: &EvalArgs, split: Split) -> Result<(serde_json::Value, String)> {
     sono_policies::set_threads(a.jobs);
-    let weights = a
-        .weights
-        .clone()
-        .unwrap_or_else(|| sono_policies::weights::path(ENCODER_MODEL));
+    let weights = a.weights_or_shipped(ENCODER_MODEL);
     let device = sono_policies::cpu(0);
     let (model, config, _) = load_encoder(&weights, &device)?;
     let bar = bar(a.quiet, a.trials, "subjects");
@@ -224,10 +230,7 @@ fn body(a: &EvalArgs, split: Split) -> Result<(serde_json::Value, String)> {
     use sono_scan::region::LIFT_RADIUS_PX;
     use sono_sim::patient::landmarks::BodyKeypoints;
     sono_policies::set_threads(a.jobs);
-    let weights = a
-        .weights
-        .clone()
-        .unwrap_or_else(|| sono_policies::weights::path(BODY_MODEL));
+    let weights = a.weights_or_shipped(BODY_MODEL);
     let detector = BodyDetector::load(&weights)?;
     let bin_of = |bmi: f64| BMI_EDGES.iter().rposition(|e| bmi >= *e).unwrap_or(0);
     let mut bins: Vec<KeypointErrors> = (0..BMI_EDGES.len() * KEYPOINTS)
@@ -288,7 +291,7 @@ fn body(a: &EvalArgs, split: Split) -> Result<(serde_json::Value, String)> {
         e.sort_by(f64::total_cmp);
         if !e.is_empty() {
             cell.error_mean_mm = e.iter().sum::<f64>() / e.len() as f64;
-            cell.error_p95_mm = e[((e.len() - 1) as f64 * 0.95).round() as usize];
+            cell.error_p95_mm = sono_policies::p95(&e);
         }
         cell.pixel_error_mean = cell.pixel_sum / cell.frames.max(1) as f64;
     }

@@ -93,6 +93,18 @@ impl BodyKeypointNet {
         self.num_params()
     }
 
+    /// The keypoints' pixels of each frame `[B, CHANNELS, H, W]`: `[frame][keypoint] = [u, v]`.
+    pub fn pixels(&self, frames: Tensor<4>) -> Vec<[[f64; 2]; KEYPOINTS]> {
+        let p = self
+            .forward(frames)
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("the keypoints are f32");
+        p.chunks_exact(2 * KEYPOINTS)
+            .map(|f| std::array::from_fn(|k| [f64::from(f[2 * k]), f64::from(f[2 * k + 1])]))
+            .collect()
+    }
+
     /// The keypoints' pixels `[B, KEYPOINTS, 2]` (u, v of the frame) of frames `[B, CHANNELS, H, W]`.
     pub fn forward(&self, frames: Tensor<4>) -> Tensor<3> {
         let mut x = frames;
@@ -249,17 +261,7 @@ pub fn predict(
     let mut out = Vec::with_capacity(set.len());
     let indices: Vec<usize> = (0..set.len()).collect();
     for chunk in indices.chunks(batch.max(1)) {
-        let p = net
-            .forward(set.inputs(chunk, device))
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap_or_default();
-        for f in 0..chunk.len() {
-            out.push(std::array::from_fn(|k| {
-                let at = (f * KEYPOINTS + k) * 2;
-                [f64::from(p[at]), f64::from(p[at + 1])]
-            }));
-        }
+        out.extend(net.pixels(set.inputs(chunk, device)));
     }
     out
 }
@@ -445,14 +447,6 @@ impl BodyDetector {
             ),
             &self.device,
         );
-        let p = self
-            .net
-            .forward(x)
-            .into_data()
-            .try_into_vec::<f32>()
-            .unwrap_or_default();
-        Ok(std::array::from_fn(|k| {
-            [f64::from(p[2 * k]), f64::from(p[2 * k + 1])]
-        }))
+        Ok(self.net.pixels(x).pop().expect("one frame in, one out"))
     }
 }

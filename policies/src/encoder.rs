@@ -369,10 +369,7 @@ pub fn evaluate(
     let n = set.len().max(1) as f64;
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
     lateral.sort_by(f64::total_cmp);
-    let p95 = lateral
-        .get(((lateral.len() as f64 * 0.95) as usize).min(lateral.len().saturating_sub(1)))
-        .copied()
-        .unwrap_or(0.0);
+    let p95 = crate::p95(&lateral);
     EncoderMetrics {
         frames: set.len(),
         loss: loss_sum / n,

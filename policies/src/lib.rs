@@ -50,3 +50,12 @@ pub fn set_threads(threads: usize) -> bool {
         .build_global()
         .is_ok()
 }
+
+/// The 95th percentile of values sorted ascending, as every evaluation here reports it: the value at
+/// index floor(0.95 n) (the last one for small n); 0 for no values.
+pub fn p95(sorted: &[f64]) -> f64 {
+    sorted
+        .get(((sorted.len() as f64 * 0.95) as usize).min(sorted.len().saturating_sub(1)))
+        .copied()
+        .unwrap_or(0.0)
+}

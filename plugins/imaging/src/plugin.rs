@@ -101,10 +101,17 @@ impl std::fmt::Debug for FramesInFlight {
 
 type Formed = (UltrasoundFrame, RgbdFrame);
 
-struct FrameJob {
+/// The instant a frame shows.
+#[derive(Clone, Copy, Debug)]
+struct FrameStamp {
     time_s: f64,
     step: u64,
+    /// The true probe pose the frame was formed at.
     world_from_probe: Isometry3<f64>,
+}
+
+struct FrameJob {
+    stamp: FrameStamp,
     made: Made,
 }
 
@@ -117,34 +124,32 @@ enum Made {
 impl FrameJob {
     /// Waits for the frame if it is still forming.
     fn wait(&mut self) {
-        if let Made::Forming(rx) = &self.made {
-            let result = rx
-                .lock()
-                .unwrap_or_else(std::sync::PoisonError::into_inner)
-                .recv()
-                .expect("a frame job always sends its result");
-            self.made = Made::Done(Box::new(
-                result.unwrap_or_else(|panic| std::panic::resume_unwind(panic)),
-            ));
-        }
+        self.receive(true);
     }
 
     /// Whether the frame is formed, without waiting.
     fn poll(&mut self) -> bool {
-        if let Made::Forming(rx) = &self.made {
-            let received = rx
-                .lock()
-                .unwrap_or_else(std::sync::PoisonError::into_inner)
-                .try_recv();
-            match received {
-                Ok(result) => {
-                    self.made = Made::Done(Box::new(
-                        result.unwrap_or_else(|panic| std::panic::resume_unwind(panic)),
-                    ))
-                }
+        self.receive(false)
+    }
+
+    /// Takes the frame from the pool if it is there (waiting for it if `wait`); whether it is formed.
+    fn receive(&mut self, wait: bool) -> bool {
+        let Made::Forming(rx) = &self.made else {
+            return true;
+        };
+        let rx = rx.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        let result = if wait {
+            rx.recv().expect("a frame job always sends its result")
+        } else {
+            match rx.try_recv() {
+                Ok(result) => result,
                 Err(_) => return false,
             }
-        }
+        };
+        drop(rx);
+        self.made = Made::Done(Box::new(
+            result.unwrap_or_else(|panic| std::panic::resume_unwind(panic)),
+        ));
         true
     }
 }
@@ -175,7 +180,7 @@ pub fn settle_frames(
     while let Some(job) = in_flight.jobs.front_mut() {
         let ready = match settle {
             Settle::Ready => job.poll(),
-            Settle::Before(step) if job.step < step => {
+            Settle::Before(step) if job.stamp.step < step => {
                 job.wait();
                 true
             }
@@ -188,16 +193,7 @@ pub fn settle_frames(
         let Made::Done(formed) = job.made else {
             unreachable!("a ready job is done")
         };
-        let (ultrasound, wrist_frame) = *formed;
-        publish(
-            latest,
-            wrist,
-            ultrasound,
-            wrist_frame,
-            job.time_s,
-            job.step,
-            job.world_from_probe,
-        );
+        publish(latest, wrist, *formed, job.stamp);
         each(latest, wrist);
         published += 1;
     }
@@ -207,19 +203,16 @@ pub fn settle_frames(
 fn publish(
     latest: &mut LatestUltrasound,
     wrist: &mut LatestWristCamera,
-    ultrasound: UltrasoundFrame,
-    wrist_frame: RgbdFrame,
-    time_s: f64,
-    step: u64,
-    world_from_probe: Isometry3<f64>,
+    (ultrasound, wrist_frame): Formed,
+    stamp: FrameStamp,
 ) {
     latest.frame = Some(ultrasound);
-    latest.time_s = time_s;
-    latest.step = step;
-    latest.world_from_probe = world_from_probe;
+    latest.time_s = stamp.time_s;
+    latest.step = stamp.step;
+    latest.world_from_probe = stamp.world_from_probe;
     latest.frames_rendered += 1;
     wrist.frame = Some(wrist_frame);
-    wrist.time_s = time_s;
+    wrist.time_s = stamp.time_s;
     wrist.frame_index = latest.frames_rendered;
 }
 
@@ -348,28 +341,23 @@ fn render_ultrasound(
     }
     health.missing_since_s = None;
     clock.last_s = Some(s.time_s);
+    let stamp = FrameStamp {
+        time_s: s.time_s,
+        step: s.step,
+        world_from_probe: s.world_from_probe,
+    };
     let form = FrameInputs {
         imager: imager.clone(),
-        world_from_probe: s.world_from_probe,
+        stamp,
         face: sim.0.face.clone(),
         contact: s.contact.clone(),
-        time_s: s.time_s,
         pressing_force_n: s.true_pressing_force_n().max(0.0),
         world_from_camera: s.world_from_probe * probe_from_wrist_camera(),
         scene: CameraScene::of(&sim.0),
     };
     match *delivery {
         FrameDelivery::Immediate => {
-            let (ultrasound, wrist_frame) = form.form();
-            publish(
-                &mut latest,
-                &mut wrist,
-                ultrasound,
-                wrist_frame,
-                s.time_s,
-                s.step,
-                s.world_from_probe,
-            );
+            publish(&mut latest, &mut wrist, form.form(), stamp);
         }
         FrameDelivery::Pipelined => {
             // At most two frames in the making: the simulation waits for the imager when it is slower.
@@ -386,9 +374,7 @@ fn render_ultrasound(
                 let _ = tx.send(formed);
             });
             in_flight.jobs.push_back(FrameJob {
-                time_s: s.time_s,
-                step: s.step,
-                world_from_probe: s.world_from_probe,
+                stamp,
                 made: Made::Forming(Mutex::new(rx)),
             });
         }
@@ -398,10 +384,9 @@ fn render_ultrasound(
 /// Everything one instant's two images are formed from, owned.
 struct FrameInputs {
     imager: UltrasoundImager,
-    world_from_probe: Isometry3<f64>,
+    stamp: FrameStamp,
     face: Vec<sono_sim::probe::FaceElement>,
     contact: sono_sim::contact::ContactField,
-    time_s: f64,
     pressing_force_n: f64,
     world_from_camera: Isometry3<f64>,
     scene: CameraScene,
@@ -412,10 +397,10 @@ impl FrameInputs {
     /// frames on any number of threads).
     fn form(&self) -> Formed {
         let view = ProbeView {
-            world_from_probe: &self.world_from_probe,
+            world_from_probe: &self.stamp.world_from_probe,
             face: &self.face,
             contact: &self.contact,
-            time_s: self.time_s,
+            time_s: self.stamp.time_s,
             pressing_force_n: self.pressing_force_n,
         };
         rayon::join(

@@ -201,7 +201,6 @@ impl ActiveDecider {
         }
     }
 
-    /// Keeps the scan's frames in [`ActiveDecider::album`].
     /// Whether this decision maker's frames may wait to be published until it decides (pipelined
     /// delivery): a policy driving on its own, which looks at frames only then. Anyone who reacts to
     /// every frame (a demonstrator, an operator who took the probe) gets them at once.
@@ -260,6 +259,7 @@ impl ActiveDecider {
         self
     }
 
+    /// Keeps the scan's frames in [`ActiveDecider::album`].
     pub fn keeping_frames(mut self) -> Self {
         self.album = Some(FrameAlbum::default());
         self

@@ -28,7 +28,7 @@ use sono_imaging::camera::{CameraConfig, RgbdFrame, render_rgbd, world_from_over
 use sono_imaging::raster::{robot_solids, without_robot};
 use sono_policies::body::BodyDetector;
 use sono_sim::patient::body::PatientBody;
-use sono_sim::patient::landmarks::{SkinPoint, skin_point};
+use sono_sim::patient::landmarks::SkinPoint;
 use sono_sim::subject::Subject;
 use sono_sim::world::SimWorld;
 
@@ -83,10 +83,10 @@ impl BodyLandmarks {
     /// The subject's true landmarks on the skin at end-exhale: the reference a detector is scored
     /// against (never an input of a run that claims to plan from what it senses).
     pub fn truth(subject: &Subject, body: &PatientBody) -> Option<Self> {
-        let t = &subject.torso;
+        let k = sono_sim::patient::landmarks::BodyKeypoints::of(subject, body)?;
         Some(Self {
-            xiphoid_m: skin_point(body, t.xiphoid_x_m, 0.0)?.position_m,
-            navel_m: skin_point(body, t.navel_x_m, 0.0)?.position_m,
+            xiphoid_m: k.xiphoid().position_m,
+            navel_m: k.navel().position_m,
         })
     }
 
@@ -437,6 +437,7 @@ fn start_point(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use sono_sim::patient::landmarks::skin_point;
 
     /// A flat body top 0.2 m over the bed, x in [0, 0.5], y in [-0.15, 0.15], on a 5 mm grid.
     fn box_cloud() -> Vec<Point3<f64>> {
