@@ -8,6 +8,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use sono_policies::body::{BODY_MODEL, BodyKeypointConfig, BodyTraining};
 use sono_policies::checkpoint::RunFiles;
 use sono_policies::encoder::{LandmarkEncoderConfig, LandmarkSet};
+use sono_policies::liver::{LIVER_MODEL, LiverMetrics, LiverNetConfig, LiverSet, LiverTraining};
 use sono_policies::manifest::{DataSummary, Manifest};
 use sono_policies::train::{
     ENCODER_MODEL, EncoderTraining, Outcome, Supervised, TrainSettings, train_supervised,
@@ -19,6 +20,7 @@ use sono_policies::ultradp::train::{ChunkTrainSettings, train_chunk_model};
 use sono_scan::body_frames::body_frames;
 use sono_scan::demo_chunks::{demo_chunks, episode_files};
 use sono_scan::landmark_frames::landmark_frames;
+use sono_scan::liver_frames::liver_frames;
 use sono_sim::subject::Split;
 
 #[derive(Subcommand, Debug)]
@@ -29,6 +31,10 @@ pub enum TrainModel {
     /// The body-keypoint detector (xiphoid, navel, nipples) on overhead RGB-D frames of `train`
     /// subjects (validation: `val` subjects), labelled from the subjects' truth. Resumes from --out.
     Body(BodyArgs),
+    /// The liver perception (standard plane, intercostal, organ segmentation) on curvilinear frames
+    /// at and near the standard planes of `train` subjects (validation: `val` subjects), labelled
+    /// from the frame truth. Resumes from --out.
+    Liver(LiverArgs),
     /// UltraDP's diffusion policy on recorded carotid demonstrations (`collect`), with the shipped
     /// landmark encoder frozen; `--without wrench` (or pose) trains an ablation. Resumes from --out.
     Ultradp(ChunkArgs),
@@ -76,7 +82,7 @@ pub struct ChunkArgs {
     quiet: bool,
 }
 
-/// The arguments of a model trained on simulated frames (`EncoderArgs`, `BodyArgs`): one definition,
+/// The arguments of a model trained on simulated frames (`EncoderArgs`, `BodyArgs`, `LiverArgs`): one definition,
 /// each command with its own defaults (those of its shipped weights), and the settings and data
 /// description a run takes from them.
 macro_rules! frame_model_args {
@@ -175,10 +181,20 @@ frame_model_args!(BodyArgs {
     out: "out/train/body",
 });
 
+frame_model_args!(LiverArgs {
+    train_subjects: 200,
+    frames_per_subject: 50,
+    epochs: 15,
+    batch: 64,
+    learning_rate: 2e-3,
+    out: "out/train/liver",
+});
+
 pub fn run(model: TrainModel, command_line: &str) -> Result<()> {
     match model {
         TrainModel::Encoder(args) => encoder(&args, command_line),
         TrainModel::Body(args) => body(&args, command_line),
+        TrainModel::Liver(args) => liver(&args, command_line),
         TrainModel::Ultradp(args) => chunk_model(Method::Diffusion, &args, command_line),
         TrainModel::Bc(args) => chunk_model(Method::Bc, &args, command_line),
         TrainModel::Curves { run } => {
@@ -370,6 +386,65 @@ fn body(a: &BodyArgs, command_line: &str) -> Result<()> {
         shipped.weights.display(),
         outcome.best_epoch,
         px(&outcome.best)
+    );
+    Ok(())
+}
+
+fn liver(a: &LiverArgs, command_line: &str) -> Result<()> {
+    sono_policies::set_threads(a.threads);
+    let config = LiverNetConfig::new();
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let frames = |split: Split, subjects: u64, name: &str| -> Result<LiverSet> {
+        let cache = a.out.join(format!(
+            "frames-{name}-{subjects}x{}-seed{}-{}px.bin",
+            a.frames_per_subject, a.seed, config.input_px
+        ));
+        if let Ok(set) = LiverSet::load(&cache) {
+            return Ok(set);
+        }
+        let bar = bar(a.quiet, subjects, &format!("{name} frames"));
+        let set = liver_frames(
+            split,
+            0..subjects,
+            a.frames_per_subject,
+            &config,
+            a.seed,
+            |_| bar.inc(1),
+        )?;
+        bar.finish_and_clear();
+        set.save(&cache)?;
+        Ok(set)
+    };
+    let train = frames(Split::Train, a.train_subjects, "train")?;
+    let val = frames(Split::Val, a.val_subjects, "val")?;
+    let params = config.init(&sono_policies::cpu(0)).params();
+    let frames =
+        "curvilinear frames at, near and away from the standard planes (sono_scan::liver_frames)";
+    let run = a.run(LIVER_MODEL, frames, command_line, params);
+    let shipped = train_and_ship::<LiverTraining>(&config, &train, &val, &a.settings(), &run)?;
+    let line = |m: &LiverMetrics| {
+        format!(
+            "plane accuracy {:.3}, macro F1 {:.3}, intercostal accuracy {:.3}, segmentation aAcc {:.3}, mIoU {:.3}",
+            m.plane_accuracy, m.plane_macro_f1, m.intercostal_accuracy, m.seg_aacc, m.seg_miou
+        )
+    };
+    let outcome = &shipped.outcome;
+    for e in &outcome.log {
+        println!(
+            "epoch {:>2}: train loss {:.4}, validation loss {:.4}, {} ({:.0} s)",
+            e.epoch,
+            e.train_loss,
+            e.validation.loss,
+            line(&e.validation),
+            e.seconds
+        );
+    }
+    println!(
+        "wrote {} (epoch {}: validation {})",
+        shipped.weights.display(),
+        outcome.best_epoch,
+        line(&outcome.best)
     );
     Ok(())
 }

@@ -92,6 +92,36 @@ pub fn write_csv<R: AsRef<[f64]>>(
     w.flush().map_err(|e| err(e.to_string()))
 }
 
+/// Writes a data file: `header` as one JSON line, then the bytes of `body`, one part after another.
+/// Written to a temporary file and renamed, so the file is whole or absent.
+pub fn write_blob<H: Serialize>(
+    path: &Path,
+    header: &H,
+    body: &[&[u8]],
+) -> Result<(), PolicyError> {
+    let err = file_error(path);
+    let mut bytes = serde_json::to_vec(header).map_err(|e| err(e.to_string()))?;
+    bytes.push(b'\n');
+    for part in body {
+        bytes.extend_from_slice(part);
+    }
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, bytes).map_err(|e| err(e.to_string()))?;
+    std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))
+}
+
+/// Reads a file [`write_blob`] wrote: its header and the bytes after it.
+pub fn read_blob<H: DeserializeOwned>(path: &Path) -> Result<(H, Vec<u8>), PolicyError> {
+    let err = file_error(path);
+    let mut bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
+    let split = bytes
+        .iter()
+        .position(|b| *b == b'\n')
+        .ok_or_else(|| err("no header line".into()))?;
+    let header = serde_json::from_slice(&bytes[..split]).map_err(|e| err(e.to_string()))?;
+    Ok((header, bytes.split_off(split + 1)))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

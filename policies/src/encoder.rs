@@ -190,43 +190,22 @@ impl LandmarkSet {
     }
 
     /// Writes the set to `path`: a JSON header line (input size, frame count, labels), then the images'
-    /// bytes. Written to a temporary file and renamed, so a cache is whole or absent.
+    /// bytes, whole or not at all.
     pub fn save(&self, path: &std::path::Path) -> Result<(), crate::PolicyError> {
-        let err = |reason: String| crate::PolicyError::Checkpoint {
-            path: path.to_path_buf(),
-            reason,
-        };
-        let header = serde_json::to_string(&SetHeader {
+        let header = SetHeader {
             input_px: self.input_px,
             frames: self.len(),
             targets: self.targets.clone(),
-        })
-        .map_err(|e| err(e.to_string()))?;
-        let mut bytes = header.into_bytes();
-        bytes.push(b'\n');
-        bytes.extend_from_slice(&self.images);
-        let tmp = path.with_extension("tmp");
-        std::fs::write(&tmp, bytes).map_err(|e| err(e.to_string()))?;
-        std::fs::rename(&tmp, path).map_err(|e| err(e.to_string()))
+        };
+        crate::checkpoint::write_blob(path, &header, &[&self.images])
     }
 
     /// Reads a set [`LandmarkSet::save`] wrote, checking that its images are all there.
     pub fn load(path: &std::path::Path) -> Result<Self, crate::PolicyError> {
-        let err = |reason: String| crate::PolicyError::Checkpoint {
-            path: path.to_path_buf(),
-            reason,
-        };
-        let bytes = std::fs::read(path).map_err(|e| err(e.to_string()))?;
-        let split = bytes
-            .iter()
-            .position(|b| *b == b'\n')
-            .ok_or_else(|| err("no header line".into()))?;
-        let header: SetHeader =
-            serde_json::from_slice(&bytes[..split]).map_err(|e| err(e.to_string()))?;
-        let images = bytes[split + 1..].to_vec();
+        let (header, images): (SetHeader, _) = crate::checkpoint::read_blob(path)?;
         let want = header.frames * header.input_px * header.input_px;
         if images.len() != want || header.targets.len() != header.frames {
-            return Err(err(format!(
+            return Err(crate::checkpoint::file_error(path)(format!(
                 "{} image bytes and {} labels for {} frames of {} px",
                 images.len(),
                 header.targets.len(),
@@ -272,7 +251,7 @@ impl LandmarkSet {
 
 /// Square `px x px` grey frames as a `[B, 1, px, px]` tensor of grey levels over 255: the one conversion
 /// of training and run time.
-fn image_tensor(frames: &[&[u8]], px: usize, device: &Device) -> Tensor<4> {
+pub(crate) fn image_tensor(frames: &[&[u8]], px: usize, device: &Device) -> Tensor<4> {
     let v: Vec<f32> = frames
         .iter()
         .flat_map(|f| f.iter().map(|g| f32::from(*g) / 255.0))

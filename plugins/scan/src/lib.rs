@@ -31,6 +31,7 @@ pub mod hand;
 pub mod landmark_frames;
 pub mod live;
 pub mod liver;
+pub mod liver_frames;
 pub mod metrics;
 pub mod plot;
 pub mod policies;

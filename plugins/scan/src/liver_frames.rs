@@ -1,0 +1,211 @@
+//! Frames for the liver perception: the curvilinear probe at a standard plane's target (moved along
+//! the skin by up to 1 cm and turned by up to 6 deg about each axis), near one (3 cm, 20 deg: what a
+//! policy meets while it searches), and anywhere over the right upper abdomen and lower chest (mostly
+//! no standard plane), at random instants of the breath and forces; each frame labelled from its
+//! truth (plane class, intercostal flag, the segmentation classes of [`seg_class`]). Deterministic for
+//! the split, the seeds and the seed.
+
+use nalgebra::{UnitQuaternion, Vector3};
+use rand::Rng;
+use sono_imaging::planes::LiverPlanes;
+use sono_imaging::tissue::Label;
+use sono_imaging::views::{CURVILINEAR_PROBE, LIVER_VIEW_FORCE_N, SkinPose, ViewSpec};
+use sono_policies::liver::{LiverNetConfig, LiverSet, LiverTarget};
+use sono_sim::patient::body::PatientBody;
+use sono_sim::patient::landmarks::skin_point;
+use sono_sim::subject::{Split, Subject};
+
+/// The segmentation class (`sono_policies::liver::SEG_NAMES`) of a tissue label: the organs the
+/// abdominal paper segments that our anatomy has; skin, fat, muscle, unnamed soft tissue and the neck's
+/// structures are background.
+pub fn seg_class(label: Label) -> u8 {
+    match label {
+        Label::Liver => 1,
+        Label::PortalVein => 2,
+        Label::HepaticVein => 3,
+        Label::InferiorVenaCava => 4,
+        Label::Aorta => 5,
+        Label::Gallbladder => 6,
+        Label::Kidney => 7,
+        Label::RibTransverse | Label::RibLongitudinal => 8,
+        Label::RibShadow => 9,
+        Label::Diaphragm => 10,
+        Label::Lung => 11,
+        _ => 0,
+    }
+}
+
+/// Share of the frames placed at a standard plane's target (moved and turned a little: most of these
+/// show the plane), and near it (farther: most do not; a first measurement put 2 of 80 such frames in
+/// a standard plane with the near spread for all).
+pub const AT_TARGET_SHARE: f64 = 0.4;
+pub const NEAR_TARGET_SHARE: f64 = 0.3;
+pub const AT_TARGET_SPREAD: (f64, f64) = (0.01, 6.0);
+pub const NEAR_TARGET_SPREAD: (f64, f64) = (0.03, 20.0);
+
+/// A random view (see the module's text); `None` off the skin (draw again).
+pub fn random_liver_view(
+    subject: &Subject,
+    body: &PatientBody,
+    planes: &LiverPlanes,
+    rng: &mut impl Rng,
+) -> Option<ViewSpec> {
+    let force_n = rng.random_range(0.5..1.6) * LIVER_VIEW_FORCE_N;
+    let draw: f64 = rng.random();
+    let spread = if draw < AT_TARGET_SHARE {
+        Some(AT_TARGET_SPREAD)
+    } else if draw < AT_TARGET_SHARE + NEAR_TARGET_SHARE {
+        Some(NEAR_TARGET_SPREAD)
+    } else {
+        None
+    };
+    if let Some((shift_m, turn_deg)) = spread {
+        let t = planes.target(rng.random_range(1..=8))?;
+        let p = t.skin.position_m;
+        let skin = skin_point(
+            body,
+            p.x + rng.random_range(-shift_m..shift_m),
+            p.y + rng.random_range(-shift_m..shift_m),
+        )?;
+        let turn = |axis: Vector3<f64>, rng: &mut dyn rand::RngCore| {
+            UnitQuaternion::from_axis_angle(
+                &nalgebra::Unit::new_normalize(axis),
+                rng.random_range(-turn_deg..turn_deg).to_radians(),
+            )
+        };
+        let rotation = t.rotation
+            * turn(Vector3::x(), rng)
+            * turn(Vector3::y(), rng)
+            * turn(Vector3::z(), rng);
+        return Some(ViewSpec {
+            skin,
+            rotation,
+            force_n,
+            probe: CURVILINEAR_PROBE,
+        });
+    }
+    let t = &subject.torso;
+    ViewSpec::on_skin(
+        body,
+        &SkinPose {
+            x_m: rng.random_range(t.navel_x_m..t.xiphoid_x_m + 0.08),
+            y_m: rng.random_range(-0.05..t.abdomen_half_width_m),
+            heading_deg: rng.random_range(-90.0..90.0),
+            tilt_deg: rng.random_range(-20.0..20.0),
+            fan_deg: rng.random_range(-25.0..25.0),
+            force_n,
+            probe: CURVILINEAR_PROBE,
+        },
+    )
+}
+
+/// `per_subject` frames of each subject `split`/`seeds` at random liver views (see the module's
+/// text), downsampled for a network of `config`. `progress` hears each subject done.
+pub fn liver_frames(
+    split: Split,
+    seeds: std::ops::Range<u64>,
+    per_subject: usize,
+    config: &LiverNetConfig,
+    seed: u64,
+    mut progress: impl FnMut(usize),
+) -> anyhow::Result<LiverSet> {
+    use rand::SeedableRng;
+    use sono_imaging::anatomy::PatientAnatomy;
+    use sono_imaging::bmode::{BmodeRenderer, ImagingConfig, ProbeView};
+    use sono_imaging::speckle::ScatterField;
+    use sono_imaging::torso::TorsoAnatomy;
+    let probe = sono_sim::probe::ProbeSpec::load(&sono_sim::assets::probe(CURVILINEAR_PROBE))?;
+    let face = probe.face_elements();
+    let renderer = BmodeRenderer::new(ImagingConfig::for_probe(&probe));
+    let class_of: Vec<u8> = Label::ALL.iter().map(|&l| seg_class(l)).collect();
+    let mut set = LiverSet::new(config.input_px, config.seg_side());
+    for (done, subject_seed) in seeds.enumerate() {
+        let subject = Subject::generate(split, subject_seed);
+        let body = PatientBody::from_subject(&subject);
+        let anatomy = PatientAnatomy::new(&subject);
+        let planes = LiverPlanes::new(&subject, &body, &TorsoAnatomy::new(&subject));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(
+            seed ^ subject_seed.wrapping_mul(0x9e37_79b9_7f4a_7c15),
+        );
+        let mut made = 0;
+        while made < per_subject {
+            let time_s = rng.random_range(0.0..10.0);
+            let scatter_seed = rng.random();
+            let Some(spec) = random_liver_view(&subject, &body, &planes, &mut rng) else {
+                continue;
+            };
+            let placed = spec.place(&face, &body);
+            let frame = renderer.render(
+                &anatomy,
+                &ScatterField { seed: scatter_seed },
+                &ProbeView {
+                    world_from_probe: &placed.world_from_probe,
+                    face: &face,
+                    contact: &placed.contact,
+                    time_s,
+                    pressing_force_n: placed.pressing_force_n,
+                },
+            );
+            let classes: Vec<u8> = frame
+                .labels
+                .iter()
+                .map(|&l| class_of.get(usize::from(l)).copied().unwrap_or(0))
+                .collect();
+            set.push(
+                &frame.pixels,
+                &classes,
+                frame.width,
+                frame.height,
+                LiverTarget {
+                    plane: frame.truth.liver_plane,
+                    intercostal: frame.truth.intercostal,
+                },
+            );
+            made += 1;
+        }
+        progress(done + 1);
+    }
+    Ok(set)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use sono_policies::liver::{SEG_CLASSES, SEG_NAMES};
+
+    #[test]
+    fn every_segmentation_class_has_a_tissue() {
+        for c in 0..SEG_CLASSES {
+            assert!(
+                Label::ALL.iter().any(|&l| usize::from(seg_class(l)) == c),
+                "no tissue label is {}",
+                SEG_NAMES[c]
+            );
+        }
+    }
+
+    /// How the labels of a small set spread (printed: a measurement for the design, not a bound
+    /// beyond what any useful set needs).
+    #[test]
+    fn frames_near_the_targets_show_standard_planes_and_the_labels_repeat_for_a_seed() {
+        let config = LiverNetConfig::new();
+        let a = liver_frames(Split::Train, 0..2, 40, &config, 3, |_| {}).unwrap();
+        let b = liver_frames(Split::Train, 0..2, 40, &config, 3, |_| {}).unwrap();
+        assert_eq!(a, b);
+        let mut per_class = [0usize; sono_policies::liver::PLANE_CLASSES];
+        for t in &a.targets {
+            per_class[t.plane as usize] += 1;
+        }
+        let intercostal = a.targets.iter().filter(|t| t.intercostal).count();
+        let liver = (0..a.len()).filter(|&i| a.seg_of(i).contains(&1)).count();
+        eprintln!(
+            "plane classes {per_class:?}, intercostal {intercostal}, liver in {liver} of {}",
+            a.len()
+        );
+        assert!(
+            per_class[1..].iter().sum::<usize>() > 0,
+            "no standard plane at all"
+        );
+        assert!(liver > a.len() / 2);
+    }
+}
