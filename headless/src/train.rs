@@ -182,9 +182,9 @@ frame_model_args!(BodyArgs {
 });
 
 frame_model_args!(LiverArgs {
-    train_subjects: 200,
+    train_subjects: 300,
     frames_per_subject: 50,
-    epochs: 15,
+    epochs: 12,
     batch: 64,
     learning_rate: 2e-3,
     out: "out/train/liver",

@@ -175,7 +175,7 @@ pub struct LiverTarget {
 
 /// The loss of a batch: cross-entropy of the plane, binary cross-entropy of the intercostal flag
 /// (`[B, 1]` as 0/1), per-pixel cross-entropy of the segmentation (`[B, S, S]` classes), summed with
-/// weights 1, 0.5, 1.
+/// weights 1, 1, 1.
 pub fn loss(
     heads: &LiverHeads,
     plane: Tensor<1, Int>,
@@ -193,7 +193,7 @@ pub fn loss(
     let seg_ce = -log_softmax(heads.seg.clone(), 1)
         .gather(1, seg.reshape([b, 1, sh, sw]))
         .mean();
-    plane_ce + ic_bce * 0.5 + seg_ce
+    plane_ce + ic_bce + seg_ce
 }
 
 /// Frames as the network's input, with their labels.

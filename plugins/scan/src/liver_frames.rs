@@ -1,7 +1,7 @@
 //! Frames for the liver perception: the curvilinear probe at a standard plane's target (moved along
 //! the skin by up to 1 cm and turned by up to 6 deg about each axis), near one (3 cm, 20 deg: what a
-//! policy meets while it searches), and anywhere over the right upper abdomen and lower chest (mostly
-//! no standard plane), at random instants of the breath and forces; each frame labelled from its
+//! policy meets while it searches), around the intercostal search's poses, and anywhere over the
+//! right upper abdomen and lower chest (mostly no standard plane), at random instants of the breath and forces; each frame labelled from its
 //! truth (plane class, intercostal flag, the segmentation classes of [`seg_class`]). Deterministic for
 //! the split, the seeds and the seed.
 
@@ -35,13 +35,40 @@ pub fn seg_class(label: Label) -> u8 {
     }
 }
 
-/// Share of the frames placed at a standard plane's target (moved and turned a little: most of these
-/// show the plane), and near it (farther: most do not; a first measurement put 2 of 80 such frames in
-/// a standard plane with the near spread for all).
-pub const AT_TARGET_SHARE: f64 = 0.4;
-pub const NEAR_TARGET_SHARE: f64 = 0.3;
-pub const AT_TARGET_SPREAD: (f64, f64) = (0.01, 6.0);
-pub const NEAR_TARGET_SPREAD: (f64, f64) = (0.03, 20.0);
+/// How far a view lies from a target: shifts along the skin's x and y (m), turns about the probe's
+/// x (the fan), y and z axes (deg), each drawn uniformly within +-.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Spread {
+    pub shift_m: [f64; 2],
+    pub turn_deg: [f64; 3],
+}
+
+/// At a standard plane's target (most of these show the plane).
+pub const AT_TARGET: Spread = Spread {
+    shift_m: [0.01, 0.01],
+    turn_deg: [6.0, 6.0, 6.0],
+};
+/// Near one (most do not: a first measurement put 2 of 80 such frames in a standard plane).
+pub const NEAR_TARGET: Spread = Spread {
+    shift_m: [0.03, 0.03],
+    turn_deg: [20.0, 20.0, 20.0],
+};
+/// Around plane 7's intercostal target, as the intercostal search and its fan move the probe (over
+/// ribs and between them: the intercostal classifier's cases).
+pub const INTERCOSTAL_SEARCH: Spread = Spread {
+    shift_m: [0.04, 0.03],
+    turn_deg: [30.0, 20.0, 30.0],
+};
+/// Shares of the views at a target, near one and around the intercostal search; the rest lie
+/// anywhere over the right upper abdomen and lower chest. (A first set without the intercostal
+/// share, 40 / 30 / 0 %, had 6.7 % intercostal frames and a classifier of F1 0.62 for them; 15 % of
+/// the views there gave 9.5 %.)
+pub const AT_TARGET_SHARE: f64 = 0.3;
+pub const NEAR_TARGET_SHARE: f64 = 0.2;
+pub const INTERCOSTAL_SEARCH_SHARE: f64 = 0.25;
+
+/// The plane of the intercostal search.
+const INTERCOSTAL_PLANE: u8 = 7;
 
 /// A random view (see the module's text); `None` off the skin (draw again).
 pub fn random_liver_view(
@@ -52,31 +79,30 @@ pub fn random_liver_view(
 ) -> Option<ViewSpec> {
     let force_n = rng.random_range(0.5..1.6) * LIVER_VIEW_FORCE_N;
     let draw: f64 = rng.random();
-    let spread = if draw < AT_TARGET_SHARE {
-        Some(AT_TARGET_SPREAD)
+    let around = if draw < AT_TARGET_SHARE {
+        Some((rng.random_range(1..=8), AT_TARGET))
     } else if draw < AT_TARGET_SHARE + NEAR_TARGET_SHARE {
-        Some(NEAR_TARGET_SPREAD)
+        Some((rng.random_range(1..=8), NEAR_TARGET))
+    } else if draw < AT_TARGET_SHARE + NEAR_TARGET_SHARE + INTERCOSTAL_SEARCH_SHARE {
+        Some((INTERCOSTAL_PLANE, INTERCOSTAL_SEARCH))
     } else {
         None
     };
-    if let Some((shift_m, turn_deg)) = spread {
-        let t = planes.target(rng.random_range(1..=8))?;
+    if let Some((plane, spread)) = around {
+        let t = planes.target(plane)?;
         let p = t.skin.position_m;
-        let skin = skin_point(
-            body,
-            p.x + rng.random_range(-shift_m..shift_m),
-            p.y + rng.random_range(-shift_m..shift_m),
-        )?;
-        let turn = |axis: Vector3<f64>, rng: &mut dyn rand::RngCore| {
+        let mut shift = |k: usize| rng.random_range(-spread.shift_m[k]..=spread.shift_m[k]);
+        let (dx, dy) = (shift(0), shift(1));
+        let skin = skin_point(body, p.x + dx, p.y + dy)?;
+        let mut turn = |axis: Vector3<f64>, k: usize| {
+            let deg = spread.turn_deg[k];
             UnitQuaternion::from_axis_angle(
                 &nalgebra::Unit::new_normalize(axis),
-                rng.random_range(-turn_deg..turn_deg).to_radians(),
+                rng.random_range(-deg..=deg).to_radians(),
             )
         };
-        let rotation = t.rotation
-            * turn(Vector3::x(), rng)
-            * turn(Vector3::y(), rng)
-            * turn(Vector3::z(), rng);
+        let rotation =
+            t.rotation * turn(Vector3::x(), 0) * turn(Vector3::y(), 1) * turn(Vector3::z(), 2);
         return Some(ViewSpec {
             skin,
             rotation,
@@ -171,15 +197,14 @@ pub fn liver_frames(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use sono_policies::liver::{SEG_CLASSES, SEG_NAMES};
+    use sono_policies::liver::SEG_NAMES;
 
     #[test]
     fn every_segmentation_class_has_a_tissue() {
-        for c in 0..SEG_CLASSES {
+        for (c, name) in SEG_NAMES.iter().enumerate() {
             assert!(
                 Label::ALL.iter().any(|&l| usize::from(seg_class(l)) == c),
-                "no tissue label is {}",
-                SEG_NAMES[c]
+                "no tissue label is {name}"
             );
         }
     }

@@ -4,7 +4,11 @@
 //! - `--task landmarks`: the shipped landmark encoder on frames at random neck poses (presence
 //!   accuracy, lateral error in mm, bifurcation F1);
 //! - `--task body`: the shipped body-keypoint detector on overhead frames, each keypoint lifted to 3-D
-//!   with the depth there and compared with the subject's truth (error in mm by BMI bin).
+//!   with the depth there and compared with the subject's truth (error in mm by BMI bin);
+//! - `--task liver-perception`: the shipped liver perception (standard plane, intercostal, organ
+//!   segmentation) on curvilinear frames, with the paper's scores and bootstrap intervals ([`liver`]).
+
+mod liver;
 
 use std::path::PathBuf;
 
@@ -23,15 +27,17 @@ use crate::train::bar;
 
 #[derive(Args, Debug)]
 pub struct EvalArgs {
-    /// What to evaluate: decision makers on the carotid scan, or the landmark encoder.
-    #[arg(long, value_parser = ["carotid", "landmarks", "body"])]
+    /// What to evaluate: decision makers on the carotid scan, the landmark encoder, the body-keypoint
+    /// detector, or the liver perception.
+    #[arg(long, value_parser = ["carotid", "landmarks", "body", "liver-perception"])]
     task: String,
     /// Decision makers (registered names, comma separated) for `--task carotid`.
     #[arg(long, value_delimiter = ',', default_value = "vs")]
     methods: Vec<String>,
     #[arg(long, value_parser = ["train", "val", "unseen"], default_value = "unseen")]
     split: String,
-    /// Trials per method (carotid), or subjects (landmarks: 100 frames each; body: 4 each).
+    /// Trials per method (carotid), or subjects (landmarks: 100 frames each; body: 4 each;
+    /// liver-perception: 40 each).
     #[arg(long, default_value_t = 100)]
     trials: u64,
     /// Trial i uses subject S + i of the split.
@@ -43,8 +49,8 @@ pub struct EvalArgs {
     /// Longest a method drives before its episode ends unfinished (simulated s).
     #[arg(long, default_value_t = 40.0, value_parser = crate::bounded(1.0, 3600.0, "s"))]
     max_s: f64,
-    /// Weights of the encoder (`--task landmarks`) or the body-keypoint detector (`--task body`;
-    /// default: the shipped ones).
+    /// Weights of the encoder (`--task landmarks`), the body-keypoint detector (`--task body`) or
+    /// the liver perception (`--task liver-perception`); default: the shipped ones.
     #[arg(long)]
     weights: Option<PathBuf>,
     #[arg(long, default_value = "out/eval")]
@@ -75,6 +81,7 @@ pub fn run(a: &EvalArgs, command_line: &str) -> Result<()> {
     let (json, table) = match a.task.as_str() {
         "carotid" => carotid(a, split)?,
         "body" => body(a, split)?,
+        "liver-perception" => liver::perception(a, split)?,
         _ => landmarks(a, split)?,
     };
     let report = Report {
@@ -196,6 +203,15 @@ const BODY_FRAMES_PER_SUBJECT: usize = 4;
 /// BMI bins of the body-keypoint table: lower edges (the paper's normal-vector threshold is 24).
 const BMI_EDGES: [f64; 4] = [0.0, 24.0, 28.0, 32.0];
 
+/// A BMI bin as the tables write it: `< 24`, `24-28`, `>= 32`.
+fn bmi_label(from: f64, to: Option<f64>) -> String {
+    match to {
+        Some(to) if from == 0.0 => format!("< {to:.0}"),
+        Some(to) => format!("{from:.0}-{to:.0}"),
+        None => format!(">= {from:.0}"),
+    }
+}
+
 /// One keypoint's errors in one BMI bin.
 #[derive(Debug, Default, Serialize)]
 struct KeypointErrors {
@@ -299,14 +315,15 @@ fn body(a: &EvalArgs, split: Split) -> Result<(serde_json::Value, String)> {
         "| keypoint | BMI | frames | error mean / p95 (mm) | pixel error | not lifted |\n|---|---|---|---|---|---|\n",
     );
     for c in bins.iter().filter(|c| c.frames > 0) {
-        let bmi = match c.bmi_to {
-            Some(to) if c.bmi_from == 0.0 => format!("< {to:.0}"),
-            Some(to) => format!("{:.0}-{to:.0}", c.bmi_from),
-            None => format!(">= {:.0}", c.bmi_from),
-        };
         table += &format!(
-            "| {} | {bmi} | {} | {:.1} / {:.1} | {:.2} | {} |\n",
-            c.keypoint, c.frames, c.error_mean_mm, c.error_p95_mm, c.pixel_error_mean, c.not_lifted
+            "| {} | {} | {} | {:.1} / {:.1} | {:.2} | {} |\n",
+            c.keypoint,
+            bmi_label(c.bmi_from, c.bmi_to),
+            c.frames,
+            c.error_mean_mm,
+            c.error_p95_mm,
+            c.pixel_error_mean,
+            c.not_lifted
         );
     }
     let report = BodyReport {
