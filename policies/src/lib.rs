@@ -18,6 +18,7 @@
 //! Models run on [`cpu`]: Flex, one thread by default (batch-1 inference gains nothing from a second
 //! one and the simulation needs it), seeded for determinism.
 
+pub mod average;
 pub mod body;
 pub mod checkpoint;
 pub mod diffusion;
@@ -25,6 +26,8 @@ pub mod encoder;
 pub mod error;
 pub mod liver;
 pub mod manifest;
+pub mod plane_reward;
+pub mod sac;
 pub mod scores;
 pub mod servo;
 pub mod train;

@@ -187,25 +187,27 @@ mod tests {
         c
     }
 
+    fn close(a: f64, b: f64) -> bool {
+        (a - b).abs() < 1e-12
+    }
+
     #[test]
     fn scores_match_a_worked_example() {
         let c = example();
         assert_eq!(c.total(), 6);
-        assert!((c.accuracy() - 4.0 / 6.0).abs() < 1e-12);
+        assert!(close(c.accuracy(), 4.0 / 6.0));
         // Class 0: tp 2, predicted 2, support 3. Class 1: tp 1, predicted 2, support 2.
         // Class 2: tp 1, predicted 2, support 1. Class 3: absent and never predicted.
-        assert_eq!(c.precision(0), 1.0);
-        assert!((c.recall(0) - 2.0 / 3.0).abs() < 1e-12);
-        assert!((c.f1(0) - 0.8).abs() < 1e-12);
-        assert_eq!((c.precision(1), c.recall(1), c.f1(1)), (0.5, 0.5, 0.5));
-        assert_eq!((c.precision(2), c.recall(2)), (0.5, 1.0));
-        assert!((c.iou(0) - 2.0 / 3.0).abs() < 1e-12);
-        assert!((c.iou(1) - 1.0 / 3.0).abs() < 1e-12);
-        assert_eq!(c.iou(2), 0.5);
+        assert!(close(c.precision(0), 1.0) && close(c.recall(0), 2.0 / 3.0));
+        assert!(close(c.f1(0), 0.8));
+        assert!(close(c.precision(1), 0.5) && close(c.recall(1), 0.5) && close(c.f1(1), 0.5));
+        assert!(close(c.precision(2), 0.5) && close(c.recall(2), 1.0));
+        assert!(close(c.iou(0), 2.0 / 3.0) && close(c.iou(1), 1.0 / 3.0) && close(c.iou(2), 0.5));
         assert_eq!(c.present(), vec![0, 1, 2]);
-        assert!((c.macro_recall() - (2.0 / 3.0 + 0.5 + 1.0) / 3.0).abs() < 1e-12);
-        assert!((c.miou() - (2.0 / 3.0 + 1.0 / 3.0 + 0.5) / 3.0).abs() < 1e-12);
-        assert_eq!(c.macc(), c.macro_recall());
+        assert!(close(c.macro_recall(), (2.0 / 3.0 + 0.5 + 1.0) / 3.0));
+        assert!(close(c.macro_precision(), (1.0 + 0.5 + 0.5) / 3.0));
+        assert!(close(c.miou(), (2.0 / 3.0 + 1.0 / 3.0 + 0.5) / 3.0));
+        assert!(close(c.macc(), c.macro_recall()));
     }
 
     #[test]
@@ -221,13 +223,16 @@ mod tests {
             })
             .collect();
         let all = bootstrap(&groups, 500, 1, Confusion::accuracy);
-        assert!((all.value - 0.8).abs() < 1e-12, "{all:?}");
+        assert!(close(all.value, 0.8), "{all:?}");
         assert!(all.low < all.value && all.value < all.high, "{all:?}");
         assert_eq!(all, bootstrap(&groups, 500, 1, Confusion::accuracy));
         let few = bootstrap(&groups[..8], 500, 1, Confusion::accuracy);
         assert!(few.high - few.low > all.high - all.low, "{few:?} {all:?}");
         // One group repeated: no spread.
         let same = bootstrap(&vec![groups[3].clone(); 10], 200, 1, Confusion::accuracy);
-        assert_eq!((same.low, same.high), (same.value, same.value));
+        assert!(
+            close(same.low, same.value) && close(same.high, same.value),
+            "{same:?}"
+        );
     }
 }

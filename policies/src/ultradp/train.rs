@@ -15,7 +15,6 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use burn::module::{ModuleMapper, ModuleVisitor, Param};
 use burn::optim::{AdamWConfig, GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use rand::SeedableRng;
@@ -256,7 +255,7 @@ fn run<M: ChunkNet>(
         loss_n += 1;
         let grads = GradientsParams::from_grads(loss.backward(), &model);
         model = optimiser.step(settings.learning_rate_at(step), model, grads);
-        ema = blend(ema, &model, settings.ema_decay_at(step));
+        ema = crate::average::blend(ema, &model, settings.ema_decay_at(step));
         let done = step + 1;
         if done.is_multiple_of(settings.eval_every) || done == settings.steps {
             let (validation_loss, validation_action_mse) = validate(
@@ -350,47 +349,6 @@ fn validate<M: ChunkNet>(
         n += part.len();
     }
     (loss / n as f64, mse / n as f64)
-}
-
-/// The parameters of a module, flattened, in visiting order.
-struct Collect(Vec<Tensor<1>>);
-
-impl ModuleVisitor for Collect {
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let t = param.val().inner();
-        let n = t.shape().num_elements();
-        self.0.push(t.reshape([n]));
-    }
-}
-
-/// Blends each parameter with the collected one of the same place: `decay * self + (1 - decay) *
-/// other`.
-struct Blend {
-    other: std::vec::IntoIter<Tensor<1>>,
-    decay: f64,
-}
-
-impl ModuleMapper for Blend {
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let Some(other) = self.other.next() else {
-            return param;
-        };
-        let decay = self.decay;
-        param.map(|t| {
-            let dims = t.dims();
-            t.mul_scalar(decay) + other.reshape(dims).mul_scalar(1.0 - decay)
-        })
-    }
-}
-
-/// The EMA after one more step of `model`.
-fn blend<M: ChunkNet>(ema: M, model: &M, decay: f64) -> M {
-    let mut collect = Collect(Vec::new());
-    model.visit(&mut collect);
-    ema.map(&mut Blend {
-        other: collect.0.into_iter(),
-        decay,
-    })
 }
 
 fn write_log(path: &Path, log: &[StepLog]) -> Result<(), PolicyError> {
