@@ -92,8 +92,8 @@ mod tests {
         // An organ comes into view, or leaves it.
         assert!(close(reward(0.2, 0.0, 800.0), 0.5));
         assert!(close(reward(0.2, 800.0, 0.0), -0.5));
-        // Both seen: 2 / (1 + 1.001^-1000) - 1 = 0.4621 (1.001^-1000 = 0.36770).
-        assert!((reward(0.2, 1000.0, 2000.0) - 0.4621).abs() < 1e-4);
+        // Both seen: 2 / (1 + 1.001^-1000) - 1 = 0.4619 (1.001^-1000 = e^-0.9995 = 0.36806).
+        assert!((reward(0.2, 1000.0, 2000.0) - 0.4619).abs() < 1e-4);
         assert!(close(
             reward(0.2, 2000.0, 1000.0),
             -reward(0.2, 1000.0, 2000.0)
