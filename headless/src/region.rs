@@ -13,18 +13,13 @@ use sono_scan::region::{
 };
 use sono_sim::subject::Subject;
 
-/// The curvilinear probe the liver is scanned with (it rides on the arm in the camera's view).
-const LIVER_PROBE: &str = "curvilinear_c5_2";
-
 /// Upscaling of the 160 x 120 overhead frame in `region.png`.
 const SCALE: u32 = 4;
 
 /// Plans the region for `subject`, writes `region.json` and `region.png` into `out`, and returns a
 /// one-line summary.
 pub fn run(subject: Subject, seed: u64, truth: bool, out: &Path) -> Result<String> {
-    let robot = sono_sim::robot::config::RobotConfig::load(&sono_sim::assets::robot())?;
-    let probe = sono_sim::probe::ProbeSpec::load(&sono_sim::assets::probe(LIVER_PROBE))?;
-    let world = sono_sim::world::SimWorld::new(&robot, probe, subject, Default::default(), seed)?;
+    let world = sono_scan::region::planning_world(subject, seed)?;
     let detector = if truth {
         None
     } else {

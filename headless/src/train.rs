@@ -35,6 +35,9 @@ pub enum TrainModel {
     /// at and near the standard planes of `train` subjects (validation: `val` subjects), labelled
     /// from the frame truth. Resumes from --out.
     Liver(LiverArgs),
+    /// A liver plane's SAC policy, learning in the simulation (physics, controllers, imaging and the
+    /// shipped liver perception) on `train` subjects, each searched from its planned start.
+    Sac(SacArgs),
     /// UltraDP's diffusion policy on recorded carotid demonstrations (`collect`), with the shipped
     /// landmark encoder frozen; `--without wrench` (or pose) trains an ablation. Resumes from --out.
     Ultradp(ChunkArgs),
@@ -190,11 +193,41 @@ frame_model_args!(LiverArgs {
     out: "out/train/liver",
 });
 
+#[derive(Args, Debug)]
+pub struct SacArgs {
+    /// The standard plane (1-8).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=8))]
+    plane: u8,
+    /// Training subjects: `train` seeds 0 to N-1, one after another.
+    #[arg(long, default_value_t = 40)]
+    subjects: u64,
+    /// Environment steps on each subject.
+    #[arg(long, default_value_t = 200)]
+    steps_per_subject: u64,
+    /// Random actions before the policy acts and learns.
+    #[arg(long, default_value_t = 500)]
+    warmup_steps: u64,
+    #[arg(long, default_value_t = 1)]
+    updates_per_step: usize,
+    #[arg(long, default_value_t = 256)]
+    hidden: usize,
+    #[arg(long, default_value_t = 128)]
+    batch: usize,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    #[arg(long, default_value_t = 2)]
+    threads: usize,
+    /// Run folder: the log and the actor's weights. Default `out/train/sac-planeN`.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
 pub fn run(model: TrainModel, command_line: &str) -> Result<()> {
     match model {
         TrainModel::Encoder(args) => encoder(&args, command_line),
         TrainModel::Body(args) => body(&args, command_line),
         TrainModel::Liver(args) => liver(&args, command_line),
+        TrainModel::Sac(args) => sac(&args),
         TrainModel::Ultradp(args) => chunk_model(Method::Diffusion, &args, command_line),
         TrainModel::Bc(args) => chunk_model(Method::Bc, &args, command_line),
         TrainModel::Curves { run } => {
@@ -445,6 +478,107 @@ fn liver(a: &LiverArgs, command_line: &str) -> Result<()> {
         shipped.weights.display(),
         outcome.best_epoch,
         line(&outcome.best)
+    );
+    Ok(())
+}
+
+fn sac(a: &SacArgs) -> Result<()> {
+    use sono_policies::sac::{ReplayBuffer, Sac, SacConfig};
+    use sono_scan::plane_search::{
+        ACTION_DIM, Learner, SearchStats, learner_rng, organ_weights, search_subject, state_dim,
+    };
+    use std::sync::{Arc, Mutex};
+    sono_policies::set_threads(a.threads);
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("out/train/sac-plane{}", a.plane)));
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let perception = sono_policies::liver::LiverPerception::shipped()?;
+    let detector = sono_policies::body::BodyDetector::shipped()?;
+    let started = std::time::Instant::now();
+    let weights = organ_weights(&perception, 1000..1040, 100)?;
+    println!(
+        "organ weights of plane {}: {:?} ({:.0} s)",
+        a.plane,
+        weights[usize::from(a.plane - 1)]
+            .0
+            .iter()
+            .map(|w| (w * 1000.0).round() / 1000.0)
+            .collect::<Vec<_>>(),
+        started.elapsed().as_secs_f64()
+    );
+    let features = perception.feature_dim();
+    let config = SacConfig::new(state_dim(features), ACTION_DIM)
+        .with_hidden(a.hidden)
+        .with_batch(a.batch);
+    let learner = Arc::new(Mutex::new(Learner {
+        sac: Sac::new(config, a.seed),
+        buffer: ReplayBuffer::new(state_dim(features), ACTION_DIM, 200_000),
+        rng: learner_rng(a.seed),
+        perception,
+        weights,
+        warmup_steps: a.warmup_steps,
+        updates_per_step: a.updates_per_step,
+        stats: SearchStats::default(),
+    }));
+    let mut rows = Vec::new();
+    for subject_seed in 0..a.subjects {
+        let t0 = std::time::Instant::now();
+        let before = learner.lock().expect("learner").stats;
+        let subject = sono_sim::subject::Subject::generate(Split::Train, subject_seed);
+        let outcome = search_subject(
+            &learner,
+            &detector,
+            subject,
+            a.plane,
+            a.seed ^ subject_seed,
+            a.steps_per_subject,
+            true,
+        )?;
+        let after = learner.lock().expect("learner").stats;
+        let steps = after.steps - before.steps;
+        let paths = after.paths - before.paths;
+        let wall_s = t0.elapsed().as_secs_f64();
+        let row = [
+            subject_seed as f64,
+            steps as f64,
+            paths as f64,
+            (after.successes - before.successes) as f64,
+            (after.return_sum - before.return_sum) / paths.max(1) as f64,
+            wall_s,
+            steps as f64 / wall_s,
+            outcome.driven_s,
+            after.last_update.map_or(f64::NAN, |u| u.alpha),
+        ];
+        println!(
+            "subject {subject_seed}: {steps} steps, {paths} paths, {} reached, return {:.3} a path, {:.1} s ({:.0} steps/s), {:?}",
+            row[3], row[4], wall_s, row[6], outcome.status
+        );
+        rows.push(row);
+        sono_policies::checkpoint::write_csv(
+            &out.join("search.csv"),
+            &[
+                "subject",
+                "steps",
+                "paths",
+                "reached",
+                "return_per_path",
+                "wall_s",
+                "steps_per_s",
+                "driven_s",
+                "alpha",
+            ],
+            &rows,
+        )?;
+    }
+    let l = learner.lock().expect("learner");
+    let weights = out.join(format!("sac_plane{}.bpk", a.plane));
+    l.sac.save_actor(&weights)?;
+    println!(
+        "wrote {} ({:.0} s)",
+        weights.display(),
+        started.elapsed().as_secs_f64()
     );
     Ok(())
 }

@@ -581,6 +581,7 @@ pub fn load_liver_net(
 pub struct LiverPerception {
     net: LiverNet,
     input_px: usize,
+    feature_dim: usize,
     device: Device,
 }
 
@@ -589,8 +590,14 @@ impl LiverPerception {
         Self {
             net: net.valid(),
             input_px: config.input_px,
+            feature_dim: config.feature_dim,
             device,
         }
+    }
+
+    /// The size of a reading's feature vector.
+    pub fn feature_dim(&self) -> usize {
+        self.feature_dim
     }
 
     /// The perception of `weights`, read through its manifest (errors name the file).

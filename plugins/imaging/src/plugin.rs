@@ -78,6 +78,25 @@ pub enum FrameDelivery {
     Pipelined,
 }
 
+/// When frames are formed.
+#[derive(Resource, Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum FrameSchedule {
+    /// At the imager's rate, as a probe streams them (every run a person watches, records or scores).
+    #[default]
+    Stream,
+    /// Only the frames a decision maker reads: one in the step before each decision
+    /// ([`FrameRequest`]), none between. For a policy's training, where nobody watches, records or
+    /// scores the frames in between.
+    BeforeDecisions,
+}
+
+/// When the next decision reads a frame (the decision door sets it; [`FrameSchedule::BeforeDecisions`]
+/// forms the frame in the step that ends at that time).
+#[derive(Resource, Debug, Clone, Copy, PartialEq, Default)]
+pub struct FrameRequest {
+    pub at_s: Option<f64>,
+}
+
 /// Frames in the making or made and not yet published (pipelined delivery), oldest first.
 #[derive(Resource, Default)]
 pub struct FramesInFlight {
@@ -265,6 +284,8 @@ impl Plugin for ImagingPlugin {
             .init_resource::<LatestUltrasound>()
             .init_resource::<LatestWristCamera>()
             .init_resource::<FrameDelivery>()
+            .init_resource::<FrameSchedule>()
+            .init_resource::<FrameRequest>()
             .init_resource::<FramesInFlight>()
             .init_resource::<FrameClock>()
             .configure_sets(
@@ -309,6 +330,7 @@ fn render_ultrasound(
     rate: Res<ImagingRate>,
     fault: Res<ImagingFault>,
     delivery: Res<FrameDelivery>,
+    (schedule, request): (Res<FrameSchedule>, Res<FrameRequest>),
     mut clock: ResMut<FrameClock>,
     mut in_flight: ResMut<FramesInFlight>,
     mut latest: ResMut<LatestUltrasound>,
@@ -320,9 +342,14 @@ fn render_ultrasound(
     };
     let s = sim.0.state();
     let period_s = 1.0 / rate.0;
-    let due = clock
-        .last_s
-        .is_none_or(|last_s| s.time_s - last_s >= period_s - 1e-9);
+    let due = match *schedule {
+        FrameSchedule::Stream => clock
+            .last_s
+            .is_none_or(|last_s| s.time_s - last_s >= period_s - 1e-9),
+        FrameSchedule::BeforeDecisions => request.at_s.is_some_and(|at_s| {
+            s.time_s + 1e-9 >= at_s && clock.last_s.is_none_or(|last_s| last_s + 1e-9 < at_s)
+        }),
+    };
     if !due {
         return;
     }

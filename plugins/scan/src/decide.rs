@@ -46,8 +46,8 @@ use sono_decide::{
     RgbdImage, Sensed, Task, UltrasoundImage,
 };
 use sono_imaging::plugin::{
-    FrameDelivery, FramesInFlight, ImagingPlugin, LatestUltrasound, LatestWristCamera, Settle,
-    UltrasoundImager, settle_frames,
+    FrameDelivery, FrameRequest, FrameSchedule, FramesInFlight, ImagingPlugin, LatestUltrasound,
+    LatestWristCamera, Settle, UltrasoundImager, settle_frames,
 };
 use sono_record::plugin::{Marks, RecordPlugin, Recording, Sink};
 use sono_record::prelude::EpisodeRecorder;
@@ -58,6 +58,7 @@ use crate::album::FrameAlbum;
 use crate::demo::{DemoReport, Demonstrator, Privileged, imager_for, start_assist};
 use crate::metrics::TaskScore;
 use crate::scan::{RunLimits, ScanApp, ScanSystems};
+use crate::scenario::Scenario;
 use crate::status::{Ending, RunStatus};
 use crate::task::demo_scenario;
 
@@ -122,6 +123,8 @@ pub struct ActiveDecider {
     frames_seen: u64,
     /// Frames formed in the step they are due even for a policy ([`ActiveDecider::immediate_frames`]).
     immediate_frames: bool,
+    /// Frames formed only for the decisions ([`ActiveDecider::frames_for_decisions_only`]).
+    frames_for_decisions_only: bool,
     ultrasound: Option<Arc<UltrasoundImage>>,
     wrist: Option<Arc<RgbdImage>>,
 }
@@ -196,6 +199,7 @@ impl ActiveDecider {
             album: None,
             frames_seen: 0,
             immediate_frames: false,
+            frames_for_decisions_only: false,
             ultrasound: None,
             wrist: None,
         }
@@ -256,6 +260,14 @@ impl ActiveDecider {
     /// other decision maker, instead of pipelined (the same episode, more wall time: for comparison).
     pub fn immediate_frames(mut self) -> Self {
         self.immediate_frames = true;
+        self
+    }
+
+    /// A policy's frames formed only where it reads them, one before each decision
+    /// ([`FrameSchedule::BeforeDecisions`]): for its training, where nobody watches, records or scores
+    /// the frames between (the task's score then counts these frames only).
+    pub fn frames_for_decisions_only(mut self) -> Self {
+        self.frames_for_decisions_only = true;
         self
     }
 
@@ -409,6 +421,8 @@ fn cartesian(world_from_probe: nalgebra::Isometry3<f64>, pressing_force_n: f64) 
 #[derive(bevy::ecs::system::SystemParam)]
 struct Door<'w> {
     routine: ResMut<'w, ActiveRoutine>,
+    /// When the next decision reads a frame (a scan without imaging has none to ask for).
+    frame_request: Option<ResMut<'w, FrameRequest>>,
     target: ResMut<'w, TargetCommand>,
     taken: ResMut<'w, DecisionTaken>,
     operator: ResMut<'w, OperatorCommand>,
@@ -641,6 +655,10 @@ fn drive_decider(
                     door.taken.0 = Some((now, action));
                 }
                 a.next_action_s = now + a.action_period_s;
+                if let Some(request) = door.frame_request.as_mut() {
+                    // The policy reads a frame when its queue has run out.
+                    request.at_s = a.queue.is_empty().then_some(a.next_action_s);
+                }
             }
             door.target.command = Some(cartesian(target.world_from_probe, target.pressing_force_n));
             door.target.stamp_s = target.stamp_s;
@@ -749,11 +767,29 @@ pub fn run_decider_recorded(
     recorder: Option<EpisodeRecorder>,
 ) -> Result<(PolicyOutcome, Option<EpisodeRecorder>)> {
     let scenario = demo_scenario(task, &subject, seed)?;
+    run_decider_in(task, scenario, subject, active, max_driven_s, recorder)
+}
+
+/// [`run_decider_recorded`] from `scenario` (its routine makes contact where its landmark says):
+/// a liver plane's search starts where the scan region puts that plane's start.
+pub fn run_decider_in(
+    task: Task,
+    scenario: Scenario,
+    subject: Subject,
+    active: ActiveDecider,
+    max_driven_s: f64,
+    recorder: Option<EpisodeRecorder>,
+) -> Result<(PolicyOutcome, Option<EpisodeRecorder>)> {
+    let seed = scenario.seed;
     let recording = recorder.is_some();
     // A policy's frames are formed while the simulation steps on, unless every frame is recorded as
     // it comes.
     let pipelined =
         !recording && !active.immediate_frames && matches!(active.occupant, Occupant::Policy(_));
+    // Only the frames a policy reads, where nobody records them.
+    let for_decisions_only = !recording
+        && active.frames_for_decisions_only
+        && matches!(active.occupant, Occupant::Policy(_));
     let controller = scenario.controller.as_str().to_string();
     let mut scan = ScanApp::with_extras(&scenario, subject, None, |app| {
         if let Some(recorder) = recorder {
@@ -763,6 +799,9 @@ pub fn run_decider_recorded(
         set_decider(app, active);
         if pipelined {
             app.insert_resource(FrameDelivery::Pipelined);
+        }
+        if for_decisions_only {
+            app.insert_resource(FrameSchedule::BeforeDecisions);
         }
     })?;
     let limits = RunLimits {

@@ -33,6 +33,7 @@ pub mod live;
 pub mod liver;
 pub mod liver_frames;
 pub mod metrics;
+pub mod plane_search;
 pub mod plot;
 pub mod policies;
 pub mod region;

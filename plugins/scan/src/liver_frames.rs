@@ -7,6 +7,7 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 use rand::Rng;
+use sono_imaging::bmode::UltrasoundFrame;
 use sono_imaging::planes::LiverPlanes;
 use sono_imaging::tissue::Label;
 use sono_imaging::views::{CURVILINEAR_PROBE, LIVER_VIEW_FORCE_N, SkinPose, ViewSpec};
@@ -125,16 +126,16 @@ pub fn random_liver_view(
     )
 }
 
-/// `per_subject` frames of each subject `split`/`seeds` at random liver views (see the module's
-/// text), downsampled for a network of `config`. `progress` hears each subject done.
-pub fn liver_frames(
+/// Calls `f` with `per_subject` frames of each subject `split`/`seeds` at random liver views (see the
+/// module's text), and `progress` with each subject done.
+pub fn for_each_liver_frame(
     split: Split,
     seeds: std::ops::Range<u64>,
     per_subject: usize,
-    config: &LiverNetConfig,
     seed: u64,
+    mut f: impl FnMut(&UltrasoundFrame),
     mut progress: impl FnMut(usize),
-) -> anyhow::Result<LiverSet> {
+) -> anyhow::Result<()> {
     use rand::SeedableRng;
     use sono_imaging::anatomy::PatientAnatomy;
     use sono_imaging::bmode::{BmodeRenderer, ImagingConfig, ProbeView};
@@ -143,8 +144,6 @@ pub fn liver_frames(
     let probe = sono_sim::probe::ProbeSpec::load(&sono_sim::assets::probe(CURVILINEAR_PROBE))?;
     let face = probe.face_elements();
     let renderer = BmodeRenderer::new(ImagingConfig::for_probe(&probe));
-    let class_of: Vec<u8> = Label::ALL.iter().map(|&l| seg_class(l)).collect();
-    let mut set = LiverSet::new(config.input_px, config.seg_side());
     for (done, subject_seed) in seeds.enumerate() {
         let subject = Subject::generate(split, subject_seed);
         let body = PatientBody::from_subject(&subject);
@@ -161,7 +160,7 @@ pub fn liver_frames(
                 continue;
             };
             let placed = spec.place(&face, &body);
-            let frame = renderer.render(
+            f(&renderer.render(
                 &anatomy,
                 &ScatterField { seed: scatter_seed },
                 &ProbeView {
@@ -171,7 +170,32 @@ pub fn liver_frames(
                     time_s,
                     pressing_force_n: placed.pressing_force_n,
                 },
-            );
+            ));
+            made += 1;
+        }
+        progress(done + 1);
+    }
+    Ok(())
+}
+
+/// `per_subject` frames of each subject `split`/`seeds` at random liver views (see the module's
+/// text), downsampled for a network of `config`. `progress` hears each subject done.
+pub fn liver_frames(
+    split: Split,
+    seeds: std::ops::Range<u64>,
+    per_subject: usize,
+    config: &LiverNetConfig,
+    seed: u64,
+    progress: impl FnMut(usize),
+) -> anyhow::Result<LiverSet> {
+    let class_of: Vec<u8> = Label::ALL.iter().map(|&l| seg_class(l)).collect();
+    let mut set = LiverSet::new(config.input_px, config.seg_side());
+    for_each_liver_frame(
+        split,
+        seeds,
+        per_subject,
+        seed,
+        |frame| {
             let classes: Vec<u8> = frame
                 .labels
                 .iter()
@@ -187,10 +211,9 @@ pub fn liver_frames(
                     intercostal: frame.truth.intercostal,
                 },
             );
-            made += 1;
-        }
-        progress(done + 1);
-    }
+        },
+        progress,
+    )?;
     Ok(set)
 }
 

@@ -328,6 +328,22 @@ pub enum LandmarkSource<'a> {
     Detected(&'a BodyDetector),
 }
 
+/// The world a subject's region is planned in: the arm at home with the curvilinear probe, the
+/// subject on the bed.
+pub fn planning_world(subject: Subject, seed: u64) -> anyhow::Result<SimWorld> {
+    let robot = sono_sim::robot::config::RobotConfig::load(&sono_sim::assets::robot())?;
+    let probe = sono_sim::probe::ProbeSpec::load(&sono_sim::assets::probe(
+        sono_imaging::views::CURVILINEAR_PROBE,
+    ))?;
+    Ok(SimWorld::new(
+        &robot,
+        probe,
+        subject,
+        Default::default(),
+        seed,
+    )?)
+}
+
 /// Plans the region as a run does: the overhead camera's frame of `world` as it is now ([`planning_camera`],
 /// noise from `seed`), the landmarks from `source`, the arm's own points removed (it knows its pose).
 /// Returns the frame too, for showing the plan on it.

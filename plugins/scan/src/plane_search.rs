@@ -1,0 +1,451 @@
+//! A liver plane's search as a reinforcement-learning environment (the abdominal paper's per-plane
+//! SAC), run through the decision door with the real physics, controllers and imaging: the learner is
+//! a [`Policy`] whose every decision is one environment step.
+//!
+//! - **State**: the liver perception's features of the newest frame, the probe's target pose relative
+//!   to the plane's start (position in cm in the start's frame, and the rotation's quaternion: the
+//!   paper's 7-D pose), and the plane's one-hot label.
+//! - **Action** in [-1, 1]^5: a pose increment in the probe's frame, up to [`MAX_SHIFT_M`] along the
+//!   array and across it and [`MAX_TURN_DEG`] about each axis. The move into the tissue is the force
+//!   loop's, not the policy's (the paper's 7-D increment includes it; under force control it would
+//!   only fight the controller).
+//! - **Reward**: eq. 10 on the perception's reading (`sono_policies::plane_reward`): 1 when the target
+//!   plane's probability passes 0.95 (the path ends there), else the weighted organ area's change.
+//! - **Paths** of [`PATH_STEPS`] steps (the paper's maximum path length); then the probe goes back to
+//!   the start, moved by up to 1 cm and turned by up to 5 deg (a new start each path), over one second
+//!   without frames or learning.
+//! - The target stays within [`MAX_OFFSET_M`] and [`MAX_TILT_DEG`] of the start, as the paper's
+//!   controller limits its targets.
+
+use std::sync::{Arc, Mutex};
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use sono_decide::{Action, Decision, EpisodeContext, Observation, Policy};
+use sono_policies::liver::{LiverPerception, LiverReading, SEG_CLASSES};
+use sono_policies::plane_reward::{OrganWeights, SUCCESS_PROBABILITY, reward};
+use sono_policies::sac::{ReplayBuffer, Sac, Transition, UpdateLog};
+
+/// Steps of a path before the probe goes back to the start (the paper's maximum path length).
+pub const PATH_STEPS: usize = 11;
+/// Largest shift per step along each of the probe's x and y (m), and turn per step about each axis.
+pub const MAX_SHIFT_M: f64 = 0.005;
+pub const MAX_TURN_DEG: f64 = 4.0;
+/// How far the target may go from the start: distance (m) and angle (deg).
+pub const MAX_OFFSET_M: f64 = 0.06;
+pub const MAX_TILT_DEG: f64 = 35.0;
+/// A new path's start: the plane's start moved by up to this much along the skin (m) and turned by up
+/// to this much about each axis (deg).
+pub const START_JITTER_M: f64 = 0.01;
+pub const START_JITTER_DEG: f64 = 5.0;
+/// The way back to the start: this many actions of one decision period each (at most 7 cm in 2 s:
+/// over one second it once passed the supervisor's 0.1 m/s limit in contact).
+pub const RETURN_STEPS: usize = 20;
+/// Action dimensions.
+pub const ACTION_DIM: usize = 5;
+/// Planes the label one-hot covers.
+pub const PLANES: usize = 8;
+
+/// The SAC state's size for perception features of `feature_dim`.
+pub fn state_dim(feature_dim: usize) -> usize {
+    feature_dim + 7 + PLANES
+}
+
+/// The state of a frame's reading at `start_from_target` while searching `plane` (1-8).
+pub fn state(reading: &LiverReading, start_from_target: &Isometry3<f64>, plane: u8) -> Vec<f32> {
+    let mut s = reading.features.clone();
+    let t = start_from_target.translation.vector * 100.0;
+    s.extend([t.x, t.y, t.z].map(|v| v as f32));
+    let q = start_from_target.rotation.into_inner().coords;
+    s.extend([q.x, q.y, q.z, q.w].map(|v| v as f32));
+    s.extend((1..=PLANES as u8).map(|p| f32::from(u8::from(p == plane))));
+    s
+}
+
+/// The pose increment (probe frame) of an action in [-1, 1]^5.
+pub fn increment(action: &[f32]) -> Isometry3<f64> {
+    let a = |i: usize| f64::from(action[i].clamp(-1.0, 1.0));
+    let turn = MAX_TURN_DEG.to_radians();
+    Isometry3::from_parts(
+        Translation3::new(a(0) * MAX_SHIFT_M, a(1) * MAX_SHIFT_M, 0.0),
+        UnitQuaternion::from_scaled_axis(Vector3::new(a(2), a(3), a(4)) * turn),
+    )
+}
+
+/// `target` kept within reach of `start` ([`MAX_OFFSET_M`], [`MAX_TILT_DEG`]).
+pub fn within_reach(start: &Isometry3<f64>, target: Isometry3<f64>) -> Isometry3<f64> {
+    let rel = start.inverse() * target;
+    let mut v = rel.translation.vector;
+    if v.norm() > MAX_OFFSET_M {
+        v *= MAX_OFFSET_M / v.norm();
+    }
+    let angle = rel.rotation.angle();
+    let limit = MAX_TILT_DEG.to_radians();
+    let rotation = if angle > limit {
+        UnitQuaternion::identity().slerp(&rel.rotation, limit / angle)
+    } else {
+        rel.rotation
+    };
+    start * Isometry3::from_parts(Translation3::from(v), rotation)
+}
+
+/// The organ area (px of the frame) of each class in a reading of a `width x height` frame.
+pub fn area_px(reading: &LiverReading, width: usize, height: usize) -> [f64; SEG_CLASSES] {
+    let frame_px = (width * height) as f64;
+    reading.seg_shares().map(|share| share * frame_px)
+}
+
+/// What one step learned from, with the learner's last update.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SearchStats {
+    pub steps: u64,
+    pub paths: u64,
+    /// Paths that reached the plane (probability above 0.95).
+    pub successes: u64,
+    /// Sum of the rewards.
+    pub return_sum: f64,
+    pub last_update: Option<UpdateLog>,
+}
+
+/// The learner every subject's search shares: the SAC, its buffer and random stream, the perception
+/// it reads frames with, and each plane's organ weights.
+pub struct Learner {
+    pub sac: Sac,
+    pub buffer: ReplayBuffer,
+    pub rng: ChaCha8Rng,
+    pub perception: LiverPerception,
+    /// Organ weights of planes 1-8 (index plane - 1).
+    pub weights: Vec<OrganWeights>,
+    /// Random actions before the policy acts and learns.
+    pub warmup_steps: u64,
+    /// Gradient updates per environment step.
+    pub updates_per_step: usize,
+    pub stats: SearchStats,
+}
+
+impl std::fmt::Debug for Learner {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Learner")
+            .field("sac", &self.sac)
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The step before this one: what the policy saw and did.
+#[derive(Clone, Debug)]
+struct Last {
+    state: Vec<f32>,
+    action: Vec<f32>,
+    area_px: f64,
+}
+
+/// One subject's plane search, learning as it goes (or only acting, `learn == false`).
+#[derive(Debug)]
+pub struct PlaneSearch {
+    learner: Arc<Mutex<Learner>>,
+    plane: u8,
+    learn: bool,
+    /// Environment steps on this subject before the episode ends.
+    steps_budget: u64,
+    steps: u64,
+    start: Isometry3<f64>,
+    path_start: Isometry3<f64>,
+    target: Isometry3<f64>,
+    pressing_force_n: f64,
+    path_step: usize,
+    last: Option<Last>,
+    /// The last frame index read (a step needs a new frame).
+    last_frame: Option<u64>,
+    done: bool,
+}
+
+impl PlaneSearch {
+    pub fn new(learner: Arc<Mutex<Learner>>, plane: u8, learn: bool, steps_budget: u64) -> Self {
+        Self {
+            learner,
+            plane,
+            learn,
+            steps_budget,
+            steps: 0,
+            start: Isometry3::identity(),
+            path_start: Isometry3::identity(),
+            target: Isometry3::identity(),
+            pressing_force_n: 0.0,
+            path_step: 0,
+            last: None,
+            last_frame: None,
+            done: false,
+        }
+    }
+
+    /// The way back to a new start near the plane's: [`RETURN_STEPS`] equal steps.
+    fn go_back(&mut self, rng: &mut ChaCha8Rng) -> Decision {
+        let jitter = |rng: &mut ChaCha8Rng, r: f64| rng.random_range(-r..=r);
+        let turn = START_JITTER_DEG.to_radians();
+        let offset = Isometry3::from_parts(
+            Translation3::new(
+                jitter(rng, START_JITTER_M),
+                jitter(rng, START_JITTER_M),
+                0.0,
+            ),
+            UnitQuaternion::from_scaled_axis(Vector3::new(
+                jitter(rng, turn),
+                jitter(rng, turn),
+                jitter(rng, turn),
+            )),
+        );
+        self.path_start = self.start * offset;
+        let whole = self.target.inverse() * self.path_start;
+        let step = Isometry3::from_parts(
+            Translation3::from(whole.translation.vector / RETURN_STEPS as f64),
+            UnitQuaternion::identity().slerp(&whole.rotation, 1.0 / RETURN_STEPS as f64),
+        );
+        let mut actions = Vec::with_capacity(RETURN_STEPS);
+        for _ in 0..RETURN_STEPS {
+            self.target *= step;
+            actions.push(Action::new(step, self.pressing_force_n));
+        }
+        self.path_step = 0;
+        self.last = None;
+        Decision {
+            actions,
+            action_period_s: None,
+        }
+    }
+}
+
+impl Policy for PlaneSearch {
+    fn name(&self) -> &str {
+        "plane_search"
+    }
+
+    fn reset(&mut self, context: &EpisodeContext) {
+        self.start = context.world_from_probe;
+        self.path_start = self.start;
+        self.target = self.start;
+        self.pressing_force_n = context.pressing_force_n;
+        self.path_step = 0;
+        self.last = None;
+    }
+
+    fn act(&mut self, observation: &Observation) -> Decision {
+        let hold = Decision::one(Action::hold(self.pressing_force_n));
+        let Some(frame) = observation.ultrasound.as_ref() else {
+            return hold;
+        };
+        if self.last_frame == Some(frame.index) {
+            return hold;
+        }
+        self.last_frame = Some(frame.index);
+        let learner = Arc::clone(&self.learner);
+        let mut l = learner
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let l = &mut *l;
+        let reading = l.perception.read(&frame.pixels, frame.width, frame.height);
+        let weights = &l.weights[usize::from(self.plane - 1)];
+        let area = weights.area(&area_px(&reading, frame.width, frame.height));
+        let probability = reading.plane_probabilities[usize::from(self.plane)];
+        let state = state(&reading, &(self.start.inverse() * self.target), self.plane);
+        let reached = probability > SUCCESS_PROBABILITY;
+        if let Some(last) = self.last.take() {
+            let r = reward(probability, last.area_px, area);
+            l.stats.steps += 1;
+            l.stats.return_sum += r;
+            if self.learn {
+                l.buffer.push(&Transition {
+                    state: &last.state,
+                    action: &last.action,
+                    reward: r,
+                    next_state: &state,
+                    done: reached,
+                });
+                if l.stats.steps >= l.warmup_steps {
+                    for _ in 0..l.updates_per_step {
+                        l.stats.last_update = Some(l.sac.update(&l.buffer, &mut l.rng));
+                    }
+                }
+            }
+            self.steps += 1;
+            self.path_step += 1;
+        }
+        if self.steps >= self.steps_budget {
+            self.done = true;
+            return hold;
+        }
+        if reached || self.path_step >= PATH_STEPS {
+            l.stats.paths += 1;
+            l.stats.successes += u64::from(reached);
+            return self.go_back(&mut l.rng);
+        }
+        let action: Vec<f32> = if self.learn && l.stats.steps < l.warmup_steps {
+            (0..ACTION_DIM)
+                .map(|_| l.rng.random_range(-1.0..=1.0))
+                .collect()
+        } else if self.learn {
+            l.sac.act(&state, Some(&mut l.rng))
+        } else {
+            l.sac.act(&state, None)
+        };
+        let next = within_reach(&self.start, self.target * increment(&action));
+        let delta = self.target.inverse() * next;
+        self.target = next;
+        self.last = Some(Last {
+            state,
+            action,
+            area_px: area,
+        });
+        Decision::one(Action::new(delta, self.pressing_force_n))
+    }
+
+    fn finished(&self) -> Option<String> {
+        self.done
+            .then(|| format!("{} steps on this subject", self.steps))
+    }
+}
+
+/// Seeds a learner's random stream.
+pub fn learner_rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed ^ 0x5ac0_5ac0)
+}
+
+/// Each plane's organ weights: the perception's segmentation of frames of that plane (the frame
+/// truth says which, as the paper's sonographers labelled theirs), `frames_per_plane` of them at
+/// most, from `train` subjects `seeds`.
+pub fn organ_weights(
+    perception: &LiverPerception,
+    seeds: std::ops::Range<u64>,
+    frames_per_plane: usize,
+) -> anyhow::Result<Vec<OrganWeights>> {
+    let mut sum = vec![[0.0; SEG_CLASSES]; PLANES];
+    let mut count = [0usize; PLANES];
+    crate::liver_frames::for_each_liver_frame(
+        sono_sim::subject::Split::Train,
+        seeds,
+        20,
+        0x0a_5eed,
+        |frame| {
+            let plane = usize::from(frame.truth.liver_plane);
+            if plane == 0 || count[plane - 1] >= frames_per_plane {
+                return;
+            }
+            let reading = perception.read(&frame.pixels, frame.width, frame.height);
+            for (s, a) in
+                sum[plane - 1]
+                    .iter_mut()
+                    .zip(area_px(&reading, frame.width, frame.height))
+            {
+                *s += a;
+            }
+            count[plane - 1] += 1;
+        },
+        |_| {},
+    )?;
+    Ok(sum
+        .iter()
+        .zip(count)
+        .map(|(s, n)| OrganWeights::from_mean_areas(&s.map(|a| a / n.max(1) as f64)))
+        .collect())
+}
+
+/// One subject's search of `plane` (1-8) for `steps` environment steps: the region planned from the
+/// overhead camera with `detector`, the routine making contact at the plane's start, then the search
+/// through the decision door with only the frames it reads formed.
+pub fn search_subject(
+    learner: &Arc<Mutex<Learner>>,
+    detector: &sono_policies::body::BodyDetector,
+    subject: sono_sim::subject::Subject,
+    plane: u8,
+    seed: u64,
+    steps: u64,
+    learn: bool,
+) -> anyhow::Result<crate::decide::PolicyOutcome> {
+    use crate::region::{LandmarkSource, RegionConfig, plan_from_overhead, planning_world};
+    use anyhow::Context;
+    let world = planning_world(subject.clone(), seed)?;
+    let (region, _) = plan_from_overhead(
+        &world,
+        LandmarkSource::Detected(detector),
+        seed,
+        &RegionConfig::default(),
+    )
+    .with_context(|| format!("subject {}: no scan region", subject.id))?;
+    let start = region
+        .start(plane)
+        .with_context(|| format!("subject {}: no start for plane {plane}", subject.id))?;
+    let mut scenario = crate::task::demo_scenario(sono_decide::Task::Liver, &subject, seed)?;
+    scenario.landmark = crate::scenario::Landmark::SkinAbove {
+        x_m: start.skin.position_m.x,
+        y_m: start.skin.position_m.y,
+    };
+    let search = PlaneSearch::new(Arc::clone(learner), plane, learn, steps);
+    let active = crate::decide::ActiveDecider::policy(
+        Box::new(search),
+        sono_decide::Task::Liver,
+        subject.id.clone(),
+        seed,
+        sono_decide::DECISION_PERIOD_S,
+    )
+    .frames_for_decisions_only();
+    // A path of 11 steps and its way back take 3.1 s.
+    let max_driven_s = steps as f64 * 0.3 + 5.0;
+    Ok(crate::decide::run_decider_in(
+        sono_decide::Task::Liver,
+        scenario,
+        subject,
+        active,
+        max_driven_s,
+        None,
+    )?
+    .0)
+}
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn actions_move_the_probe_by_at_most_the_step_and_the_target_stays_in_reach() {
+        let full = increment(&[1.0, -1.0, 0.0, 0.0, 1.0]);
+        assert!((full.translation.vector.norm() - MAX_SHIFT_M * 2f64.sqrt()).abs() < 1e-12);
+        assert!((full.rotation.angle().to_degrees() - MAX_TURN_DEG).abs() < 1e-9);
+        // Out of range is clamped.
+        assert_eq!(
+            increment(&[5.0, 0.0, 0.0, 0.0, 0.0]),
+            increment(&[1.0, 0.0, 0.0, 0.0, 0.0])
+        );
+        let start = Isometry3::translation(0.3, 0.1, 0.2);
+        let far = start
+            * Isometry3::from_parts(
+                Translation3::new(0.2, 0.0, 0.0),
+                UnitQuaternion::from_scaled_axis(Vector3::new(1.2, 0.0, 0.0)),
+            );
+        let kept = start.inverse() * within_reach(&start, far);
+        assert!((kept.translation.vector.norm() - MAX_OFFSET_M).abs() < 1e-12);
+        assert!((kept.rotation.angle().to_degrees() - MAX_TILT_DEG).abs() < 1e-9);
+        let near = start * increment(&[0.5; 5]);
+        assert!(
+            (within_reach(&start, near).translation.vector - near.translation.vector).norm()
+                < 1e-15
+        );
+    }
+
+    #[test]
+    fn the_state_holds_the_features_the_pose_and_the_plane() {
+        let reading = LiverReading {
+            plane_probabilities: [0.0; 9],
+            intercostal_probability: 0.0,
+            seg: vec![0; 4],
+            seg_side: 2,
+            features: vec![0.5; 3],
+        };
+        let s = state(&reading, &Isometry3::translation(0.01, -0.02, 0.0), 3);
+        assert_eq!(s.len(), state_dim(3));
+        assert_eq!(&s[..3], &[0.5; 3]);
+        assert!((s[3] - 1.0).abs() < 1e-6 && (s[4] + 2.0).abs() < 1e-6);
+        assert!((s[9] - 1.0).abs() < 1e-6, "the identity's w");
+        let label: Vec<f32> = s[10..].to_vec();
+        assert_eq!(label, vec![0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    }
+}
