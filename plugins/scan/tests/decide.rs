@@ -569,3 +569,56 @@ fn pipelined_frames_make_the_same_episode_as_immediate_ones() {
     assert!(!album(&immediate).is_empty());
     assert_eq!(album(&pipelined), album(&immediate));
 }
+
+/// With frames only for the decisions (a policy's training), each decision after the first reads a
+/// new frame formed in the step that ends at its own instant, one frame per decision and none
+/// between; a chunk's queued actions ask for none until it has run.
+#[test]
+fn frames_for_decisions_only_come_one_per_decision_formed_at_its_instant() {
+    let policy = Slide::new(0.0005, 2, None);
+    let seen = policy.seen.clone();
+    let subject = subject();
+    let active = ActiveDecider::policy(
+        Box::new(policy),
+        Task::Carotid,
+        subject.id.clone(),
+        0,
+        DECISION_PERIOD_S,
+    )
+    .frames_for_decisions_only();
+    let outcome = run_decider(Task::Carotid, subject, 0, active, 1.5).unwrap();
+    let seen = seen.lock().unwrap().clone();
+    assert!(seen.len() >= 6, "{} decisions", seen.len());
+    // The hand-over's decision comes before any frame.
+    assert!(seen[0].ultrasound.is_none());
+    let first = seen[1].ultrasound.as_ref().expect("a frame").index;
+    for (k, o) in seen.iter().enumerate().skip(1) {
+        let frame = o
+            .ultrasound
+            .as_ref()
+            .expect("a frame for every later decision");
+        assert_eq!(
+            frame.index,
+            first + k as u64 - 1,
+            "decision {k}: one new frame each"
+        );
+        let now_s = o.sensed.time_s;
+        assert!(
+            (now_s - frame.time_s).abs() < 1e-9,
+            "decision {k} at {now_s} s reads a frame of {} s",
+            frame.time_s
+        );
+        if k >= 2 {
+            // Chunks of two actions: decisions 0.2 s apart.
+            let dt = now_s - seen[k - 1].sensed.time_s;
+            assert!((dt - 2.0 * DECISION_PERIOD_S).abs() < 1e-6, "{dt}");
+        }
+    }
+    // The score counted those frames only (a stream would have made 30 a second).
+    let frames = outcome.score.frames;
+    assert!(
+        frames + 1 >= seen.len() as u64 && frames <= seen.len() as u64 + 1,
+        "{frames} frames for {} decisions",
+        seen.len()
+    );
+}
