@@ -527,7 +527,7 @@ fn sac(a: &SacArgs) -> Result<()> {
         let t0 = std::time::Instant::now();
         let before = learner.lock().expect("learner").stats;
         let subject = sono_sim::subject::Subject::generate(Split::Train, subject_seed);
-        let outcome = search_subject(
+        let outcome = match search_subject(
             &learner,
             &detector,
             subject,
@@ -535,7 +535,14 @@ fn sac(a: &SacArgs) -> Result<()> {
             a.seed ^ subject_seed,
             a.steps_per_subject,
             true,
-        )?;
+        ) {
+            Ok(outcome) => outcome,
+            // A subject the planning cannot serve is a failure of the planning, not of the run.
+            Err(e) => {
+                println!("subject {subject_seed}: skipped: {e:#}");
+                continue;
+            }
+        };
         let after = learner.lock().expect("learner").stats;
         let steps = after.steps - before.steps;
         let paths = after.paths - before.paths;
@@ -550,10 +557,11 @@ fn sac(a: &SacArgs) -> Result<()> {
             steps as f64 / wall_s,
             outcome.driven_s,
             after.last_update.map_or(f64::NAN, |u| u.alpha),
+            after.decide_s - before.decide_s,
         ];
         println!(
-            "subject {subject_seed}: {steps} steps, {paths} paths, {} reached, return {:.3} a path, {:.1} s ({:.0} steps/s), {:?}",
-            row[3], row[4], wall_s, row[6], outcome.status
+            "subject {subject_seed}: {steps} steps, {paths} paths, {} reached, return {:.3} a path, {:.1} s ({:.0} steps/s; deciding {:.1} s), {:?}",
+            row[3], row[4], wall_s, row[6], row[9], outcome.status
         );
         rows.push(row);
         sono_policies::checkpoint::write_csv(
@@ -568,6 +576,7 @@ fn sac(a: &SacArgs) -> Result<()> {
                 "steps_per_s",
                 "driven_s",
                 "alpha",
+                "decide_s",
             ],
             &rows,
         )?;

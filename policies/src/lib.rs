@@ -4,7 +4,13 @@
 //!   heads for artery present, its normalised lateral and depth position, and bifurcation visible.
 //! - [`diffusion`]: UltraDP's denoiser (a FiLM-conditioned 1-D temporal U-Net), its squared-cosine
 //!   schedule and DDIM sampling with guidance.
-//! - [`train`]: the encoder's training loop: seeded, resumable from its last epoch, with a loss log;
+//! - [`body`]: the body-keypoint detector on the overhead RGB-D frame (liver scan planning).
+//! - [`liver`]: the liver perception: standard plane, intercostal flag and organ segmentation in one
+//!   network; [`scores`]: the paper's classification and segmentation scores with bootstrap intervals.
+//! - [`sac`]: soft actor-critic for the per-plane liver search; [`plane_reward`]: its reward (eq. 10);
+//!   [`average`]: weight averaging (EMA, Polyak).
+//! - [`train`]: the supervised training loop (encoder, body detector, liver perception): seeded,
+//!   resumable from its last epoch, with a loss log;
 //!   [`checkpoint`]: a run's state and log files, written so that a killed run keeps its last copy.
 //! - [`servo`]: the visual-servoing baseline: a rule on the encoder's detection, under force control.
 //! - [`ultradp`]: UltraDP's diffusion policy and the behaviour-cloning baseline: features, data,

@@ -222,6 +222,42 @@ mod tests {
     use super::*;
     use sono_policies::liver::SEG_NAMES;
 
+    /// The shipped perception on validation subjects, at each plane's target (the frames whose truth
+    /// shows that plane): the plane read, and the liver's share of the image.
+    #[test]
+    fn the_shipped_perception_reads_the_planes_at_their_targets() {
+        let perception = sono_policies::liver::LiverPerception::shipped().unwrap();
+        let (mut shown, mut right) = (0, 0);
+        let mut liver_error = 0.0;
+        for seed in 0..3 {
+            let subject = Subject::generate(Split::Val, seed);
+            let body = PatientBody::from_subject(&subject);
+            for plane in 1..=8u8 {
+                let name = format!("liver-plane-{plane}");
+                let spec = sono_imaging::views::named_view(&subject, &body, &name).unwrap();
+                let frame = crate::views::render_view(&subject, &spec, seed).unwrap();
+                if frame.truth.liver_plane != plane {
+                    continue;
+                }
+                shown += 1;
+                let reading = perception.read(&frame.pixels, frame.width, frame.height);
+                right += usize::from(reading.plane() == plane);
+                let liver = frame
+                    .labels
+                    .iter()
+                    .filter(|&&l| l == Label::Liver as u8)
+                    .count() as f64
+                    / frame.labels.len() as f64;
+                liver_error += (reading.seg_shares()[1] - liver).abs();
+            }
+        }
+        let liver_error = liver_error / shown.max(1) as f64;
+        eprintln!("{right} of {shown} planes read; liver share off by {liver_error:.3} on average");
+        assert!(shown >= 18, "only {shown} target frames show their plane");
+        assert!(4 * right >= 3 * shown, "{right} of {shown} planes read");
+        assert!(liver_error < 0.08, "liver share off by {liver_error}");
+    }
+
     #[test]
     fn every_segmentation_class_has_a_tissue() {
         for (c, name) in SEG_NAMES.iter().enumerate() {

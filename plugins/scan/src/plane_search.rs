@@ -30,8 +30,8 @@ use sono_policies::sac::{ReplayBuffer, Sac, Transition, UpdateLog};
 /// Steps of a path before the probe goes back to the start (the paper's maximum path length).
 pub const PATH_STEPS: usize = 11;
 /// Largest shift per step along each of the probe's x and y (m), and turn per step about each axis.
-pub const MAX_SHIFT_M: f64 = 0.005;
-pub const MAX_TURN_DEG: f64 = 4.0;
+pub const MAX_SHIFT_M: f64 = 0.004;
+pub const MAX_TURN_DEG: f64 = 3.0;
 /// How far the target may go from the start: distance (m) and angle (deg).
 pub const MAX_OFFSET_M: f64 = 0.06;
 pub const MAX_TILT_DEG: f64 = 35.0;
@@ -39,9 +39,10 @@ pub const MAX_TILT_DEG: f64 = 35.0;
 /// to this much about each axis (deg).
 pub const START_JITTER_M: f64 = 0.01;
 pub const START_JITTER_DEG: f64 = 5.0;
-/// The way back to the start: this many actions of one decision period each (at most 7 cm in 2 s:
-/// over one second it once passed the supervisor's 0.1 m/s limit in contact).
-pub const RETURN_STEPS: usize = 20;
+/// The way back to the start: steps of one decision period each, none longer than a search step
+/// (4 mm, 3 deg). With 5 mm and 4 deg steps and a fixed one-second way back, random actions passed
+/// the supervisor's 0.1 m/s limit in contact within a minute.
+pub const MAX_RETURN_STEPS: usize = 30;
 /// Action dimensions.
 pub const ACTION_DIM: usize = 5;
 /// Planes the label one-hot covers.
@@ -96,6 +97,13 @@ pub fn area_px(reading: &LiverReading, width: usize, height: usize) -> [f64; SEG
     reading.seg_shares().map(|share| share * frame_px)
 }
 
+/// Steps of the way back over `whole` (target from start): none longer than a search step.
+pub fn return_steps(whole: &Isometry3<f64>) -> usize {
+    let by_shift = whole.translation.vector.norm() / MAX_SHIFT_M;
+    let by_turn = whole.rotation.angle().to_degrees() / MAX_TURN_DEG;
+    (by_shift.max(by_turn).ceil() as usize).clamp(1, MAX_RETURN_STEPS)
+}
+
 /// What one step learned from, with the learner's last update.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct SearchStats {
@@ -105,6 +113,8 @@ pub struct SearchStats {
     pub successes: u64,
     /// Sum of the rewards.
     pub return_sum: f64,
+    /// Wall time spent deciding: reading frames, acting and learning (s).
+    pub decide_s: f64,
     pub last_update: Option<UpdateLog>,
 }
 
@@ -180,7 +190,7 @@ impl PlaneSearch {
         }
     }
 
-    /// The way back to a new start near the plane's: [`RETURN_STEPS`] equal steps.
+    /// The way back to a new start near the plane's, in equal steps ([`return_steps`]).
     fn go_back(&mut self, rng: &mut ChaCha8Rng) -> Decision {
         let jitter = |rng: &mut ChaCha8Rng, r: f64| rng.random_range(-r..=r);
         let turn = START_JITTER_DEG.to_radians();
@@ -198,12 +208,13 @@ impl PlaneSearch {
         );
         self.path_start = self.start * offset;
         let whole = self.target.inverse() * self.path_start;
+        let n = return_steps(&whole);
         let step = Isometry3::from_parts(
-            Translation3::from(whole.translation.vector / RETURN_STEPS as f64),
-            UnitQuaternion::identity().slerp(&whole.rotation, 1.0 / RETURN_STEPS as f64),
+            Translation3::from(whole.translation.vector / n as f64),
+            UnitQuaternion::identity().slerp(&whole.rotation, 1.0 / n as f64),
         );
-        let mut actions = Vec::with_capacity(RETURN_STEPS);
-        for _ in 0..RETURN_STEPS {
+        let mut actions = Vec::with_capacity(n);
+        for _ in 0..n {
             self.target *= step;
             actions.push(Action::new(step, self.pressing_force_n));
         }
@@ -239,6 +250,26 @@ impl Policy for PlaneSearch {
             return hold;
         }
         self.last_frame = Some(frame.index);
+        let started = std::time::Instant::now();
+        let decision = self.step(frame);
+        let mut l = self
+            .learner
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        l.stats.decide_s += started.elapsed().as_secs_f64();
+        decision
+    }
+
+    fn finished(&self) -> Option<String> {
+        self.done
+            .then(|| format!("{} steps on this subject", self.steps))
+    }
+}
+
+impl PlaneSearch {
+    /// One environment step on a new frame.
+    fn step(&mut self, frame: &sono_decide::UltrasoundImage) -> Decision {
+        let hold = Decision::one(Action::hold(self.pressing_force_n));
         let learner = Arc::clone(&self.learner);
         let mut l = learner
             .lock()
@@ -298,11 +329,6 @@ impl Policy for PlaneSearch {
             area_px: area,
         });
         Decision::one(Action::new(delta, self.pressing_force_n))
-    }
-
-    fn finished(&self) -> Option<String> {
-        self.done
-            .then(|| format!("{} steps on this subject", self.steps))
     }
 }
 
@@ -389,8 +415,8 @@ pub fn search_subject(
         sono_decide::DECISION_PERIOD_S,
     )
     .frames_for_decisions_only();
-    // A path of 11 steps and its way back take 3.1 s.
-    let max_driven_s = steps as f64 * 0.3 + 5.0;
+    // A path of 11 steps and its way back take at most 4.1 s.
+    let max_driven_s = steps as f64 * 0.4 + 5.0;
     Ok(crate::decide::run_decider_in(
         sono_decide::Task::Liver,
         scenario,
@@ -428,6 +454,18 @@ mod tests {
         assert!(
             (within_reach(&start, near).translation.vector - near.translation.vector).norm()
                 < 1e-15
+        );
+    }
+
+    #[test]
+    fn the_way_back_takes_no_step_longer_than_a_search_step() {
+        assert_eq!(return_steps(&Isometry3::identity()), 1);
+        assert_eq!(return_steps(&Isometry3::translation(0.02, 0.0, 0.0)), 5);
+        let turned = Isometry3::rotation(Vector3::new(0.0, 10f64.to_radians(), 0.0));
+        assert_eq!(return_steps(&turned), 4);
+        assert_eq!(
+            return_steps(&Isometry3::translation(1.0, 0.0, 0.0)),
+            MAX_RETURN_STEPS
         );
     }
 
