@@ -199,19 +199,21 @@ pub struct SacArgs {
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=8))]
     plane: u8,
     /// Training subjects: `train` seeds 0 to N-1, one after another.
-    #[arg(long, default_value_t = 40)]
+    #[arg(long, default_value_t = 60)]
     subjects: u64,
     /// Environment steps on each subject.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = 600)]
     steps_per_subject: u64,
     /// Random actions before the policy acts and learns.
     #[arg(long, default_value_t = 500)]
     warmup_steps: u64,
     #[arg(long, default_value_t = 1)]
     updates_per_step: usize,
-    #[arg(long, default_value_t = 256)]
-    hidden: usize,
+    /// Hidden units of each of the two layers (actor and critics). 128 with batch 64: about 4.6 ms an
+    /// update here, 256 with batch 128: about 17 ms.
     #[arg(long, default_value_t = 128)]
+    hidden: usize,
+    #[arg(long, default_value_t = 64)]
     batch: usize,
     #[arg(long, default_value_t = 0)]
     seed: u64,

@@ -97,6 +97,17 @@ pub struct FrameRequest {
     pub at_s: Option<f64>,
 }
 
+/// Whether the wrist camera's frame is formed with each ultrasound frame (on by default; off for a
+/// decision maker that never reads it, as the liver plane search).
+#[derive(Resource, Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WristImaging(pub bool);
+
+impl Default for WristImaging {
+    fn default() -> Self {
+        Self(true)
+    }
+}
+
 /// Frames in the making or made and not yet published (pipelined delivery), oldest first.
 #[derive(Resource, Default)]
 pub struct FramesInFlight {
@@ -118,7 +129,7 @@ impl std::fmt::Debug for FramesInFlight {
     }
 }
 
-type Formed = (UltrasoundFrame, RgbdFrame);
+type Formed = (UltrasoundFrame, Option<RgbdFrame>);
 
 /// The instant a frame shows.
 #[derive(Clone, Copy, Debug)]
@@ -230,7 +241,7 @@ fn publish(
     latest.step = stamp.step;
     latest.world_from_probe = stamp.world_from_probe;
     latest.frames_rendered += 1;
-    wrist.frame = Some(wrist_frame);
+    wrist.frame = wrist_frame;
     wrist.time_s = stamp.time_s;
     wrist.frame_index = latest.frames_rendered;
 }
@@ -286,6 +297,7 @@ impl Plugin for ImagingPlugin {
             .init_resource::<FrameDelivery>()
             .init_resource::<FrameSchedule>()
             .init_resource::<FrameRequest>()
+            .init_resource::<WristImaging>()
             .init_resource::<FramesInFlight>()
             .init_resource::<FrameClock>()
             .configure_sets(
@@ -330,7 +342,7 @@ fn render_ultrasound(
     rate: Res<ImagingRate>,
     fault: Res<ImagingFault>,
     delivery: Res<FrameDelivery>,
-    (schedule, request): (Res<FrameSchedule>, Res<FrameRequest>),
+    (schedule, request, wrist_imaging): (Res<FrameSchedule>, Res<FrameRequest>, Res<WristImaging>),
     mut clock: ResMut<FrameClock>,
     mut in_flight: ResMut<FramesInFlight>,
     mut latest: ResMut<LatestUltrasound>,
@@ -380,7 +392,7 @@ fn render_ultrasound(
         contact: s.contact.clone(),
         pressing_force_n: s.true_pressing_force_n().max(0.0),
         world_from_camera: s.world_from_probe * probe_from_wrist_camera(),
-        scene: CameraScene::of(&sim.0),
+        scene: wrist_imaging.0.then(|| CameraScene::of(&sim.0)),
     };
     match *delivery {
         FrameDelivery::Immediate => {
@@ -416,7 +428,8 @@ struct FrameInputs {
     contact: sono_sim::contact::ContactField,
     pressing_force_n: f64,
     world_from_camera: Isometry3<f64>,
-    scene: CameraScene,
+    /// The wrist camera's scene (`None`: no wrist frame).
+    scene: Option<CameraScene>,
 }
 
 impl FrameInputs {
@@ -430,20 +443,24 @@ impl FrameInputs {
             time_s: self.stamp.time_s,
             pressing_force_n: self.pressing_force_n,
         };
-        rayon::join(
-            || {
-                self.imager
-                    .renderer
-                    .render(&self.imager.anatomy, &self.imager.scatter, &view)
-            },
-            || {
-                render_scene(
-                    &CameraConfig::wrist(),
-                    &self.world_from_camera,
-                    &self.scene,
-                    self.imager.scatter.seed,
-                )
-            },
-        )
+        let ultrasound = || {
+            self.imager
+                .renderer
+                .render(&self.imager.anatomy, &self.imager.scatter, &view)
+        };
+        match &self.scene {
+            Some(scene) => {
+                let (u, w) = rayon::join(ultrasound, || {
+                    render_scene(
+                        &CameraConfig::wrist(),
+                        &self.world_from_camera,
+                        scene,
+                        self.imager.scatter.seed,
+                    )
+                });
+                (u, Some(w))
+            }
+            None => (ultrasound(), None),
+        }
     }
 }

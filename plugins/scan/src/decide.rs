@@ -47,7 +47,7 @@ use sono_decide::{
 };
 use sono_imaging::plugin::{
     FrameDelivery, FrameRequest, FrameSchedule, FramesInFlight, ImagingPlugin, LatestUltrasound,
-    LatestWristCamera, Settle, UltrasoundImager, settle_frames,
+    LatestWristCamera, Settle, UltrasoundImager, WristImaging, settle_frames,
 };
 use sono_record::plugin::{Marks, RecordPlugin, Recording, Sink};
 use sono_record::prelude::EpisodeRecorder;
@@ -125,6 +125,8 @@ pub struct ActiveDecider {
     immediate_frames: bool,
     /// Frames formed only for the decisions ([`ActiveDecider::frames_for_decisions_only`]).
     frames_for_decisions_only: bool,
+    /// No wrist-camera frames ([`ActiveDecider::without_wrist_camera`]).
+    without_wrist_camera: bool,
     ultrasound: Option<Arc<UltrasoundImage>>,
     wrist: Option<Arc<RgbdImage>>,
 }
@@ -200,6 +202,7 @@ impl ActiveDecider {
             frames_seen: 0,
             immediate_frames: false,
             frames_for_decisions_only: false,
+            without_wrist_camera: false,
             ultrasound: None,
             wrist: None,
         }
@@ -268,6 +271,13 @@ impl ActiveDecider {
     /// the frames between (the task's score then counts these frames only).
     pub fn frames_for_decisions_only(mut self) -> Self {
         self.frames_for_decisions_only = true;
+        self
+    }
+
+    /// No wrist-camera frames (the observations' `wrist` is `None`): for a policy that never reads
+    /// them (the liver plane search), where nobody records them.
+    pub fn without_wrist_camera(mut self) -> Self {
+        self.without_wrist_camera = true;
         self
     }
 
@@ -787,9 +797,9 @@ pub fn run_decider_in(
     let pipelined =
         !recording && !active.immediate_frames && matches!(active.occupant, Occupant::Policy(_));
     // Only the frames a policy reads, where nobody records them.
-    let for_decisions_only = !recording
-        && active.frames_for_decisions_only
-        && matches!(active.occupant, Occupant::Policy(_));
+    let is_policy = matches!(active.occupant, Occupant::Policy(_));
+    let for_decisions_only = !recording && active.frames_for_decisions_only && is_policy;
+    let no_wrist = !recording && active.without_wrist_camera && is_policy;
     let controller = scenario.controller.as_str().to_string();
     let mut scan = ScanApp::with_extras(&scenario, subject, None, |app| {
         if let Some(recorder) = recorder {
@@ -802,6 +812,9 @@ pub fn run_decider_in(
         }
         if for_decisions_only {
             app.insert_resource(FrameSchedule::BeforeDecisions);
+        }
+        if no_wrist {
+            app.insert_resource(WristImaging(false));
         }
     })?;
     let limits = RunLimits {

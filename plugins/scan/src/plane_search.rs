@@ -12,8 +12,8 @@
 //! - **Reward**: eq. 10 on the perception's reading (`sono_policies::plane_reward`): 1 when the target
 //!   plane's probability passes 0.95 (the path ends there), else the weighted organ area's change.
 //! - **Paths** of [`PATH_STEPS`] steps (the paper's maximum path length); then the probe goes back to
-//!   the start, moved by up to 1 cm and turned by up to 5 deg (a new start each path), over one second
-//!   without frames or learning.
+//!   the start, moved by up to 1 cm and turned by up to 5 deg (a new start each path), in steps no
+//!   longer than a search step ([`return_steps`]), without frames or learning.
 //! - The target stays within [`MAX_OFFSET_M`] and [`MAX_TILT_DEG`] of the start, as the paper's
 //!   controller limits its targets.
 
@@ -30,8 +30,8 @@ use sono_policies::sac::{ReplayBuffer, Sac, Transition, UpdateLog};
 /// Steps of a path before the probe goes back to the start (the paper's maximum path length).
 pub const PATH_STEPS: usize = 11;
 /// Largest shift per step along each of the probe's x and y (m), and turn per step about each axis.
-pub const MAX_SHIFT_M: f64 = 0.004;
-pub const MAX_TURN_DEG: f64 = 3.0;
+pub const MAX_SHIFT_M: f64 = 0.003;
+pub const MAX_TURN_DEG: f64 = 2.5;
 /// How far the target may go from the start: distance (m) and angle (deg).
 pub const MAX_OFFSET_M: f64 = 0.06;
 pub const MAX_TILT_DEG: f64 = 35.0;
@@ -39,9 +39,13 @@ pub const MAX_TILT_DEG: f64 = 35.0;
 /// to this much about each axis (deg).
 pub const START_JITTER_M: f64 = 0.01;
 pub const START_JITTER_DEG: f64 = 5.0;
-/// The way back to the start: steps of one decision period each, none longer than a search step
-/// (4 mm, 3 deg). With 5 mm and 4 deg steps and a fixed one-second way back, random actions passed
-/// the supervisor's 0.1 m/s limit in contact within a minute.
+/// The way back to the start: steps of one decision period each, none longer than
+/// [`RETURN_SHIFT_M`] and [`RETURN_TURN_DEG`]. (With 5 mm and 4 deg search steps and a fixed
+/// one-second way back, random actions passed the supervisor's 0.1 m/s limit in contact within a
+/// minute; 4 mm and 3 deg steps still did after 80 s, and so did a way back in 5 mm and 4 deg steps
+/// behind 3 mm and 2.5 deg search steps; 3 mm and 2.5 deg for both held over 1600 steps.)
+pub const RETURN_SHIFT_M: f64 = MAX_SHIFT_M;
+pub const RETURN_TURN_DEG: f64 = MAX_TURN_DEG;
 pub const MAX_RETURN_STEPS: usize = 30;
 /// Action dimensions.
 pub const ACTION_DIM: usize = 5;
@@ -97,10 +101,11 @@ pub fn area_px(reading: &LiverReading, width: usize, height: usize) -> [f64; SEG
     reading.seg_shares().map(|share| share * frame_px)
 }
 
-/// Steps of the way back over `whole` (target from start): none longer than a search step.
+/// Steps of the way back over `whole` (target from start): none longer than [`RETURN_SHIFT_M`] and
+/// [`RETURN_TURN_DEG`].
 pub fn return_steps(whole: &Isometry3<f64>) -> usize {
-    let by_shift = whole.translation.vector.norm() / MAX_SHIFT_M;
-    let by_turn = whole.rotation.angle().to_degrees() / MAX_TURN_DEG;
+    let by_shift = whole.translation.vector.norm() / RETURN_SHIFT_M;
+    let by_turn = whole.rotation.angle().to_degrees() / RETURN_TURN_DEG;
     (by_shift.max(by_turn).ceil() as usize).clamp(1, MAX_RETURN_STEPS)
 }
 
@@ -414,7 +419,8 @@ pub fn search_subject(
         seed,
         sono_decide::DECISION_PERIOD_S,
     )
-    .frames_for_decisions_only();
+    .frames_for_decisions_only()
+    .without_wrist_camera();
     // A path of 11 steps and its way back take at most 4.1 s.
     let max_driven_s = steps as f64 * 0.4 + 5.0;
     Ok(crate::decide::run_decider_in(
@@ -458,9 +464,9 @@ mod tests {
     }
 
     #[test]
-    fn the_way_back_takes_no_step_longer_than_a_search_step() {
+    fn the_way_back_takes_no_step_longer_than_its_limits() {
         assert_eq!(return_steps(&Isometry3::identity()), 1);
-        assert_eq!(return_steps(&Isometry3::translation(0.02, 0.0, 0.0)), 5);
+        assert_eq!(return_steps(&Isometry3::translation(0.02, 0.0, 0.0)), 7);
         let turned = Isometry3::rotation(Vector3::new(0.0, 10f64.to_radians(), 0.0));
         assert_eq!(return_steps(&turned), 4);
         assert_eq!(

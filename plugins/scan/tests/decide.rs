@@ -572,9 +572,10 @@ fn pipelined_frames_make_the_same_episode_as_immediate_ones() {
 
 /// With frames only for the decisions (a policy's training), each decision after the first reads a
 /// new frame formed in the step that ends at its own instant, one frame per decision and none
-/// between; a chunk's queued actions ask for none until it has run.
+/// between; a chunk's queued actions ask for none until it has run. Without the wrist camera no
+/// observation has its frame.
 #[test]
-fn frames_for_decisions_only_come_one_per_decision_formed_at_its_instant() {
+fn frames_only_for_decisions_come_one_each_at_its_instant_and_no_wrist() {
     let policy = Slide::new(0.0005, 2, None);
     let seen = policy.seen.clone();
     let subject = subject();
@@ -585,7 +586,8 @@ fn frames_for_decisions_only_come_one_per_decision_formed_at_its_instant() {
         0,
         DECISION_PERIOD_S,
     )
-    .frames_for_decisions_only();
+    .frames_for_decisions_only()
+    .without_wrist_camera();
     let outcome = run_decider(Task::Carotid, subject, 0, active, 1.5).unwrap();
     let seen = seen.lock().unwrap().clone();
     assert!(seen.len() >= 6, "{} decisions", seen.len());
