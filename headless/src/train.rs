@@ -250,26 +250,30 @@ fn encoder(a: &EncoderArgs, command_line: &str) -> Result<()> {
     let config = LandmarkEncoderConfig::new();
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
-    let frames = |split: Split, subjects: u64, name: &str| -> Result<LandmarkSet> {
-        let cache = a.out.join(format!(
-            "frames-{name}-{subjects}x{}-seed{}-{}px.bin",
-            a.frames_per_subject, a.seed, config.input_px
-        ));
-        if let Ok(set) = LandmarkSet::load(&cache) {
-            return Ok(set);
-        }
-        let bar = bar(a.quiet, subjects, &format!("{name} frames"));
-        let set = landmark_frames(
-            split,
-            0..subjects,
-            a.frames_per_subject,
+    let cache = FrameCache {
+        out: &a.out,
+        quiet: a.quiet,
+        frames_per_subject: a.frames_per_subject,
+        seed: a.seed,
+    };
+    let frames = |split: Split, subjects: u64, name: &str| {
+        cache.get(
+            name,
+            subjects,
             config.input_px,
-            a.seed,
-            |_| bar.inc(1),
-        )?;
-        bar.finish_and_clear();
-        set.save(&cache)?;
-        Ok(set)
+            LandmarkSet::load,
+            LandmarkSet::save,
+            |bar| {
+                landmark_frames(
+                    split,
+                    0..subjects,
+                    a.frames_per_subject,
+                    config.input_px,
+                    a.seed,
+                    |_| bar.inc(1),
+                )
+            },
+        )
     };
     let train = frames(Split::Train, a.train_subjects, "train")?;
     let val = frames(Split::Val, a.val_subjects, "val")?;
@@ -302,6 +306,41 @@ fn encoder(a: &EncoderArgs, command_line: &str) -> Result<()> {
         outcome.best.bifurcation_f1
     );
     Ok(())
+}
+
+/// Frame sets cached in a run folder, one file per set and its arguments.
+struct FrameCache<'a> {
+    out: &'a Path,
+    quiet: bool,
+    frames_per_subject: usize,
+    seed: u64,
+}
+
+impl FrameCache<'_> {
+    /// The `name` set of `subjects` subjects at `input_px` from its cache, or generated with a progress
+    /// bar (`generate`) and cached.
+    fn get<S>(
+        &self,
+        name: &str,
+        subjects: u64,
+        input_px: usize,
+        load: impl Fn(&Path) -> Result<S, sono_policies::PolicyError>,
+        save: impl Fn(&S, &Path) -> Result<(), sono_policies::PolicyError>,
+        generate: impl FnOnce(&ProgressBar) -> Result<S>,
+    ) -> Result<S> {
+        let cache = self.out.join(format!(
+            "frames-{name}-{subjects}x{}-seed{}-{input_px}px.bin",
+            self.frames_per_subject, self.seed
+        ));
+        if let Ok(set) = load(&cache) {
+            return Ok(set);
+        }
+        let bar = bar(self.quiet, subjects, &format!("{name} frames"));
+        let set = generate(&bar)?;
+        bar.finish_and_clear();
+        save(&set, &cache)?;
+        Ok(set)
+    }
 }
 
 /// What a supervised run ships under.
@@ -430,26 +469,30 @@ fn liver(a: &LiverArgs, command_line: &str) -> Result<()> {
     let config = LiverNetConfig::new();
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
-    let frames = |split: Split, subjects: u64, name: &str| -> Result<LiverSet> {
-        let cache = a.out.join(format!(
-            "frames-{name}-{subjects}x{}-seed{}-{}px.bin",
-            a.frames_per_subject, a.seed, config.input_px
-        ));
-        if let Ok(set) = LiverSet::load(&cache) {
-            return Ok(set);
-        }
-        let bar = bar(a.quiet, subjects, &format!("{name} frames"));
-        let set = liver_frames(
-            split,
-            0..subjects,
-            a.frames_per_subject,
-            &config,
-            a.seed,
-            |_| bar.inc(1),
-        )?;
-        bar.finish_and_clear();
-        set.save(&cache)?;
-        Ok(set)
+    let cache = FrameCache {
+        out: &a.out,
+        quiet: a.quiet,
+        frames_per_subject: a.frames_per_subject,
+        seed: a.seed,
+    };
+    let frames = |split: Split, subjects: u64, name: &str| {
+        cache.get(
+            name,
+            subjects,
+            config.input_px,
+            LiverSet::load,
+            LiverSet::save,
+            |bar| {
+                liver_frames(
+                    split,
+                    0..subjects,
+                    a.frames_per_subject,
+                    &config,
+                    a.seed,
+                    |_| bar.inc(1),
+                )
+            },
+        )
     };
     let train = frames(Split::Train, a.train_subjects, "train")?;
     let val = frames(Split::Val, a.val_subjects, "val")?;

@@ -222,12 +222,7 @@ impl LandmarkSet {
 
     /// The images of frames `indices` as a `[B, 1, P, P]` tensor of grey levels over 255.
     pub fn images(&self, indices: &[usize], device: &Device) -> Tensor<4> {
-        let p2 = self.input_px * self.input_px;
-        let frames: Vec<&[u8]> = indices
-            .iter()
-            .map(|&i| &self.images[i * p2..(i + 1) * p2])
-            .collect();
-        image_tensor(&frames, self.input_px, device)
+        image_batch(&self.images, self.input_px, indices, device)
     }
 
     /// The labels of frames `indices` as `[B, 4]` (present, lateral, depth, bifurcation as 0/1 and
@@ -247,6 +242,22 @@ impl LandmarkSet {
             .collect();
         Tensor::from_data(TensorData::new(v, [indices.len(), HEADS]), device)
     }
+}
+
+/// Frames `indices` of `images` (square `px x px` grey frames one after another) as a
+/// `[B, 1, px, px]` tensor of grey levels over 255.
+pub(crate) fn image_batch(
+    images: &[u8],
+    px: usize,
+    indices: &[usize],
+    device: &Device,
+) -> Tensor<4> {
+    let p2 = px * px;
+    let frames: Vec<&[u8]> = indices
+        .iter()
+        .map(|&i| &images[i * p2..(i + 1) * p2])
+        .collect();
+    image_tensor(&frames, px, device)
 }
 
 /// Square `px x px` grey frames as a `[B, 1, px, px]` tensor of grey levels over 255: the one conversion

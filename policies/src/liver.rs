@@ -266,12 +266,7 @@ impl LiverSet {
 
     /// The images of frames `indices` as `[B, 1, P, P]` grey levels over 255.
     pub fn images(&self, indices: &[usize], device: &Device) -> Tensor<4> {
-        let p2 = self.input_px * self.input_px;
-        let frames: Vec<&[u8]> = indices
-            .iter()
-            .map(|&i| &self.images[i * p2..(i + 1) * p2])
-            .collect();
-        crate::encoder::image_tensor(&frames, self.input_px, device)
+        crate::encoder::image_batch(&self.images, self.input_px, indices, device)
     }
 
     /// The segmentation classes of frame `i` (`seg_side` squared, row-major).

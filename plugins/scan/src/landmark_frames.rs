@@ -11,12 +11,10 @@ use anyhow::Result;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sono_imaging::anatomy::PatientAnatomy;
-use sono_imaging::bmode::{BmodeRenderer, ImagingConfig, ProbeView, UltrasoundFrame};
-use sono_imaging::speckle::ScatterField;
+use sono_imaging::bmode::UltrasoundFrame;
 use sono_imaging::views::{LINEAR_PROBE, SkinPose, ViewSpec};
 use sono_policies::encoder::{LandmarkSet, LandmarkTarget};
 use sono_sim::patient::body::PatientBody;
-use sono_sim::probe::ProbeSpec;
 use sono_sim::subject::{Split, Subject};
 
 /// Share of the scanlines that must touch the skin for the artery to count as visible.
@@ -80,9 +78,7 @@ pub fn landmark_frames(
     seed: u64,
     mut progress: impl FnMut(usize),
 ) -> Result<LandmarkSet> {
-    let probe = ProbeSpec::load(&sono_sim::assets::probe(LINEAR_PROBE))?;
-    let face = probe.face_elements();
-    let renderer = BmodeRenderer::new(ImagingConfig::for_probe(&probe));
+    let imager = crate::views::ViewImager::new(LINEAR_PROBE)?;
     let mut set = LandmarkSet::new(input_px);
     for (done, subject_seed) in seeds.enumerate() {
         let subject = Subject::generate(split, subject_seed);
@@ -99,18 +95,7 @@ pub fn landmark_frames(
             let Some(spec) = ViewSpec::on_skin(&body, &pose) else {
                 continue;
             };
-            let placed = spec.place(&face, &body);
-            let frame = renderer.render(
-                &anatomy,
-                &ScatterField { seed: scatter_seed },
-                &ProbeView {
-                    world_from_probe: &placed.world_from_probe,
-                    face: &face,
-                    contact: &placed.contact,
-                    time_s,
-                    pressing_force_n: placed.pressing_force_n,
-                },
-            );
+            let frame = imager.render(&anatomy, &body, &spec, time_s, scatter_seed);
             set.push(
                 &frame.pixels,
                 frame.width,

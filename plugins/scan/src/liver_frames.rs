@@ -138,12 +138,8 @@ pub fn for_each_liver_frame(
 ) -> anyhow::Result<()> {
     use rand::SeedableRng;
     use sono_imaging::anatomy::PatientAnatomy;
-    use sono_imaging::bmode::{BmodeRenderer, ImagingConfig, ProbeView};
-    use sono_imaging::speckle::ScatterField;
     use sono_imaging::torso::TorsoAnatomy;
-    let probe = sono_sim::probe::ProbeSpec::load(&sono_sim::assets::probe(CURVILINEAR_PROBE))?;
-    let face = probe.face_elements();
-    let renderer = BmodeRenderer::new(ImagingConfig::for_probe(&probe));
+    let imager = crate::views::ViewImager::new(CURVILINEAR_PROBE)?;
     for (done, subject_seed) in seeds.enumerate() {
         let subject = Subject::generate(split, subject_seed);
         let body = PatientBody::from_subject(&subject);
@@ -159,18 +155,7 @@ pub fn for_each_liver_frame(
             let Some(spec) = random_liver_view(&subject, &body, &planes, &mut rng) else {
                 continue;
             };
-            let placed = spec.place(&face, &body);
-            f(&renderer.render(
-                &anatomy,
-                &ScatterField { seed: scatter_seed },
-                &ProbeView {
-                    world_from_probe: &placed.world_from_probe,
-                    face: &face,
-                    contact: &placed.contact,
-                    time_s,
-                    pressing_force_n: placed.pressing_force_n,
-                },
-            ));
+            f(&imager.render(&anatomy, &body, &spec, time_s, scatter_seed));
             made += 1;
         }
         progress(done + 1);

@@ -34,22 +34,50 @@ pub fn pose_spec(subject: &Subject, pose: &sono_imaging::views::SkinPose) -> Res
     }
 }
 
+/// A probe's B-mode imaging of still views: its face and renderer, made once for many frames.
+#[derive(Debug)]
+pub struct ViewImager {
+    face: Vec<sono_sim::probe::FaceElement>,
+    renderer: BmodeRenderer,
+}
+
+impl ViewImager {
+    /// The imaging of probe `name` (`assets/probes/NAME.toml`).
+    pub fn new(name: &str) -> Result<Self> {
+        let probe = ProbeSpec::load(&sono_sim::assets::probe(name))?;
+        Ok(Self {
+            face: probe.face_elements(),
+            renderer: BmodeRenderer::new(ImagingConfig::for_probe(&probe)),
+        })
+    }
+
+    /// The frame of `spec` pressed onto `body`, at `time_s` of the breath, speckle from
+    /// `scatter_seed`.
+    pub fn render(
+        &self,
+        anatomy: &PatientAnatomy,
+        body: &PatientBody,
+        spec: &ViewSpec,
+        time_s: f64,
+        scatter_seed: u64,
+    ) -> UltrasoundFrame {
+        let placed = spec.place(&self.face, body);
+        self.renderer.render(
+            anatomy,
+            &ScatterField { seed: scatter_seed },
+            &ProbeView {
+                world_from_probe: &placed.world_from_probe,
+                face: &self.face,
+                contact: &placed.contact,
+                time_s,
+                pressing_force_n: placed.pressing_force_n,
+            },
+        )
+    }
+}
+
 /// Renders `spec` of `subject` with the view's probe.
 pub fn render_view(subject: &Subject, spec: &ViewSpec, seed: u64) -> Result<UltrasoundFrame> {
     let body = PatientBody::from_subject(subject);
-    let probe = ProbeSpec::load(&sono_sim::assets::probe(spec.probe))?;
-    let face = probe.face_elements();
-    let placed = spec.place(&face, &body);
-    let renderer = BmodeRenderer::new(ImagingConfig::for_probe(&probe));
-    Ok(renderer.render(
-        &PatientAnatomy::new(subject),
-        &ScatterField { seed },
-        &ProbeView {
-            world_from_probe: &placed.world_from_probe,
-            face: &face,
-            contact: &placed.contact,
-            time_s: 0.0,
-            pressing_force_n: placed.pressing_force_n,
-        },
-    ))
+    Ok(ViewImager::new(spec.probe)?.render(&PatientAnatomy::new(subject), &body, spec, 0.0, seed))
 }
