@@ -257,13 +257,6 @@ impl LiverSet {
         self.targets.push(target);
     }
 
-    /// Appends another set of the same sizes.
-    pub fn extend(&mut self, other: LiverSet) {
-        self.images.extend(other.images);
-        self.seg.extend(other.seg);
-        self.targets.extend(other.targets);
-    }
-
     /// The images of frames `indices` as `[B, 1, P, P]` grey levels over 255.
     pub fn images(&self, indices: &[usize], device: &Device) -> Tensor<4> {
         crate::encoder::image_batch(&self.images, self.input_px, indices, device)
@@ -386,7 +379,7 @@ fn values(t: Tensor<2>) -> Vec<f32> {
 
 /// Reads a batch's heads, frame by frame.
 pub fn read_heads(heads: LiverHeads) -> Vec<LiverReading> {
-    let [b, k, s, _] = heads.seg.dims();
+    let [b, _, s, _] = heads.seg.dims();
     let plane = values(softmax(heads.plane, 1));
     let ic = values(sigmoid(heads.intercostal));
     let features = values(heads.features);
@@ -398,7 +391,6 @@ pub fn read_heads(heads: LiverHeads) -> Vec<LiverReading> {
         .convert::<i64>()
         .try_into_vec::<i64>()
         .expect("argmax gives integers");
-    let _ = k;
     (0..b)
         .map(|i| LiverReading {
             plane_probabilities: std::array::from_fn(|c| f64::from(plane[i * PLANE_CLASSES + c])),
