@@ -592,37 +592,31 @@ fn sac(a: &SacArgs) -> Result<()> {
         let steps = after.steps - before.steps;
         let paths = after.paths - before.paths;
         let wall_s = t0.elapsed().as_secs_f64();
-        let row = [
-            subject_seed as f64,
-            steps as f64,
-            paths as f64,
-            (after.successes - before.successes) as f64,
-            (after.return_sum - before.return_sum) / paths.max(1) as f64,
-            wall_s,
-            steps as f64 / wall_s,
-            outcome.driven_s,
-            after.last_update.map_or(f64::NAN, |u| u.alpha),
-            after.decide_s - before.decide_s,
+        let reached = after.successes - before.successes;
+        let return_per_path = (after.return_sum - before.return_sum) / paths.max(1) as f64;
+        let steps_per_s = steps as f64 / wall_s;
+        let decide_s = after.decide_s - before.decide_s;
+        // The log's columns, each named with its value.
+        let columns = [
+            ("subject", subject_seed as f64),
+            ("steps", steps as f64),
+            ("paths", paths as f64),
+            ("reached", reached as f64),
+            ("return_per_path", return_per_path),
+            ("wall_s", wall_s),
+            ("steps_per_s", steps_per_s),
+            ("driven_s", outcome.driven_s),
+            ("alpha", after.last_update.map_or(f64::NAN, |u| u.alpha)),
+            ("decide_s", decide_s),
         ];
         println!(
-            "subject {subject_seed}: {steps} steps, {paths} paths, {} reached, return {:.3} a path, {:.1} s ({:.0} steps/s; deciding {:.1} s), {:?}",
-            row[3], row[4], wall_s, row[6], row[9], outcome.status
+            "subject {subject_seed}: {steps} steps, {paths} paths, {reached} reached, return {return_per_path:.3} a path, {wall_s:.1} s ({steps_per_s:.0} steps/s; deciding {decide_s:.1} s), {:?}",
+            outcome.status
         );
-        rows.push(row);
+        rows.push(columns.map(|(_, v)| v));
         sono_policies::checkpoint::write_csv(
             &out.join("search.csv"),
-            &[
-                "subject",
-                "steps",
-                "paths",
-                "reached",
-                "return_per_path",
-                "wall_s",
-                "steps_per_s",
-                "driven_s",
-                "alpha",
-                "decide_s",
-            ],
+            &columns.map(|(name, _)| name),
             &rows,
         )?;
     }

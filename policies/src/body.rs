@@ -95,11 +95,7 @@ impl BodyKeypointNet {
 
     /// The keypoints' pixels of each frame `[B, CHANNELS, H, W]`: `[frame][keypoint] = [u, v]`.
     pub fn pixels(&self, frames: Tensor<4>) -> Vec<[[f64; 2]; KEYPOINTS]> {
-        let p = self
-            .forward(frames)
-            .into_data()
-            .try_into_vec::<f32>()
-            .expect("the keypoints are f32");
+        let p = crate::floats(self.forward(frames));
         p.chunks_exact(2 * KEYPOINTS)
             .map(|f| std::array::from_fn(|k| [f64::from(f[2 * k]), f64::from(f[2 * k + 1])]))
             .collect()

@@ -130,10 +130,7 @@ pub struct Landmarks {
 
 fn read_heads(heads: Tensor<2>) -> Vec<Landmarks> {
     let [b, _] = heads.dims();
-    let p = sigmoid(heads)
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("the heads are f32");
+    let p = crate::floats(sigmoid(heads));
     (0..b)
         .map(|i| {
             let h = &p[i * HEADS..(i + 1) * HEADS];
@@ -423,10 +420,7 @@ impl Detector {
             self.model
                 .forward(image_tensor(&refs, self.input_px, &self.device));
         let [_, dim] = features.dims();
-        let features = features
-            .into_data()
-            .try_into_vec::<f32>()
-            .expect("the features are f32");
+        let features = crate::floats(features);
         read_heads(heads)
             .into_iter()
             .zip(features.chunks(dim))

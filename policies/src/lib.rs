@@ -62,6 +62,14 @@ pub fn set_threads(threads: usize) -> bool {
         .is_ok()
 }
 
+/// A tensor's values, row-major: every model here computes in f32, so anything else is a programming
+/// error.
+pub(crate) fn floats<const D: usize>(t: burn::prelude::Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .try_into_vec::<f32>()
+        .expect("the models compute in f32")
+}
+
 /// The 95th percentile of values sorted ascending, as every evaluation here reports it: the value at
 /// index floor(0.95 n) (the last one for small n); 0 for no values.
 pub fn p95(sorted: &[f64]) -> f64 {

@@ -371,18 +371,12 @@ fn argmax(v: &[f64]) -> usize {
         .map_or(0, |(i, _)| i)
 }
 
-fn values(t: Tensor<2>) -> Vec<f32> {
-    t.into_data()
-        .try_into_vec::<f32>()
-        .expect("the heads are f32")
-}
-
 /// Reads a batch's heads, frame by frame.
 pub fn read_heads(heads: LiverHeads) -> Vec<LiverReading> {
     let [b, _, s, _] = heads.seg.dims();
-    let plane = values(softmax(heads.plane, 1));
-    let ic = values(sigmoid(heads.intercostal));
-    let features = values(heads.features);
+    let plane = crate::floats(softmax(heads.plane, 1));
+    let ic = crate::floats(sigmoid(heads.intercostal));
+    let features = crate::floats(heads.features);
     let f = features.len() / b.max(1);
     let seg = heads
         .seg

@@ -140,7 +140,7 @@ impl Actor {
     /// The deterministic action (the mean, squashed) of one state.
     pub fn act_mean(&self, state: &[f32], device: &Device) -> Vec<f32> {
         let (mean, _) = self.forward(row(state, device));
-        values(mean.tanh())
+        crate::floats(mean.tanh())
     }
 }
 
@@ -195,12 +195,6 @@ struct Temperature {
 
 fn row(v: &[f32], device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(v.to_vec(), [1, v.len()]), device)
-}
-
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .try_into_vec::<f32>()
-        .expect("SAC's tensors are f32")
 }
 
 /// Transitions kept for training: a ring of `capacity`, sampled uniformly.
@@ -378,7 +372,7 @@ impl Sac {
     }
 
     pub fn alpha(&self) -> f64 {
-        f64::from(values(self.temperature.log_alpha.val().inner())[0]).exp()
+        f64::from(crate::floats(self.temperature.log_alpha.val().inner())[0]).exp()
     }
 
     /// An action for `state`: sampled (exploring, noise from `rng`) or the mean.
@@ -389,7 +383,7 @@ impl Sac {
             None => actor.act_mean(state, &device),
             Some(mut rng) => {
                 let eps = noise(1, self.config.action_dim, &mut rng, &device);
-                values(actor.sample(row(state, &device), eps).0)
+                crate::floats(actor.sample(row(state, &device), eps).0)
             }
         }
     }

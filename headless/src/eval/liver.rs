@@ -102,6 +102,11 @@ fn cell(i: &Interval) -> String {
     format!("{:.3} [{:.3}, {:.3}]", i.value, i.low, i.high)
 }
 
+/// A further column's ` 0.912 [0.881, 0.940] |`, or nothing.
+fn extra_cell(i: Option<&Interval>) -> String {
+    i.map_or(String::new(), |i| format!(" {} |", cell(i)))
+}
+
 fn table(title: &str, s: &Scores, unit: &str) -> String {
     let seg = s.miou.is_some();
     let mut t = format!(
@@ -117,9 +122,7 @@ fn table(title: &str, s: &Scores, unit: &str) -> String {
             cell(&c.precision),
             cell(&c.recall),
             cell(&c.f1),
-            c.iou
-                .as_ref()
-                .map_or(String::new(), |i| format!(" {} |", cell(i)))
+            extra_cell(c.iou.as_ref())
         );
     }
     t += &format!(
@@ -127,9 +130,7 @@ fn table(title: &str, s: &Scores, unit: &str) -> String {
         cell(&s.macro_precision),
         cell(&s.macro_recall),
         cell(&s.macro_f1),
-        s.miou
-            .as_ref()
-            .map_or(String::new(), |i| format!(" {} |", cell(i)))
+        extra_cell(s.miou.as_ref())
     );
     t += &if seg {
         format!(

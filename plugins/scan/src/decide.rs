@@ -792,12 +792,11 @@ pub fn run_decider_in(
 ) -> Result<(PolicyOutcome, Option<EpisodeRecorder>)> {
     let seed = scenario.seed;
     let recording = recorder.is_some();
+    let is_policy = matches!(active.occupant, Occupant::Policy(_));
     // A policy's frames are formed while the simulation steps on, unless every frame is recorded as
     // it comes.
-    let pipelined =
-        !recording && !active.immediate_frames && matches!(active.occupant, Occupant::Policy(_));
+    let pipelined = !recording && !active.immediate_frames && is_policy;
     // Only the frames a policy reads, where nobody records them.
-    let is_policy = matches!(active.occupant, Occupant::Policy(_));
     let for_decisions_only = !recording && active.frames_for_decisions_only && is_policy;
     let no_wrist = !recording && active.without_wrist_camera && is_policy;
     let controller = scenario.controller.as_str().to_string();

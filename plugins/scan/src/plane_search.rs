@@ -166,7 +166,6 @@ pub struct PlaneSearch {
     steps_budget: u64,
     steps: u64,
     start: Isometry3<f64>,
-    path_start: Isometry3<f64>,
     target: Isometry3<f64>,
     pressing_force_n: f64,
     path_step: usize,
@@ -185,7 +184,6 @@ impl PlaneSearch {
             steps_budget,
             steps: 0,
             start: Isometry3::identity(),
-            path_start: Isometry3::identity(),
             target: Isometry3::identity(),
             pressing_force_n: 0.0,
             path_step: 0,
@@ -211,8 +209,7 @@ impl PlaneSearch {
                 jitter(rng, turn),
             )),
         );
-        self.path_start = self.start * offset;
-        let whole = self.target.inverse() * self.path_start;
+        let whole = self.target.inverse() * (self.start * offset);
         let n = return_steps(&whole);
         let step = Isometry3::from_parts(
             Translation3::from(whole.translation.vector / n as f64),
@@ -239,7 +236,6 @@ impl Policy for PlaneSearch {
 
     fn reset(&mut self, context: &EpisodeContext) {
         self.start = context.world_from_probe;
-        self.path_start = self.start;
         self.target = self.start;
         self.pressing_force_n = context.pressing_force_n;
         self.path_step = 0;
@@ -256,11 +252,11 @@ impl Policy for PlaneSearch {
         }
         self.last_frame = Some(frame.index);
         let started = std::time::Instant::now();
-        let decision = self.step(frame);
-        let mut l = self
-            .learner
+        let learner = Arc::clone(&self.learner);
+        let mut l = learner
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let decision = self.step(&mut l, frame);
         l.stats.decide_s += started.elapsed().as_secs_f64();
         decision
     }
@@ -273,13 +269,7 @@ impl Policy for PlaneSearch {
 
 impl PlaneSearch {
     /// One environment step on a new frame.
-    fn step(&mut self, frame: &sono_decide::UltrasoundImage) -> Decision {
-        let hold = Decision::one(Action::hold(self.pressing_force_n));
-        let learner = Arc::clone(&self.learner);
-        let mut l = learner
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        let l = &mut *l;
+    fn step(&mut self, l: &mut Learner, frame: &sono_decide::UltrasoundImage) -> Decision {
         let reading = l.perception.read(&frame.pixels, frame.width, frame.height);
         let weights = &l.weights[usize::from(self.plane - 1)];
         let area = weights.area(&area_px(&reading, frame.width, frame.height));
@@ -309,7 +299,7 @@ impl PlaneSearch {
         }
         if self.steps >= self.steps_budget {
             self.done = true;
-            return hold;
+            return Decision::one(Action::hold(self.pressing_force_n));
         }
         if reached || self.path_step >= PATH_STEPS {
             l.stats.paths += 1;
@@ -433,6 +423,7 @@ pub fn search_subject(
     )?
     .0)
 }
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -114,10 +114,7 @@ impl ChunkModel {
             Net::Diffusion(u) => u.sample(cond, c, rng, guidance.as_ref()),
             Net::Bc(b) => b.sample(cond, c, rng, None),
         };
-        let v = chunk
-            .into_data()
-            .try_into_vec::<f32>()
-            .expect("the chunk is f32");
+        let v = crate::floats(chunk);
         (0..h)
             .map(|k| {
                 let a: Vec<f32> = (0..ACTION_DIM).map(|d| v[d * h + k]).collect();
