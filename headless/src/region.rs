@@ -58,12 +58,17 @@ pub fn run(subject: Subject, seed: u64, truth: bool, out: &Path) -> Result<Strin
         .filter_map(|s| Some((s.plane, s.target_distance_m(&targets)?)))
         .fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
     Ok(format!(
-        "region: subject {} (BMI {:.1}), costal line {:.0} mm, {} starts, the farthest from its target \
-         plane {} at {:.0} mm (landmarks: {source_name}); wrote {} and {}",
+        "region: subject {} (BMI {:.1}), costal line {:.0} mm, {} starts{}, the farthest from its \
+         target plane {} at {:.0} mm (landmarks: {source_name}); wrote {} and {}",
         world.subject.id,
         world.subject.bmi,
         1e3 * region.costal.length_m(),
         region.starts.len(),
+        region
+            .missing
+            .iter()
+            .map(|e| format!(" (missing: {e})"))
+            .collect::<String>(),
         farthest.0,
         1e3 * farthest.1,
         json.display(),

@@ -198,8 +198,8 @@ pub struct SacArgs {
     /// The standard plane (1-8).
     #[arg(long, value_parser = clap::value_parser!(u8).range(1..=8))]
     plane: u8,
-    /// Training subjects: `train` seeds 0 to N-1, one after another.
-    #[arg(long, default_value_t = 60)]
+    /// Training subjects: `train` seeds 0 to N-1 (environment i takes i, i + envs, ...).
+    #[arg(long, default_value_t = 40)]
     subjects: u64,
     /// Environment steps on each subject.
     #[arg(long, default_value_t = 600)]
@@ -219,6 +219,16 @@ pub struct SacArgs {
     seed: u64,
     #[arg(long, default_value_t = 2)]
     threads: usize,
+    /// Environments simulating in parallel, taking turns at the learner in a fixed order (the same
+    /// run for a seed and a number of environments).
+    #[arg(long, default_value_t = 2)]
+    envs: usize,
+    /// Validation after training: `val` subjects 0 to N-1, the policy's deterministic action against
+    /// staying at each path's start.
+    #[arg(long, default_value_t = 6)]
+    val_subjects: u64,
+    #[arg(long, default_value_t = 110)]
+    val_steps_per_subject: u64,
     /// Run folder: the log and the actor's weights. Default `out/train/sac-planeN`.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -229,7 +239,7 @@ pub fn run(model: TrainModel, command_line: &str) -> Result<()> {
         TrainModel::Encoder(args) => encoder(&args, command_line),
         TrainModel::Body(args) => body(&args, command_line),
         TrainModel::Liver(args) => liver(&args, command_line),
-        TrainModel::Sac(args) => sac(&args),
+        TrainModel::Sac(args) => sac(&args, command_line),
         TrainModel::Ultradp(args) => chunk_model(Method::Diffusion, &args, command_line),
         TrainModel::Bc(args) => chunk_model(Method::Bc, &args, command_line),
         TrainModel::Curves { run } => {
@@ -527,20 +537,21 @@ fn liver(a: &LiverArgs, command_line: &str) -> Result<()> {
     Ok(())
 }
 
-fn sac(a: &SacArgs) -> Result<()> {
-    use sono_policies::sac::{ReplayBuffer, Sac, SacConfig};
+fn sac(a: &SacArgs, command_line: &str) -> Result<()> {
+    use sono_policies::sac::{ReplayBuffer, Sac, SacConfig, plane_model};
     use sono_scan::plane_search::{
-        ACTION_DIM, Learner, SearchStats, learner_rng, organ_weights, search_subject, state_dim,
+        ACTION_DIM, Learner, SearchMode, SearchStats, learner_rng, organ_weights, state_dim,
     };
     use std::sync::{Arc, Mutex};
+    anyhow::ensure!(a.envs >= 1, "--envs must be at least 1");
     sono_policies::set_threads(a.threads);
     let out = a
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(format!("out/train/sac-plane{}", a.plane)));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    let commit = commit();
     let perception = sono_policies::liver::LiverPerception::shipped()?;
-    let detector = sono_policies::body::BodyDetector::shipped()?;
     let started = std::time::Instant::now();
     let weights = organ_weights(&perception, 1000..1040, 100)?;
     println!(
@@ -558,7 +569,7 @@ fn sac(a: &SacArgs) -> Result<()> {
         .with_hidden(a.hidden)
         .with_batch(a.batch);
     let learner = Arc::new(Mutex::new(Learner {
-        sac: Sac::new(config, a.seed),
+        sac: Sac::new(config.clone(), a.seed),
         buffer: ReplayBuffer::new(state_dim(features), ACTION_DIM, 200_000),
         rng: learner_rng(a.seed),
         perception,
@@ -566,69 +577,231 @@ fn sac(a: &SacArgs) -> Result<()> {
         warmup_steps: a.warmup_steps,
         updates_per_step: a.updates_per_step,
         stats: SearchStats::default(),
+        env_stats: vec![SearchStats::default(); a.envs],
     }));
-    let mut rows = Vec::new();
-    for subject_seed in 0..a.subjects {
-        let t0 = std::time::Instant::now();
-        let before = learner.lock().expect("learner").stats;
-        let subject = sono_sim::subject::Subject::generate(Split::Train, subject_seed);
-        let outcome = match search_subject(
+    let model = plane_model(a.plane);
+    let weights_path = out.join(format!("{model}.bpk"));
+    let train_started = std::time::Instant::now();
+    let trained = run_searches(
+        &learner,
+        a,
+        Split::Train,
+        0..a.subjects,
+        a.steps_per_subject,
+        SearchMode::Learn,
+        Some(&out.join("search.csv")),
+        Some(&weights_path),
+    )?;
+    let train_seconds = train_started.elapsed().as_secs_f64();
+    learner
+        .lock()
+        .expect("learner")
+        .sac
+        .save_actor(&weights_path)?;
+    println!(
+        "trained: {} steps, {} paths, {} reached ({:.1} %), {:.0} s ({:.1} steps/s)",
+        trained.steps,
+        trained.paths,
+        trained.successes,
+        100.0 * trained.successes as f64 / trained.paths.max(1) as f64,
+        train_seconds,
+        trained.steps as f64 / train_seconds
+    );
+    // Validation: the deterministic policy and, for comparison, staying at each path's start.
+    let mut validation = serde_json::Map::new();
+    for (name, mode) in [
+        ("policy", SearchMode::Act),
+        ("stay_at_start", SearchMode::Stay),
+    ] {
+        let v = run_searches(
             &learner,
-            &detector,
-            subject,
-            a.plane,
-            a.seed ^ subject_seed,
-            a.steps_per_subject,
-            true,
-        ) {
-            Ok(outcome) => outcome,
-            // A subject the planning cannot serve is a failure of the planning, not of the run.
-            Err(e) => {
-                println!("subject {subject_seed}: skipped: {e:#}");
-                continue;
-            }
-        };
-        let after = learner.lock().expect("learner").stats;
-        let steps = after.steps - before.steps;
-        let paths = after.paths - before.paths;
-        let wall_s = t0.elapsed().as_secs_f64();
-        let reached = after.successes - before.successes;
-        let return_per_path = (after.return_sum - before.return_sum) / paths.max(1) as f64;
-        let steps_per_s = steps as f64 / wall_s;
-        let decide_s = after.decide_s - before.decide_s;
-        // The log's columns, each named with its value.
-        let columns = [
-            ("subject", subject_seed as f64),
-            ("steps", steps as f64),
-            ("paths", paths as f64),
-            ("reached", reached as f64),
-            ("return_per_path", return_per_path),
-            ("wall_s", wall_s),
-            ("steps_per_s", steps_per_s),
-            ("driven_s", outcome.driven_s),
-            ("alpha", after.last_update.map_or(f64::NAN, |u| u.alpha)),
-            ("decide_s", decide_s),
-        ];
-        println!(
-            "subject {subject_seed}: {steps} steps, {paths} paths, {reached} reached, return {return_per_path:.3} a path, {wall_s:.1} s ({steps_per_s:.0} steps/s; deciding {decide_s:.1} s), {:?}",
-            outcome.status
-        );
-        rows.push(columns.map(|(_, v)| v));
-        sono_policies::checkpoint::write_csv(
-            &out.join("search.csv"),
-            &columns.map(|(name, _)| name),
-            &rows,
+            a,
+            Split::Val,
+            0..a.val_subjects,
+            a.val_steps_per_subject,
+            mode,
+            None,
+            None,
         )?;
+        let rate = v.successes as f64 / v.paths.max(1) as f64;
+        println!(
+            "validation, {name}: {} of {} paths reached the plane ({:.1} %) on val subjects 0-{}",
+            v.successes,
+            v.paths,
+            100.0 * rate,
+            a.val_subjects.saturating_sub(1)
+        );
+        validation.insert(
+            name.into(),
+            serde_json::json!({
+                "paths": v.paths,
+                "reached": v.successes,
+                "success_rate": rate,
+                "return_per_path": v.return_sum / v.paths.max(1) as f64,
+            }),
+        );
     }
     let l = learner.lock().expect("learner");
-    let weights = out.join(format!("sac_plane{}.bpk", a.plane));
-    l.sac.save_actor(&weights)?;
+    let manifest = Manifest {
+        model: model.clone(),
+        config: serde_json::to_value(&config)?,
+        params: l.sac.actor_params(),
+        command: command_line.to_string(),
+        data: DataSummary {
+            description: format!(
+                "the plane search's environment: train subjects 0-{} ({} steps each, {} environments in turn), validation on val subjects 0-{} ({} steps each)",
+                a.subjects.saturating_sub(1),
+                a.steps_per_subject,
+                a.envs,
+                a.val_subjects.saturating_sub(1),
+                a.val_steps_per_subject
+            ),
+            hash: "none (no stored data set: the frames are made as it runs)".into(),
+            train_frames: trained.steps as usize,
+            validation_frames: 0,
+        },
+        commit,
+        seed: a.seed,
+        epoch: a.subjects as usize,
+        epochs_run: a.subjects as usize,
+        train_seconds,
+        validation: serde_json::Value::Object(validation),
+    };
+    manifest.save(&Manifest::path_for(&weights_path))?;
     println!(
-        "wrote {} ({:.0} s)",
-        weights.display(),
+        "wrote {} and its manifest ({:.0} s in all)",
+        weights_path.display(),
         started.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// Searches of `a.plane` on `subjects` of `split`, `steps` each, in `a.envs` environments taking
+/// turns at the learner (environment i takes subjects i, i + envs, ...). Each subject's row goes to
+/// `log` and the actor to `checkpoint` as it ends. Returns the steps of all.
+#[allow(
+    clippy::too_many_arguments,
+    reason = "one call for training and one for each validation mode; a struct for them would be used once each"
+)]
+fn run_searches(
+    learner: &std::sync::Arc<std::sync::Mutex<sono_scan::plane_search::Learner>>,
+    a: &SacArgs,
+    split: Split,
+    subjects: std::ops::Range<u64>,
+    steps: u64,
+    mode: sono_scan::plane_search::SearchMode,
+    log: Option<&std::path::Path>,
+    checkpoint: Option<&std::path::Path>,
+) -> Result<sono_scan::plane_search::SearchStats> {
+    use sono_scan::plane_search::{SearchSpec, SearchStats, Turn, Turns, search_subject};
+    {
+        let mut l = learner.lock().expect("learner");
+        l.stats = SearchStats {
+            steps: l.stats.steps,
+            ..SearchStats::default()
+        };
+        l.env_stats = vec![SearchStats::default(); a.envs];
+    }
+    let steps_before = learner.lock().expect("learner").stats.steps;
+    let turns = Turns::new(a.envs);
+    let rows = std::sync::Mutex::new(Vec::<[f64; 10]>::new());
+    const COLUMNS: [&str; 10] = [
+        "subject",
+        "steps",
+        "paths",
+        "reached",
+        "return_per_path",
+        "wall_s",
+        "steps_per_s",
+        "driven_s",
+        "alpha",
+        "decide_s",
+    ];
+    /// Marks an environment finished however its thread ends, so the others never wait on it.
+    struct Finish<'a>(&'a Turns, usize);
+    impl Drop for Finish<'_> {
+        fn drop(&mut self) {
+            self.0.finish(self.1);
+        }
+    }
+    let env_run = |env: usize| -> Result<()> {
+        let _finish = Finish(&turns, env);
+        let detector = sono_policies::body::BodyDetector::shipped()?;
+        for subject_seed in subjects.clone().skip(env).step_by(a.envs) {
+            let t0 = std::time::Instant::now();
+            let before = learner.lock().expect("learner").env_stats[env];
+            let subject = sono_sim::subject::Subject::generate(split, subject_seed);
+            let spec = SearchSpec {
+                plane: a.plane,
+                steps,
+                mode,
+                turn: Some(Turn {
+                    turns: std::sync::Arc::clone(&turns),
+                    env,
+                }),
+            };
+            let outcome =
+                match search_subject(learner, &detector, subject, a.seed ^ subject_seed, spec) {
+                    Ok(outcome) => outcome,
+                    // A subject the planning cannot serve is a failure of the planning, not of the run.
+                    Err(e) => {
+                        println!("{split:?} subject {subject_seed}: skipped: {e:#}");
+                        continue;
+                    }
+                };
+            let l = learner.lock().expect("learner");
+            let after = l.env_stats[env];
+            let n = after.steps - before.steps;
+            let paths = after.paths - before.paths;
+            let wall_s = t0.elapsed().as_secs_f64();
+            let reached = after.successes - before.successes;
+            let return_per_path = (after.return_sum - before.return_sum) / paths.max(1) as f64;
+            let decide_s = after.decide_s - before.decide_s;
+            let row = [
+                subject_seed as f64,
+                n as f64,
+                paths as f64,
+                reached as f64,
+                return_per_path,
+                wall_s,
+                n as f64 / wall_s,
+                outcome.driven_s,
+                after.last_update.map_or(f64::NAN, |u| u.alpha),
+                decide_s,
+            ];
+            println!(
+                "{split:?} subject {subject_seed} (env {env}): {n} steps, {paths} paths, {reached} reached, return {return_per_path:.3} a path, {wall_s:.1} s (deciding {decide_s:.1} s), {:?}",
+                outcome.status
+            );
+            if let Some(path) = checkpoint {
+                l.sac.save_actor(path)?;
+            }
+            drop(l);
+            let mut rows = rows.lock().expect("rows");
+            rows.push(row);
+            rows.sort_by(|x, y| x[0].total_cmp(&y[0]));
+            if let Some(path) = log {
+                sono_policies::checkpoint::write_csv(path, &COLUMNS, &*rows)?;
+            }
+        }
+        Ok(())
+    };
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..a.envs)
+            .map(|env| scope.spawn(move || env_run(env)))
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| {
+                h.join()
+                    .unwrap_or_else(|_| anyhow::bail!("an environment panicked"))
+            })
+            .collect::<Result<Vec<()>>>()
+    })?;
+    let l = learner.lock().expect("learner");
+    let mut total = l.stats;
+    total.steps -= steps_before;
+    Ok(total)
 }
 
 /// The best checkpoint's weights to the run's named weights file.
@@ -813,7 +986,12 @@ pub(crate) fn bar(quiet: bool, len: u64, what: &str) -> ProgressBar {
 }
 
 /// The commit of the tree (`git describe --always --dirty`), or "unknown" outside a checkout.
+/// What trained a model: `git describe --always --dirty` of the working tree, or
+/// `SONODOJO_TRAIN_COMMIT` where a script runs a binary it built at a commit while the tree moves on.
 fn commit() -> String {
+    if let Ok(commit) = std::env::var("SONODOJO_TRAIN_COMMIT") {
+        return commit;
+    }
     std::process::Command::new("git")
         .args(["describe", "--always", "--dirty"])
         .output()

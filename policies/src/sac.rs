@@ -388,6 +388,11 @@ impl Sac {
         }
     }
 
+    /// The actor's parameter count.
+    pub fn actor_params(&self) -> usize {
+        self.actor.num_params()
+    }
+
     /// The actor, for running without the learner.
     pub fn actor(&self) -> Actor {
         self.actor.valid()
@@ -456,6 +461,32 @@ impl Sac {
     pub fn save_actor(&self, path: &std::path::Path) -> Result<(), PolicyError> {
         save_module(&self.actor.valid(), path)
     }
+
+    /// This learner with its actor's weights read from `path` (a trained policy to act with; errors
+    /// name the file).
+    pub fn with_actor_from(mut self, path: &std::path::Path) -> Result<Self, PolicyError> {
+        self.actor = load_actor(&self.config, path, &self.device)?;
+        Ok(self)
+    }
+}
+
+/// The name of plane `plane`'s policy: its weights are `NAME.bpk`, its manifest `NAME.json`.
+pub fn plane_model(plane: u8) -> String {
+    format!("sac_plane{plane}")
+}
+
+/// A trained plane policy from `weights` and the manifest beside it (its configuration), ready to
+/// act; errors name the file.
+pub fn load_policy(weights: &std::path::Path, plane: u8) -> Result<Sac, PolicyError> {
+    let manifest_path = crate::manifest::Manifest::path_for(weights);
+    let manifest = crate::manifest::Manifest::load(&manifest_path)?;
+    let config: SacConfig = manifest.config_of(&plane_model(plane), &manifest_path)?;
+    Sac::new(config, manifest.seed).with_actor_from(weights)
+}
+
+/// Plane `plane`'s shipped policy (`policies/weights/sac_planeN.bpk`).
+pub fn shipped_policy(plane: u8) -> Result<Sac, PolicyError> {
+    load_policy(&crate::weights::path(&plane_model(plane)), plane)
 }
 
 /// Loads an actor of `config` from `path` (errors name the file).

@@ -17,7 +17,7 @@
 //! - The target stays within [`MAX_OFFSET_M`] and [`MAX_TILT_DEG`] of the start, as the paper's
 //!   controller limits its targets.
 
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Condvar, Mutex};
 
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -136,7 +136,10 @@ pub struct Learner {
     pub warmup_steps: u64,
     /// Gradient updates per environment step.
     pub updates_per_step: usize,
+    /// All environments' steps together.
     pub stats: SearchStats,
+    /// Each environment's own ([`Turns`]; one entry when a single environment runs).
+    pub env_stats: Vec<SearchStats>,
 }
 
 impl std::fmt::Debug for Learner {
@@ -156,12 +159,100 @@ struct Last {
     area_px: f64,
 }
 
-/// One subject's plane search, learning as it goes (or only acting, `learn == false`).
+/// What a search does with its steps.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SearchMode {
+    /// Explore (random actions through the warm-up, then the stochastic policy) and learn.
+    Learn,
+    /// The policy's deterministic action, without learning (validation, evaluation).
+    Act,
+    /// No move: each path stays at its start (the baseline a policy is measured against).
+    Stay,
+}
+
+/// Several environments' turns at one learner in a fixed order, so that a run with several is as
+/// deterministic as a run with one. Each environment numbers its decisions (a way back of n steps
+/// counts n); the decision numbered k of environment i comes after every (k', j) with k' < k or
+/// k' = k and j < i. The environments simulate in parallel between their turns.
+#[derive(Debug)]
+pub struct Turns {
+    next: Mutex<Vec<u64>>,
+    changed: Condvar,
+}
+
+impl Turns {
+    pub fn new(envs: usize) -> Arc<Self> {
+        Arc::new(Self {
+            next: Mutex::new(vec![0; envs]),
+            changed: Condvar::new(),
+        })
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Vec<u64>> {
+        self.next
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// Blocks until `env`'s next decision is the first of all.
+    fn wait(&self, env: usize) {
+        let mut next = self.lock();
+        while next
+            .iter()
+            .enumerate()
+            .any(|(j, &k)| (k, j) < (next[env], env))
+        {
+            next = self
+                .changed
+                .wait(next)
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+        }
+    }
+
+    /// `env`'s decision took `steps` of its numbering.
+    fn advance(&self, env: usize, steps: u64) {
+        self.lock()[env] += steps;
+        self.changed.notify_all();
+    }
+
+    /// `env` begins a subject: the set-up before its first decision (planning, the contact routine:
+    /// about 20 s simulated, 2 s here) counts [`SETUP_TURNS`], so the others go on meanwhile instead of
+    /// waiting for it.
+    pub fn begin_subject(&self, env: usize) {
+        self.advance(env, SETUP_TURNS);
+    }
+
+    /// `env` makes no more decisions (its subjects are done, or its thread ends).
+    pub fn finish(&self, env: usize) {
+        self.lock()[env] = u64::MAX;
+        self.changed.notify_all();
+    }
+}
+
+/// What a subject's set-up counts in [`Turns`]: about the decisions another environment makes in the
+/// wall time of one set-up.
+pub const SETUP_TURNS: u64 = 100;
+
+/// A search's place among parallel environments.
+#[derive(Clone, Debug)]
+pub struct Turn {
+    pub turns: Arc<Turns>,
+    pub env: usize,
+}
+
+/// One subject's plane search, learning as it goes (or only acting: [`SearchMode`]).
 #[derive(Debug)]
 pub struct PlaneSearch {
     learner: Arc<Mutex<Learner>>,
     plane: u8,
-    learn: bool,
+    mode: SearchMode,
+    turn: Option<Turn>,
+    /// The turn from the contact pose to the plane's start ([`ScanRegion::start_tilt`]).
+    ///
+    /// [`ScanRegion::start_tilt`]: crate::region::ScanRegion::start_tilt
+    start_tilt: UnitQuaternion<f64>,
+    /// Whether the probe has gone from the contact pose to the start.
+    at_start: bool,
     /// Environment steps on this subject before the episode ends.
     steps_budget: u64,
     steps: u64,
@@ -176,11 +267,21 @@ pub struct PlaneSearch {
 }
 
 impl PlaneSearch {
-    pub fn new(learner: Arc<Mutex<Learner>>, plane: u8, learn: bool, steps_budget: u64) -> Self {
+    pub fn new(
+        learner: Arc<Mutex<Learner>>,
+        plane: u8,
+        mode: SearchMode,
+        steps_budget: u64,
+        turn: Option<Turn>,
+        start_tilt: UnitQuaternion<f64>,
+    ) -> Self {
         Self {
             learner,
             plane,
-            learn,
+            mode,
+            turn,
+            start_tilt,
+            at_start: false,
             steps_budget,
             steps: 0,
             start: Isometry3::identity(),
@@ -235,8 +336,9 @@ impl Policy for PlaneSearch {
     }
 
     fn reset(&mut self, context: &EpisodeContext) {
-        self.start = context.world_from_probe;
-        self.target = self.start;
+        self.target = context.world_from_probe;
+        self.start = self.target * Isometry3::from_parts(Translation3::identity(), self.start_tilt);
+        self.at_start = false;
         self.pressing_force_n = context.pressing_force_n;
         self.path_step = 0;
         self.last = None;
@@ -251,13 +353,31 @@ impl Policy for PlaneSearch {
             return hold;
         }
         self.last_frame = Some(frame.index);
+        if let Some(t) = &self.turn {
+            t.turns.wait(t.env);
+        }
         let started = std::time::Instant::now();
         let learner = Arc::clone(&self.learner);
         let mut l = learner
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
+        let before = l.stats;
         let decision = self.step(&mut l, frame);
         l.stats.decide_s += started.elapsed().as_secs_f64();
+        let env = self.turn.as_ref().map_or(0, |t| t.env);
+        let after = l.stats;
+        if let Some(own) = l.env_stats.get_mut(env) {
+            own.steps += after.steps - before.steps;
+            own.paths += after.paths - before.paths;
+            own.successes += after.successes - before.successes;
+            own.return_sum += after.return_sum - before.return_sum;
+            own.decide_s += after.decide_s - before.decide_s;
+            own.last_update = after.last_update;
+        }
+        drop(l);
+        if let Some(t) = &self.turn {
+            t.turns.advance(t.env, decision.actions.len().max(1) as u64);
+        }
         decision
     }
 
@@ -270,6 +390,11 @@ impl Policy for PlaneSearch {
 impl PlaneSearch {
     /// One environment step on a new frame.
     fn step(&mut self, l: &mut Learner, frame: &sono_decide::UltrasoundImage) -> Decision {
+        if !self.at_start {
+            // From the contact pose to the first path's start.
+            self.at_start = true;
+            return self.go_back(&mut l.rng);
+        }
         let reading = l.perception.read(&frame.pixels, frame.width, frame.height);
         let weights = &l.weights[usize::from(self.plane - 1)];
         let area = weights.area(&area_px(&reading, frame.width, frame.height));
@@ -280,7 +405,7 @@ impl PlaneSearch {
             let r = reward(probability, last.area_px, area);
             l.stats.steps += 1;
             l.stats.return_sum += r;
-            if self.learn {
+            if self.mode == SearchMode::Learn {
                 l.buffer.push(&Transition {
                     state: &last.state,
                     action: &last.action,
@@ -306,14 +431,13 @@ impl PlaneSearch {
             l.stats.successes += u64::from(reached);
             return self.go_back(&mut l.rng);
         }
-        let action: Vec<f32> = if self.learn && l.stats.steps < l.warmup_steps {
-            (0..ACTION_DIM)
+        let action: Vec<f32> = match self.mode {
+            SearchMode::Learn if l.stats.steps < l.warmup_steps => (0..ACTION_DIM)
                 .map(|_| l.rng.random_range(-1.0..=1.0))
-                .collect()
-        } else if self.learn {
-            l.sac.act(&state, Some(&mut l.rng))
-        } else {
-            l.sac.act(&state, None)
+                .collect(),
+            SearchMode::Learn => l.sac.act(&state, Some(&mut l.rng)),
+            SearchMode::Act => l.sac.act(&state, None),
+            SearchMode::Stay => vec![0.0; ACTION_DIM],
         };
         let next = within_reach(&self.start, self.target * increment(&action));
         let delta = self.target.inverse() * next;
@@ -371,18 +495,37 @@ pub fn organ_weights(
         .collect())
 }
 
-/// One subject's search of `plane` (1-8) for `steps` environment steps: the region planned from the
-/// overhead camera with `detector`, the routine making contact at the plane's start, then the search
-/// through the decision door with only the frames it reads formed.
+/// What one subject's search does.
+#[derive(Clone, Debug)]
+pub struct SearchSpec {
+    /// The standard plane (1-8).
+    pub plane: u8,
+    /// Environment steps on the subject.
+    pub steps: u64,
+    pub mode: SearchMode,
+    /// Its turns among parallel environments (`None`: the only one).
+    pub turn: Option<Turn>,
+}
+
+/// One subject's search for `spec.steps` environment steps: the region planned from the overhead
+/// camera with `detector`, the routine making contact at the plane's start ([`ScanRegion::start_pose`]'s
+/// place and array direction), then the search through the decision door with only the frames it
+/// reads formed.
+///
+/// [`ScanRegion::start_pose`]: crate::region::ScanRegion::start_pose
 pub fn search_subject(
     learner: &Arc<Mutex<Learner>>,
     detector: &sono_policies::body::BodyDetector,
     subject: sono_sim::subject::Subject,
-    plane: u8,
     seed: u64,
-    steps: u64,
-    learn: bool,
+    spec: SearchSpec,
 ) -> anyhow::Result<crate::decide::PolicyOutcome> {
+    let SearchSpec {
+        plane,
+        steps,
+        mode,
+        turn,
+    } = spec;
     use crate::region::{LandmarkSource, RegionConfig, plan_from_overhead, planning_world};
     use anyhow::Context;
     let world = planning_world(subject.clone(), seed)?;
@@ -393,15 +536,26 @@ pub fn search_subject(
         &RegionConfig::default(),
     )
     .with_context(|| format!("subject {}: no scan region", subject.id))?;
-    let start = region
-        .start(plane)
-        .with_context(|| format!("subject {}: no start for plane {plane}", subject.id))?;
+    let no_start = || {
+        let why: Vec<String> = region.missing.iter().map(ToString::to_string).collect();
+        format!(
+            "subject {}: no start for plane {plane} ({})",
+            subject.id,
+            why.join("; ")
+        )
+    };
+    let start = region.search_start(plane).with_context(no_start)?;
     let mut scenario = crate::task::demo_scenario(sono_decide::Task::Liver, &subject, seed)?;
     scenario.landmark = crate::scenario::Landmark::SkinAbove {
         x_m: start.skin.position_m.x,
         y_m: start.skin.position_m.y,
     };
-    let search = PlaneSearch::new(Arc::clone(learner), plane, learn, steps);
+    scenario.routine.array_axis_world = region.array_axis(plane).into();
+    let tilt = region.start_tilt(plane).with_context(no_start)?;
+    if let Some(t) = &turn {
+        t.turns.begin_subject(t.env);
+    }
+    let search = PlaneSearch::new(Arc::clone(learner), plane, mode, steps, turn, tilt);
     let active = crate::decide::ActiveDecider::policy(
         Box::new(search),
         sono_decide::Task::Liver,
@@ -452,6 +606,43 @@ mod tests {
             (within_reach(&start, near).translation.vector - near.translation.vector).norm()
                 < 1e-15
         );
+    }
+
+    #[test]
+    fn environments_take_their_turns_in_the_same_order_whatever_their_timing() {
+        // Three environments, each with its own pace; a way back of 3 steps now and then, and a
+        // subject's set-up at the start. The learner must see the merge of their numbered decisions.
+        let order = |pace_us: [u64; 3]| {
+            let turns = Turns::new(3);
+            let seen = Mutex::new(Vec::new());
+            std::thread::scope(|scope| {
+                for (env, pace_us) in pace_us.into_iter().enumerate() {
+                    let (turns, seen) = (&turns, &seen);
+                    scope.spawn(move || {
+                        turns.begin_subject(env);
+                        for step in 0..20u64 {
+                            std::thread::sleep(std::time::Duration::from_micros(
+                                pace_us * (1 + step % 3),
+                            ));
+                            turns.wait(env);
+                            let k = turns.lock()[env];
+                            seen.lock().unwrap().push((k, env));
+                            turns.advance(env, if step % 5 == 4 { 3 } else { 1 });
+                        }
+                        turns.finish(env);
+                    });
+                }
+            });
+            seen.into_inner().unwrap()
+        };
+        let a = order([50, 300, 900]);
+        let b = order([900, 50, 300]);
+        assert_eq!(a.len(), 60);
+        assert_eq!(a, b);
+        let mut sorted = a.clone();
+        sorted.sort();
+        assert_eq!(a, sorted, "decisions in (number, environment) order");
+        assert_eq!(a[0], (SETUP_TURNS, 0));
     }
 
     #[test]

@@ -22,7 +22,7 @@
 //! the patient's right (the paper's -y in its robot frame). Each start is lifted to the skin by a plane
 //! fitted to the point cloud around it, which also gives the skin normal the probe starts along.
 
-use nalgebra::{Isometry3, Matrix3, Point2, Point3, Vector2, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point2, Point3, Rotation3, UnitQuaternion, Vector2, Vector3};
 use serde::Serialize;
 use sono_imaging::camera::{CameraConfig, RgbdFrame, render_rgbd, world_from_overhead_camera};
 use sono_imaging::raster::{robot_solids, without_robot};
@@ -168,6 +168,48 @@ pub fn plane_targets(subject: &Subject, body: &PatientBody) -> Vec<(u8, Point3<f
     .collect()
 }
 
+/// How the protocol holds the array at a plane's start: the clinical convention of each view (the
+/// paper's Table 1 names the views; their array directions are the usual ones, the same as the planes'
+/// targets in `sono_imaging::planes` use), never a subject's anatomy.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ArrayDirection {
+    /// Along the body axis, toward the head (planes 1, 2 and 8).
+    Sagittal,
+    /// Across the body, toward the patient's right (plane 3).
+    Transverse,
+    /// Along the costal line, away from the xiphoid (planes 4-7 and the intercostal search: the
+    /// subcostal views lie along the margin, and the ribs run with it).
+    AlongCostalLine,
+}
+
+/// Each plane's (1-8) beam at its search's start, turned from the skin's inward normal toward the head
+/// and toward the patient's right (deg): the mean of the planes' targets seen from their starts over
+/// train subjects 0-39 (planned from the overhead camera with the shipped body detector), rounded to
+/// 5 deg. A sonographer starts each view at its usual angle and corrects from the image; so does the
+/// policy. The means, in that order (cranial, rightward): 1: -13, 0; 2: -2, 0; 3: -20, 0; 4: 19, 14;
+/// 5: 27, 1; 6: 35, 26; 7: -34, 1; 8: 21, 28 (the chest's skin at the xiphoid and over the ribs
+/// already faces the head, hence the negative ones; the right lobe's dome and the kidney lie
+/// lateral, hence the rightward ones).
+pub const START_TILT_DEG: [[f64; 2]; 8] = [
+    [-15.0, 0.0],
+    [0.0, 0.0],
+    [-20.0, 0.0],
+    [20.0, 15.0],
+    [25.0, 0.0],
+    [35.0, 25.0],
+    [-35.0, 0.0],
+    [20.0, 30.0],
+];
+
+/// The array direction at the start of `plane` (1-8, or [`INTERCOSTAL`]).
+pub fn array_direction(plane: u8) -> ArrayDirection {
+    match plane {
+        1 | 2 | 8 => ArrayDirection::Sagittal,
+        3 => ArrayDirection::Transverse,
+        _ => ArrayDirection::AlongCostalLine,
+    }
+}
+
 /// [`StartPoint::plane`] of the intercostal search.
 pub const INTERCOSTAL: u8 = 0;
 
@@ -181,14 +223,76 @@ pub struct ScanRegion {
     /// The region's corners: xiphoid, the costal line's contour end, the parallel line's contour end, the
     /// parallel line's medial end.
     pub corners: [Point2<f64>; 4],
-    /// Planes 1 to 8 in order, then the intercostal search.
+    /// Planes 1 to 8 in order, then the intercostal search; a start the cloud has no skin for is left
+    /// out, and its reason kept in [`Self::missing`].
     pub starts: Vec<StartPoint>,
+    /// Why a start is missing (a hole in the cloud where it lies): one plane's start lost costs that
+    /// plane, not the whole scan.
+    pub missing: Vec<RegionError>,
 }
 
 impl ScanRegion {
     /// The start of `plane` (1-8, or [`INTERCOSTAL`]).
     pub fn start(&self, plane: u8) -> Option<&StartPoint> {
         self.starts.iter().find(|s| s.plane == plane)
+    }
+
+    /// The horizontal direction (world, unit) the protocol holds the probe's array along at the start of
+    /// `plane`'s search ([`array_direction`]), from the plan: the body axis, across it, or the costal
+    /// line's direction.
+    pub fn array_axis(&self, plane: u8) -> Vector3<f64> {
+        match array_direction(plane) {
+            ArrayDirection::Sagittal => Vector3::x(),
+            ArrayDirection::Transverse => Vector3::y(),
+            ArrayDirection::AlongCostalLine => {
+                let d = (self.costal.to - self.costal.from).normalize();
+                Vector3::new(d.x, d.y, 0.0)
+            }
+        }
+    }
+
+    /// Where the search of `plane` (1-8) begins: its start point, except plane 7's, which begins where
+    /// the intercostal search does ([`INTERCOSTAL`]): the paper starts plane 7 at the xiphoid, but its
+    /// view (between the ribs, 8 cm right of the midline) lies 8-9 cm from there, beyond a path's reach.
+    pub fn search_start(&self, plane: u8) -> Option<&StartPoint> {
+        self.start(if plane == 7 { INTERCOSTAL } else { plane })
+    }
+
+    /// The probe's pose at the start of `plane`'s search: on the start's skin, the beam along its
+    /// inward normal turned by the plane's [`START_TILT_DEG`], the array along [`Self::array_axis`] as
+    /// far as the beam allows.
+    pub fn start_pose(&self, plane: u8) -> Option<Isometry3<f64>> {
+        let s = self.search_start(plane)?;
+        let inward = -s.skin.normal.normalize();
+        let head = (Vector3::x() - inward * inward.x).normalize();
+        let right = head.cross(&inward);
+        let [cranial, rightward] = START_TILT_DEG
+            .get(usize::from(plane).wrapping_sub(1))
+            .copied()
+            .unwrap_or([0.0; 2])
+            .map(f64::to_radians);
+        let beam = (inward + head * cranial.tan() + right * rightward.tan()).normalize();
+        let mut array = self.array_axis(plane);
+        array -= beam * beam.dot(&array);
+        let array = array.normalize();
+        let rotation = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[
+            array,
+            beam.cross(&array),
+            beam,
+        ]));
+        Some(Isometry3::from_parts(
+            s.skin.position_m.coords.into(),
+            UnitQuaternion::from_rotation_matrix(&rotation),
+        ))
+    }
+
+    /// The turn (probe frame, about the face's centre) from a probe on `plane`'s start along the skin
+    /// normal with the array along [`Self::array_axis`] (as the contact routine places it) to
+    /// [`Self::start_pose`].
+    pub fn start_tilt(&self, plane: u8) -> Option<UnitQuaternion<f64>> {
+        let s = self.search_start(plane)?;
+        let upright = s.skin.probe_orientation(&self.array_axis(plane));
+        Some(upright.inverse() * self.start_pose(plane)?.rotation)
     }
 
     /// Whether a top-view point lies in the region (the quadrilateral, edges included).
@@ -290,12 +394,22 @@ pub fn plan_region(
         from: xiphoid,
         to: xiphoid + down,
     };
-    let mut starts = Vec::with_capacity(START_FRACTIONS.len() + 1);
-    for (plane, f) in START_FRACTIONS {
-        starts.push(start_point(plane, costal.at(f), &body, config)?);
-    }
     let intercostal = costal.at(0.0) + Vector2::new(0.0, config.intercostal_offset_m);
-    starts.push(start_point(INTERCOSTAL, intercostal, &body, config)?);
+    let (mut starts, mut missing) = (Vec::new(), Vec::new());
+    for (plane, top) in START_FRACTIONS
+        .iter()
+        .map(|&(plane, f)| (plane, costal.at(f)))
+        .chain([(INTERCOSTAL, intercostal)])
+    {
+        match start_point(plane, top, &body, config) {
+            Ok(s) => starts.push(s),
+            Err(e) => missing.push(e),
+        }
+    }
+    if starts.is_empty() {
+        // Nothing to scan from: the first reason says why.
+        return Err(missing.swap_remove(0));
+    }
     Ok(ScanRegion {
         landmarks: *landmarks,
         costal,
@@ -303,6 +417,7 @@ pub fn plan_region(
         medial,
         corners: [xiphoid, contour, contour + down, xiphoid + down],
         starts,
+        missing,
     })
 }
 
@@ -404,6 +519,7 @@ impl ScanRegion {
             "medial": seg(&self.medial),
             "corners_m": self.corners.iter().map(xy).collect::<Vec<_>>(),
             "starts": starts,
+            "missing_starts": self.missing.iter().map(ToString::to_string).collect::<Vec<_>>(),
         })
     }
 }
@@ -514,6 +630,41 @@ mod tests {
             !r.contains(&Point2::new(0.39, 0.1)),
             "above the costal line"
         );
+    }
+
+    #[test]
+    fn each_plane_starts_with_its_array_direction_and_tilt() {
+        let r = plan_region(&box_landmarks(), &box_cloud(), &RegionConfig::default()).unwrap();
+        // The box's costal line runs (-0.2, 0.15) from the xiphoid: (-0.8, 0.6) as a unit vector.
+        let costal = Vector3::new(-0.8, 0.6, 0.0);
+        assert!((r.array_axis(5) - costal).norm() < 1e-12);
+        assert_eq!(r.array_axis(2), Vector3::x());
+        assert_eq!(r.array_axis(3), Vector3::y());
+        // Plane 7 begins where the intercostal search does.
+        assert_eq!(r.search_start(7), r.start(INTERCOSTAL));
+        for plane in 1..=8 {
+            let pose = r.start_pose(plane).unwrap();
+            let beam = pose.rotation * Vector3::z();
+            let array = pose.rotation * Vector3::x();
+            // Flat skin, normal +z: the beam goes down, leaning tan(cranial) toward +x (the head) and
+            // tan(rightward) toward +y per unit of depth.
+            let [cranial, rightward] = START_TILT_DEG[usize::from(plane - 1)].map(f64::to_radians);
+            let lean = Vector3::new(cranial.tan(), rightward.tan(), -1.0).normalize();
+            assert!((beam - lean).norm() < 1e-9, "plane {plane}: beam {beam:?}");
+            // The array is square to the beam, as close to the plane's direction as the beam allows.
+            assert!(array.dot(&beam).abs() < 1e-9);
+            let hint = r.array_axis(plane);
+            let expect = (hint - beam * beam.dot(&hint)).normalize();
+            assert!((array - expect).norm() < 1e-9, "plane {plane}");
+            assert_eq!(
+                pose.translation.vector,
+                r.search_start(plane).unwrap().skin.position_m.coords
+            );
+            // The tilt turns the contact routine's upright probe into the start.
+            let upright = r.search_start(plane).unwrap().skin.probe_orientation(&hint);
+            let turned = upright * r.start_tilt(plane).unwrap();
+            assert!(turned.angle_to(&pose.rotation) < 1e-9);
+        }
     }
 
     #[test]
@@ -746,7 +897,18 @@ mod tests {
             .into_iter()
             .filter(|p| (p.x - 0.24).hypot(p.y - 0.12) > 0.03)
             .collect();
-        let e = plan_region(&landmarks, &holed, &config).unwrap_err();
-        assert!(matches!(e, RegionError::NoSkin { plane: 8, .. }), "{e}");
+        let r = plan_region(&landmarks, &holed, &config).unwrap();
+        assert!(r.start(8).is_none() && r.start(7).is_some());
+        assert!(
+            matches!(r.missing[..], [RegionError::NoSkin { plane: 8, .. }]),
+            "{:?}",
+            r.missing
+        );
+        // No skin anywhere: the region itself fails.
+        let bare: Vec<Point3<f64>> = box_cloud().into_iter().filter(|p| p.x < 0.21).collect();
+        assert!(matches!(
+            plan_region(&landmarks, &bare, &config),
+            Err(RegionError::NoSkin { .. })
+        ));
     }
 }
