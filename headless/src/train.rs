@@ -572,7 +572,6 @@ fn sac(a: &SacArgs, command_line: &str) -> Result<()> {
         sac: Sac::new(config.clone(), a.seed),
         buffer: ReplayBuffer::new(state_dim(features), ACTION_DIM, 200_000),
         rng: learner_rng(a.seed),
-        perception,
         weights,
         warmup_steps: a.warmup_steps,
         updates_per_step: a.updates_per_step,
@@ -727,6 +726,7 @@ fn run_searches(
     let env_run = |env: usize| -> Result<()> {
         let _finish = Finish(&turns, env);
         let detector = sono_policies::body::BodyDetector::shipped()?;
+        let perception = std::sync::Arc::new(sono_policies::liver::LiverPerception::shipped()?);
         for subject_seed in subjects.clone().skip(env).step_by(a.envs) {
             let t0 = std::time::Instant::now();
             let before = learner.lock().expect("learner").env_stats[env];
@@ -739,6 +739,7 @@ fn run_searches(
                     turns: std::sync::Arc::clone(&turns),
                     env,
                 }),
+                perception: std::sync::Arc::clone(&perception),
             };
             let outcome =
                 match search_subject(learner, &detector, subject, a.seed ^ subject_seed, spec) {

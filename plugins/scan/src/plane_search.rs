@@ -47,6 +47,11 @@ pub const START_JITTER_DEG: f64 = 5.0;
 pub const RETURN_SHIFT_M: f64 = MAX_SHIFT_M;
 pub const RETURN_TURN_DEG: f64 = MAX_TURN_DEG;
 pub const MAX_RETURN_STEPS: usize = 30;
+/// Parts each step's move is spread over, one after another within its decision period: the target
+/// glides instead of jumping (the paper's low-pass toward each ordered point). Under the hybrid
+/// force-position controller a 3 mm jump of the target passed the supervisor's 0.1 m/s limit in
+/// contact within 20 s of random actions.
+pub const SUB_STEPS: usize = 5;
 /// Action dimensions.
 pub const ACTION_DIM: usize = 5;
 /// Planes the label one-hot covers.
@@ -101,6 +106,49 @@ pub fn area_px(reading: &LiverReading, width: usize, height: usize) -> [f64; SEG
     reading.seg_shares().map(|share| share * frame_px)
 }
 
+/// The actions that take the target from `from` to `to` (world) in `parts` equal parts, pressing with
+/// `pressing_force_n`: each the increment between consecutive poses interpolated along the way, so
+/// together they arrive exactly.
+pub fn glide(
+    from: &Isometry3<f64>,
+    to: &Isometry3<f64>,
+    parts: usize,
+    pressing_force_n: f64,
+) -> Vec<Action> {
+    let parts = parts.max(1);
+    let mut last = *from;
+    (1..=parts)
+        .map(|k| {
+            let next = from.lerp_slerp(to, k as f64 / parts as f64);
+            let delta = last.inverse() * next;
+            last = next;
+            Action::new(delta, pressing_force_n)
+        })
+        .collect()
+}
+
+/// A decision gliding from `from` to `to` over `periods` decision periods ([`SUB_STEPS`] parts each).
+pub fn glide_decision(
+    from: &Isometry3<f64>,
+    to: &Isometry3<f64>,
+    periods: usize,
+    pressing_force_n: f64,
+) -> Decision {
+    Decision::chunk(
+        glide(from, to, periods * SUB_STEPS, pressing_force_n),
+        sono_decide::DECISION_PERIOD_S / SUB_STEPS as f64,
+    )
+}
+
+/// How many decision periods `decision` lasts.
+pub fn periods_of(decision: &Decision) -> u64 {
+    let period_s = decision
+        .action_period_s
+        .unwrap_or(sono_decide::DECISION_PERIOD_S);
+    ((decision.actions.len() as f64 * period_s / sono_decide::DECISION_PERIOD_S).round() as u64)
+        .max(1)
+}
+
 /// Steps of the way back over `whole` (target from start): none longer than [`RETURN_SHIFT_M`] and
 /// [`RETURN_TURN_DEG`].
 pub fn return_steps(whole: &Isometry3<f64>) -> usize {
@@ -123,13 +171,12 @@ pub struct SearchStats {
     pub last_update: Option<UpdateLog>,
 }
 
-/// The learner every subject's search shares: the SAC, its buffer and random stream, the perception
-/// it reads frames with, and each plane's organ weights.
+/// The learner every subject's search shares: the SAC, its buffer and random stream, and each plane's
+/// organ weights.
 pub struct Learner {
     pub sac: Sac,
     pub buffer: ReplayBuffer,
     pub rng: ChaCha8Rng,
-    pub perception: LiverPerception,
     /// Organ weights of planes 1-8 (index plane - 1).
     pub weights: Vec<OrganWeights>,
     /// Random actions before the policy acts and learns.
@@ -244,6 +291,8 @@ pub struct Turn {
 #[derive(Debug)]
 pub struct PlaneSearch {
     learner: Arc<Mutex<Learner>>,
+    /// Reads each frame before the search takes its turn (environments read in parallel).
+    perception: Arc<LiverPerception>,
     plane: u8,
     mode: SearchMode,
     turn: Option<Turn>,
@@ -269,6 +318,7 @@ pub struct PlaneSearch {
 impl PlaneSearch {
     pub fn new(
         learner: Arc<Mutex<Learner>>,
+        perception: Arc<LiverPerception>,
         plane: u8,
         mode: SearchMode,
         steps_budget: u64,
@@ -277,6 +327,7 @@ impl PlaneSearch {
     ) -> Self {
         Self {
             learner,
+            perception,
             plane,
             mode,
             turn,
@@ -310,23 +361,13 @@ impl PlaneSearch {
                 jitter(rng, turn),
             )),
         );
-        let whole = self.target.inverse() * (self.start * offset);
-        let n = return_steps(&whole);
-        let step = Isometry3::from_parts(
-            Translation3::from(whole.translation.vector / n as f64),
-            UnitQuaternion::identity().slerp(&whole.rotation, 1.0 / n as f64),
-        );
-        let mut actions = Vec::with_capacity(n);
-        for _ in 0..n {
-            self.target *= step;
-            actions.push(Action::new(step, self.pressing_force_n));
-        }
+        let to = self.start * offset;
+        let n = return_steps(&(self.target.inverse() * to));
+        let decision = glide_decision(&self.target, &to, n, self.pressing_force_n);
+        self.target = to;
         self.path_step = 0;
         self.last = None;
-        Decision {
-            actions,
-            action_period_s: None,
-        }
+        decision
     }
 }
 
@@ -353,6 +394,11 @@ impl Policy for PlaneSearch {
             return hold;
         }
         self.last_frame = Some(frame.index);
+        let started = std::time::Instant::now();
+        let reading = self
+            .perception
+            .read(&frame.pixels, frame.width, frame.height);
+        let read_s = started.elapsed().as_secs_f64();
         if let Some(t) = &self.turn {
             t.turns.wait(t.env);
         }
@@ -362,8 +408,8 @@ impl Policy for PlaneSearch {
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner);
         let before = l.stats;
-        let decision = self.step(&mut l, frame);
-        l.stats.decide_s += started.elapsed().as_secs_f64();
+        let decision = self.step(&mut l, &reading, frame.width, frame.height);
+        l.stats.decide_s += read_s + started.elapsed().as_secs_f64();
         let env = self.turn.as_ref().map_or(0, |t| t.env);
         let after = l.stats;
         if let Some(own) = l.env_stats.get_mut(env) {
@@ -376,7 +422,7 @@ impl Policy for PlaneSearch {
         }
         drop(l);
         if let Some(t) = &self.turn {
-            t.turns.advance(t.env, decision.actions.len().max(1) as u64);
+            t.turns.advance(t.env, periods_of(&decision));
         }
         decision
     }
@@ -389,17 +435,22 @@ impl Policy for PlaneSearch {
 
 impl PlaneSearch {
     /// One environment step on a new frame.
-    fn step(&mut self, l: &mut Learner, frame: &sono_decide::UltrasoundImage) -> Decision {
+    fn step(
+        &mut self,
+        l: &mut Learner,
+        reading: &LiverReading,
+        width: usize,
+        height: usize,
+    ) -> Decision {
         if !self.at_start {
             // From the contact pose to the first path's start.
             self.at_start = true;
             return self.go_back(&mut l.rng);
         }
-        let reading = l.perception.read(&frame.pixels, frame.width, frame.height);
         let weights = &l.weights[usize::from(self.plane - 1)];
-        let area = weights.area(&area_px(&reading, frame.width, frame.height));
+        let area = weights.area(&area_px(reading, width, height));
         let probability = reading.plane_probabilities[usize::from(self.plane)];
-        let state = state(&reading, &(self.start.inverse() * self.target), self.plane);
+        let state = state(reading, &(self.start.inverse() * self.target), self.plane);
         let reached = probability > SUCCESS_PROBABILITY;
         if let Some(last) = self.last.take() {
             let r = reward(probability, last.area_px, area);
@@ -440,14 +491,14 @@ impl PlaneSearch {
             SearchMode::Stay => vec![0.0; ACTION_DIM],
         };
         let next = within_reach(&self.start, self.target * increment(&action));
-        let delta = self.target.inverse() * next;
+        let decision = glide_decision(&self.target, &next, 1, self.pressing_force_n);
         self.target = next;
         self.last = Some(Last {
             state,
             action,
             area_px: area,
         });
-        Decision::one(Action::new(delta, self.pressing_force_n))
+        decision
     }
 }
 
@@ -505,6 +556,8 @@ pub struct SearchSpec {
     pub mode: SearchMode,
     /// Its turns among parallel environments (`None`: the only one).
     pub turn: Option<Turn>,
+    /// What reads its frames (one per environment).
+    pub perception: Arc<LiverPerception>,
 }
 
 /// One subject's search for `spec.steps` environment steps: the region planned from the overhead
@@ -525,6 +578,7 @@ pub fn search_subject(
         steps,
         mode,
         turn,
+        perception,
     } = spec;
     use crate::region::{LandmarkSource, RegionConfig, plan_from_overhead, planning_world};
     use anyhow::Context;
@@ -545,7 +599,7 @@ pub fn search_subject(
         )
     };
     let start = region.search_start(plane).with_context(no_start)?;
-    let mut scenario = crate::task::demo_scenario(sono_decide::Task::Liver, &subject, seed)?;
+    let mut scenario = crate::task::liver_protocol_scenario(seed)?;
     scenario.landmark = crate::scenario::Landmark::SkinAbove {
         x_m: start.skin.position_m.x,
         y_m: start.skin.position_m.y,
@@ -555,7 +609,15 @@ pub fn search_subject(
     if let Some(t) = &turn {
         t.turns.begin_subject(t.env);
     }
-    let search = PlaneSearch::new(Arc::clone(learner), plane, mode, steps, turn, tilt);
+    let search = PlaneSearch::new(
+        Arc::clone(learner),
+        perception,
+        plane,
+        mode,
+        steps,
+        turn,
+        tilt,
+    );
     let active = crate::decide::ActiveDecider::policy(
         Box::new(search),
         sono_decide::Task::Liver,
@@ -643,6 +705,33 @@ mod tests {
         sorted.sort();
         assert_eq!(a, sorted, "decisions in (number, environment) order");
         assert_eq!(a[0], (SETUP_TURNS, 0));
+    }
+
+    #[test]
+    fn a_glide_arrives_exactly_in_equal_parts() {
+        let from = Isometry3::from_parts(
+            Translation3::new(0.3, 0.1, 0.2),
+            UnitQuaternion::from_scaled_axis(Vector3::new(0.1, -0.2, 0.3)),
+        );
+        let to = from * increment(&[1.0, -0.5, 0.3, 1.0, -1.0]);
+        let actions = glide(&from, &to, 5, 8.0);
+        assert_eq!(actions.len(), 5);
+        let end = actions.iter().fold(from, |p, a| p * a.probe_delta);
+        assert!((end.translation.vector - to.translation.vector).norm() < 1e-12);
+        assert!(end.rotation.angle_to(&to.rotation) < 1e-12);
+        let first = actions[0].probe_delta;
+        for a in &actions {
+            assert!(
+                (a.probe_delta.translation.vector.norm() - first.translation.vector.norm()).abs()
+                    < 1e-6
+            );
+            assert!((a.probe_delta.rotation.angle() - first.rotation.angle()).abs() < 1e-9);
+            assert!((a.pressing_force_n() - 8.0).abs() < 1e-12);
+        }
+        let d = glide_decision(&from, &to, 3, 8.0);
+        assert_eq!(d.actions.len(), 3 * SUB_STEPS);
+        assert_eq!(periods_of(&d), 3);
+        assert_eq!(periods_of(&Decision::one(Action::hold(8.0))), 1);
     }
 
     #[test]

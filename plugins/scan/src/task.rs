@@ -14,6 +14,16 @@ pub use sono_decide::Task;
 
 /// The scenario a task's demonstrations start from.
 pub const LIVER_DEMO_SCENARIO: &str = "liver_demo";
+/// The learned liver protocol's scenario (and its plane policies' training): the hybrid
+/// force-position controller with the inspiration force increase.
+pub const LIVER_PROTOCOL_SCENARIO: &str = "liver_protocol";
+
+/// [`LIVER_PROTOCOL_SCENARIO`] for episode `seed`.
+pub fn liver_protocol_scenario(seed: u64) -> Result<Scenario> {
+    let mut scenario = Scenario::find(LIVER_PROTOCOL_SCENARIO)?;
+    scenario.seed = seed;
+    Ok(scenario)
+}
 
 /// The scenario of `task` with episode `seed`, its start placed for `subject`: the liver protocol
 /// starts over plane 1's skin site.
