@@ -6,9 +6,12 @@
 //! - `--task body`: the shipped body-keypoint detector on overhead frames, each keypoint lifted to 3-D
 //!   with the depth there and compared with the subject's truth (error in mm by BMI bin);
 //! - `--task liver-perception`: the shipped liver perception (standard plane, intercostal, organ
-//!   segmentation) on curvilinear frames, with the paper's scores and bootstrap intervals ([`liver`]).
+//!   segmentation) on curvilinear frames, with the paper's scores and bootstrap intervals ([`liver`]);
+//! - `--task liver`: the learned liver protocol under the full controller and its ablations: plane
+//!   acquisition, scan duration and intercostal recognition against BMI ([`protocol`]).
 
 mod liver;
+mod protocol;
 
 use std::path::PathBuf;
 
@@ -29,7 +32,7 @@ use crate::train::bar;
 pub struct EvalArgs {
     /// What to evaluate: decision makers on the carotid scan, the landmark encoder, the body-keypoint
     /// detector, or the liver perception.
-    #[arg(long, value_parser = ["carotid", "landmarks", "body", "liver-perception"])]
+    #[arg(long, value_parser = ["carotid", "landmarks", "body", "liver-perception", "liver"])]
     task: String,
     /// Decision makers (registered names, comma separated) for `--task carotid`.
     #[arg(long, value_delimiter = ',', default_value = "vs")]
@@ -46,9 +49,14 @@ pub struct EvalArgs {
     /// Trials run at once (threads).
     #[arg(long, default_value_t = 1)]
     jobs: usize,
-    /// Longest a method drives before its episode ends unfinished (simulated s).
-    #[arg(long, default_value_t = 40.0, value_parser = crate::bounded(1.0, 3600.0, "s"))]
-    max_s: f64,
+    /// Longest a method drives before its episode ends unfinished (simulated s; default 40 for the
+    /// carotid, 600 for the liver protocol).
+    #[arg(long, value_parser = crate::bounded(1.0, 3600.0, "s"))]
+    max_s: Option<f64>,
+    /// `--task liver`: the conditions to run (comma separated; default all): `full`,
+    /// `no_normal_alignment`, `no_force_increase`.
+    #[arg(long, value_delimiter = ',')]
+    conditions: Vec<String>,
     /// Weights of the encoder (`--task landmarks`), the body-keypoint detector (`--task body`) or
     /// the liver perception (`--task liver-perception`); default: the shipped ones.
     #[arg(long)]
@@ -82,6 +90,7 @@ pub fn run(a: &EvalArgs, command_line: &str) -> Result<()> {
         "carotid" => carotid(a, split)?,
         "body" => body(a, split)?,
         "liver-perception" => liver::perception(a, split)?,
+        "liver" => protocol::evaluate(a, split, a.max_s.unwrap_or(600.0))?,
         _ => landmarks(a, split)?,
     };
     let report = Report {
@@ -119,7 +128,7 @@ fn carotid(a: &EvalArgs, split: Split) -> Result<(serde_json::Value, String)> {
         split,
         trials: a.trials,
         first_subject_seed: a.first_subject_seed,
-        max_driven_s: a.max_s,
+        max_driven_s: a.max_s.unwrap_or(40.0),
         record: a.record.then(|| a.out.join("episodes")),
     };
     if let Some(dir) = &plan.record {

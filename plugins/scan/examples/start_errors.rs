@@ -20,6 +20,8 @@ struct StartError {
     beam_deg: f64,
     cranial_deg: f64,
     rightward_deg: f64,
+    /// The target's skin site from the start's, top view (m): toward the head, toward the right.
+    offset_m: [f64; 2],
     within: bool,
 }
 
@@ -62,6 +64,10 @@ fn main() -> anyhow::Result<()> {
                 beam_deg,
                 cranial_deg: along(&head),
                 rightward_deg: along(&right),
+                offset_m: [
+                    target.skin.position_m.x - start.skin.position_m.x,
+                    target.skin.position_m.y - start.skin.position_m.y,
+                ],
                 within: distance_m < POSITION_TOLERANCE_M
                     && array_deg < ARRAY_TOLERANCE_DEG
                     && beam_deg < BEAM_TOLERANCE_DEG,
@@ -75,7 +81,7 @@ fn main() -> anyhow::Result<()> {
         println!(
             "plane {}: {} starts; distance mean {:.1} max {:.1} mm, array mean {:.1} max {:.1} deg, \
              beam mean {:.1} max {:.1} deg; target beam {:.1} deg cranial, {:.1} deg rightward; \
-             within tolerance {:.2}",
+             target site {:.1} mm headward, {:.1} mm rightward; within tolerance {:.2}",
             i + 1,
             errors.len(),
             1e3 * mean(|e| e.distance_m),
@@ -86,6 +92,8 @@ fn main() -> anyhow::Result<()> {
             max(|e| e.beam_deg),
             mean(|e| e.cranial_deg),
             mean(|e| e.rightward_deg),
+            1e3 * mean(|e| e.offset_m[0]),
+            1e3 * mean(|e| e.offset_m[1]),
             mean(|e| f64::from(u8::from(e.within))),
         );
     }

@@ -231,6 +231,7 @@ impl ActiveDecider {
         self.frames_seen = index;
         if let Some(score) = &mut self.score {
             score.push(&frame.truth, frame.width, time_s);
+            score.label_frame(index, &frame.truth);
         }
         if let Some(album) = &mut self.album {
             let along_m = latest.world_from_probe.translation.vector.x;

@@ -32,6 +32,7 @@ pub mod landmark_frames;
 pub mod live;
 pub mod liver;
 pub mod liver_frames;
+pub mod liver_protocol;
 pub mod metrics;
 pub mod plane_search;
 pub mod plot;

@@ -156,6 +156,15 @@ impl CentringScore {
 /// counts as a frame with the artery lost, and shows no liver plane.
 pub const MIN_COUPLED_FRACTION: f64 = 0.5;
 
+/// What a liver frame truly showed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct LiverFrameTruth {
+    /// Standard plane 1-8, or 0.
+    pub plane: u8,
+    pub intercostal: bool,
+    pub coupled: bool,
+}
+
 /// A scan's score by its task's criteria, fed every ultrasound frame from the start of the scan (the
 /// hand-over in contact) on: the one definition for the demonstrations' outcome, the evaluations and
 /// the app's live and replay score.
@@ -173,6 +182,9 @@ pub struct TaskScore {
     pub bifurcation_last_s: Option<f64>,
     /// Liver standard planes seen (1-8).
     pub planes_seen: BTreeSet<u8>,
+    /// Each liver frame's truth by frame index (what an evaluation checks a kept frame against).
+    #[serde(skip)]
+    pub liver_frames: std::collections::BTreeMap<u64, LiverFrameTruth>,
     /// Frames with the probe off the skin (counted in `centring` as lost).
     pub uncoupled_frames: u64,
     /// Contact losses: a coupled frame followed by one off the skin.
@@ -193,6 +205,7 @@ impl TaskScore {
             bifurcation_at_s: None,
             bifurcation_last_s: None,
             planes_seen: BTreeSet::new(),
+            liver_frames: std::collections::BTreeMap::new(),
             uncoupled_frames: 0,
             contact_losses: 0,
             force: SmoothnessMeter::default(),
@@ -203,6 +216,20 @@ impl TaskScore {
     /// One controller step's sensed pressing force (N) over `dt_s`.
     pub fn push_force(&mut self, pressing_force_n: f64, dt_s: f64) {
         self.force.push(pressing_force_n, dt_s);
+    }
+
+    /// A liver frame's truth under its index (liver scores only).
+    pub fn label_frame(&mut self, index: u64, truth: &FrameTruth) {
+        if self.task == Task::Liver {
+            self.liver_frames.insert(
+                index,
+                LiverFrameTruth {
+                    plane: truth.liver_plane,
+                    intercostal: truth.intercostal,
+                    coupled: truth.coupled_fraction >= MIN_COUPLED_FRACTION,
+                },
+            );
+        }
     }
 
     /// One ultrasound frame's truth (`width_px` wide) at `time_s`.

@@ -182,22 +182,40 @@ pub enum ArrayDirection {
     AlongCostalLine,
 }
 
-/// Each plane's (1-8) beam at its search's start, turned from the skin's inward normal toward the head
-/// and toward the patient's right (deg): the mean of the planes' targets seen from their starts over
-/// train subjects 0-39 (planned from the overhead camera with the shipped body detector), rounded to
-/// 5 deg. A sonographer starts each view at its usual angle and corrects from the image; so does the
-/// policy. The means, in that order (cranial, rightward): 1: -13, 0; 2: -2, 0; 3: -20, 0; 4: 19, 14;
-/// 5: 27, 1; 6: 35, 26; 7: -34, 1; 8: 21, 28 (the chest's skin at the xiphoid and over the ribs
-/// already faces the head, hence the negative ones; the right lobe's dome and the kidney lie
-/// lateral, hence the rightward ones).
-pub const START_TILT_DEG: [[f64; 2]; 8] = [
-    [-15.0, 0.0],
+/// Each plane's (1-8) search start from its start point, toward the head and toward the patient's
+/// right (m, top view): the mean offset of the planes' target sites from the paper's start points over
+/// train subjects 0-39 (planned as for [`START_TILT_DEG`], by the same example), rounded to 5 mm. The means: 1: -31, -22;
+/// 2: -52, 20; 3: -48, -2; 4: 5, -2; 5 and 6: -4, -2; 7: -39, -2 (from the intercostal start); 8: 4, 0.
+/// Planes 1-3 lie subxiphoid (below the xiphoid the paper starts them at: the bone hides what is
+/// under it) and plane 7 in the first intercostal space below the intercostal start; the others start
+/// where the paper says.
+pub const START_SHIFT_M: [[f64; 2]; 8] = [
+    [-0.03, -0.02],
+    [-0.05, 0.02],
+    [-0.05, 0.0],
     [0.0, 0.0],
-    [-20.0, 0.0],
+    [0.0, 0.0],
+    [0.0, 0.0],
+    [-0.04, 0.0],
+    [0.0, 0.0],
+];
+
+/// Each plane's (1-8) beam at its search's start, turned from the skin's inward normal toward the head
+/// and toward the patient's right (deg): the mean of the planes' targets seen from their search starts
+/// ([`START_SHIFT_M`]) over train subjects 0-39 (planned from the overhead camera with the shipped body
+/// detector), rounded to 5 deg, measured by `cargo run --release -p sono_scan --example start_errors`.
+/// A sonographer starts each view at its usual angle and corrects from the image; so does the policy.
+/// The means, in that order (cranial, rightward): 1: 18, -2; 2: 37, 4; 3: 21, 0; 4: 19, 15; 5: 27, 1;
+/// 6: 35, 26; 7: -2, 1; 8: 21, 28 (the subxiphoid and subcostal views look up under the ribs; the right
+/// lobe's dome and the kidney lie lateral).
+pub const START_TILT_DEG: [[f64; 2]; 8] = [
+    [20.0, 0.0],
+    [35.0, 5.0],
+    [20.0, 0.0],
     [20.0, 15.0],
     [25.0, 0.0],
     [35.0, 25.0],
-    [-35.0, 0.0],
+    [0.0, 0.0],
     [20.0, 30.0],
 ];
 
@@ -226,6 +244,11 @@ pub struct ScanRegion {
     /// Planes 1 to 8 in order, then the intercostal search; a start the cloud has no skin for is left
     /// out, and its reason kept in [`Self::missing`].
     pub starts: Vec<StartPoint>,
+    /// Where each plane's search begins (planes 1-8 in order): its start point moved by
+    /// [`START_SHIFT_M`], and lifted onto the skin there. Plane 7's begins from the intercostal
+    /// search's start ([`INTERCOSTAL`]): the paper starts plane 7 at the xiphoid, but its view
+    /// (between the ribs, 8 cm right of the midline) lies 8-9 cm from there.
+    pub search_starts: Vec<StartPoint>,
     /// Why a start is missing (a hole in the cloud where it lies): one plane's start lost costs that
     /// plane, not the whole scan.
     pub missing: Vec<RegionError>,
@@ -251,11 +274,9 @@ impl ScanRegion {
         }
     }
 
-    /// Where the search of `plane` (1-8) begins: its start point, except plane 7's, which begins where
-    /// the intercostal search does ([`INTERCOSTAL`]): the paper starts plane 7 at the xiphoid, but its
-    /// view (between the ribs, 8 cm right of the midline) lies 8-9 cm from there, beyond a path's reach.
+    /// Where the search of `plane` (1-8) begins ([`Self::search_starts`]).
     pub fn search_start(&self, plane: u8) -> Option<&StartPoint> {
-        self.start(if plane == 7 { INTERCOSTAL } else { plane })
+        self.search_starts.iter().find(|s| s.plane == plane)
     }
 
     /// The probe's pose at the start of `plane`'s search: on the start's skin, the beam along its
@@ -410,6 +431,26 @@ pub fn plan_region(
         // Nothing to scan from: the first reason says why.
         return Err(missing.swap_remove(0));
     }
+    let mut search_starts = Vec::new();
+    for (plane, f) in START_FRACTIONS {
+        let from = if plane == 7 {
+            intercostal
+        } else {
+            costal.at(f)
+        };
+        let [headward, rightward] = START_SHIFT_M[usize::from(plane - 1)];
+        match start_point(
+            plane,
+            from + Vector2::new(headward, rightward),
+            &body,
+            config,
+        ) {
+            Ok(s) => search_starts.push(s),
+            // An unshifted start that is missing is already said once.
+            Err(e) if missing.contains(&e) => {}
+            Err(e) => missing.push(e),
+        }
+    }
     Ok(ScanRegion {
         landmarks: *landmarks,
         costal,
@@ -417,6 +458,7 @@ pub fn plan_region(
         medial,
         corners: [xiphoid, contour, contour + down, xiphoid + down],
         starts,
+        search_starts,
         missing,
     })
 }
@@ -641,7 +683,20 @@ mod tests {
         assert_eq!(r.array_axis(2), Vector3::x());
         assert_eq!(r.array_axis(3), Vector3::y());
         // Plane 7 begins where the intercostal search does.
-        assert_eq!(r.search_start(7), r.start(INTERCOSTAL));
+        let s7 = r.start(INTERCOSTAL).unwrap().top_m;
+        let shifted = |from: Point2<f64>, plane: usize| {
+            let [x, y] = START_SHIFT_M[plane - 1];
+            Point2::new(from.x + x, from.y + y)
+        };
+        assert!((r.search_start(7).unwrap().top_m - shifted(s7, 7)).norm() < 1e-12);
+        for plane in [1u8, 2, 3, 4, 5, 6, 8] {
+            let paper = r.start(plane).unwrap().top_m;
+            let s = r.search_start(plane).unwrap().top_m;
+            assert!(
+                (s - shifted(paper, usize::from(plane))).norm() < 1e-12,
+                "plane {plane}"
+            );
+        }
         for plane in 1..=8 {
             let pose = r.start_pose(plane).unwrap();
             let beam = pose.rotation * Vector3::z();
