@@ -44,6 +44,29 @@ pub struct DataSummary {
 }
 
 impl Manifest {
+    /// A manifest for weights no training run made (tests, weights made by hand): `model` with
+    /// `config`, no data, no command or commit, zero figures. Set what a caller knows over it.
+    pub fn untrained(model: impl Into<String>, config: serde_json::Value) -> Self {
+        Self {
+            model: model.into(),
+            config,
+            params: 0,
+            command: "untrained".into(),
+            data: DataSummary {
+                description: "none".into(),
+                hash: "0".into(),
+                train_frames: 0,
+                validation_frames: 0,
+            },
+            commit: "untrained".into(),
+            seed: 0,
+            epoch: 0,
+            epochs_run: 0,
+            train_seconds: 0.0,
+            validation: serde_json::Value::Null,
+        }
+    }
+
     /// The manifest's path beside a weights file.
     pub fn path_for(weights: &Path) -> PathBuf {
         weights.with_extension("json")

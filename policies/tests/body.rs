@@ -96,22 +96,17 @@ fn a_tiny_training_run_finds_the_marks_and_the_shipped_files_load() {
     let weights = dir.path().join(format!("{BODY_MODEL}.bpk"));
     std::fs::copy(&out.weights, &weights).unwrap();
     Manifest {
-        model: BODY_MODEL.into(),
-        config: serde_json::to_value(config()).unwrap(),
-        params: 0,
-        command: "test".into(),
         data: DataSummary {
             description: "synthetic dots".into(),
             hash: "0".into(),
             train_frames: train.len(),
             validation_frames: val.len(),
         },
-        commit: "test".into(),
         seed: 3,
         epoch: out.best_epoch,
         epochs_run: out.log.len(),
-        train_seconds: 0.0,
         validation: serde_json::to_value(best).unwrap(),
+        ..Manifest::untrained(BODY_MODEL, serde_json::to_value(config()).unwrap())
     }
     .save(&Manifest::path_for(&weights))
     .unwrap();

@@ -142,22 +142,15 @@ fn bad_weights_files_give_errors_that_name_them() {
     let weights = dir.path().join("encoder.bpk");
     std::fs::copy(&out.weights, &weights).unwrap();
     let manifest = Manifest {
-        model: ENCODER_MODEL.into(),
-        config: serde_json::to_value(config()).unwrap(),
-        params: 0,
-        command: "test".into(),
         data: DataSummary {
             description: "synthetic".into(),
             hash: "0".into(),
             train_frames: 64,
             validation_frames: 32,
         },
-        commit: "test".into(),
         seed: 7,
-        epoch: 0,
         epochs_run: 1,
-        train_seconds: 0.0,
-        validation: serde_json::Value::Null,
+        ..Manifest::untrained(ENCODER_MODEL, serde_json::to_value(config()).unwrap())
     };
     let manifest_path = Manifest::path_for(&weights);
     manifest.save(&manifest_path).unwrap();

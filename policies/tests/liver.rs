@@ -94,22 +94,17 @@ fn a_tiny_training_run_reads_planes_stripes_and_their_pixels_and_the_files_load(
     let weights = dir.path().join(format!("{LIVER_MODEL}.bpk"));
     std::fs::copy(&out.weights, &weights).unwrap();
     Manifest {
-        model: LIVER_MODEL.into(),
-        config: serde_json::to_value(config()).unwrap(),
-        params: 0,
-        command: "test".into(),
         data: DataSummary {
             description: "synthetic bars".into(),
             hash: "0".into(),
             train_frames: train.len(),
             validation_frames: val.len(),
         },
-        commit: "test".into(),
         seed: 3,
         epoch: out.best_epoch,
         epochs_run: out.log.len(),
-        train_seconds: 0.0,
         validation: serde_json::to_value(best).unwrap(),
+        ..Manifest::untrained(LIVER_MODEL, serde_json::to_value(config()).unwrap())
     }
     .save(&Manifest::path_for(&weights))
     .unwrap();

@@ -499,7 +499,6 @@ impl Policy for ChunkPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::manifest::DataSummary;
     use crate::ultradp::features::{Inputs, Normaliser, STEP_FEATURES};
 
     fn config(method: Method) -> ChunkModelConfig {
@@ -533,24 +532,7 @@ mod tests {
     }
 
     fn manifest(config: &ChunkModelConfig) -> Manifest {
-        Manifest {
-            model: "ultradp".into(),
-            config: serde_json::to_value(config).unwrap(),
-            params: 0,
-            command: "test".into(),
-            data: DataSummary {
-                description: "none".into(),
-                hash: "0".into(),
-                train_frames: 0,
-                validation_frames: 0,
-            },
-            commit: "test".into(),
-            seed: 0,
-            epoch: 0,
-            epochs_run: 0,
-            train_seconds: 0.0,
-            validation: serde_json::Value::Null,
-        }
+        Manifest::untrained("ultradp", serde_json::to_value(config).unwrap())
     }
 
     fn cond(model: &ChunkModel) -> Vec<f32> {
