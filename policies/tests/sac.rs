@@ -112,3 +112,54 @@ fn a_tiny_sac_run_learns_to_reach_the_plane_and_repeats_for_a_seed() {
         "the run repeats for its seed"
     );
 }
+
+/// A plane policy saved with its manifest as `train sac` writes them.
+fn save_policy(dir: &std::path::Path, plane: u8, sac: &Sac) -> std::path::PathBuf {
+    use sono_policies::manifest::Manifest;
+    let weights = dir.join(format!("{}.bpk", sono_policies::sac::plane_model(plane)));
+    sac.save_actor(&weights).unwrap();
+    Manifest {
+        params: sac.actor_params(),
+        ..Manifest::untrained(
+            sono_policies::sac::plane_model(plane),
+            serde_json::to_value(&sac.config).unwrap(),
+        )
+    }
+    .save(&Manifest::path_for(&weights))
+    .unwrap();
+    weights
+}
+
+#[test]
+fn a_plane_policy_loads_through_its_manifest_and_bad_files_say_which() {
+    use sono_policies::sac::load_policy;
+    let dir = tempfile::tempdir().unwrap();
+    let config = SacConfig::new(2, 2).with_hidden(16);
+    let sac = Sac::new(config.clone(), 4);
+    let weights = save_policy(dir.path(), 3, &sac);
+    let loaded = load_policy(&weights, 3).unwrap();
+    let s = [0.3, -0.2];
+    assert_eq!(loaded.act(&s, None), sac.act(&s, None), "the same actor");
+    // Another plane's manifest.
+    let e = load_policy(&weights, 4).unwrap_err().to_string();
+    assert!(
+        e.contains("sac_plane3.json") && e.contains("sac_plane4"),
+        "{e}"
+    );
+    // Weights that are not an actor of the manifest's configuration.
+    std::fs::write(&weights, b"not weights").unwrap();
+    let e = load_policy(&weights, 3).unwrap_err().to_string();
+    assert!(e.contains(&weights.display().to_string()), "{e}");
+    // A manifest that does not fit the weights' shape.
+    let other = Sac::new(SacConfig::new(2, 2).with_hidden(8), 4);
+    let w = save_policy(dir.path(), 5, &other);
+    let mut manifest = sono_policies::manifest::Manifest::load(&w.with_extension("json")).unwrap();
+    manifest.config = serde_json::to_value(&config).unwrap();
+    manifest.save(&w.with_extension("json")).unwrap();
+    let e = load_policy(&w, 5).unwrap_err().to_string();
+    assert!(e.contains(&w.display().to_string()), "{e}");
+    // No manifest beside the weights.
+    std::fs::remove_file(w.with_extension("json")).unwrap();
+    let e = load_policy(&w, 5).unwrap_err().to_string();
+    assert!(e.contains("sac_plane5.json"), "{e}");
+}

@@ -189,6 +189,25 @@ pub struct Learner {
     pub env_stats: Vec<SearchStats>,
 }
 
+impl Learner {
+    /// A learner that only acts ([`SearchMode::Act`] or [`SearchMode::Stay`]): `sac`'s actor (a trained
+    /// policy), an empty buffer, and organ weights of one for every class (the reward is then only
+    /// logged).
+    pub fn acting(sac: Sac, seed: u64) -> Self {
+        let (s, a) = (sac.config.state_dim, sac.config.action_dim);
+        Self {
+            sac,
+            buffer: ReplayBuffer::new(s, a, 1),
+            rng: learner_rng(seed),
+            weights: vec![OrganWeights::from_mean_areas(&[1.0; SEG_CLASSES]); PLANES],
+            warmup_steps: 0,
+            updates_per_step: 0,
+            stats: SearchStats::default(),
+            env_stats: vec![SearchStats::default()],
+        }
+    }
+}
+
 impl std::fmt::Debug for Learner {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Learner")

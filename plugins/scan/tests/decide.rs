@@ -624,3 +624,46 @@ fn frames_only_for_decisions_come_one_each_at_its_instant_and_no_wrist() {
         seen.len()
     );
 }
+
+/// A shipped plane policy finds its plane on a validation subject: plane 3's (the left portal vein's
+/// umbilical part, the array across the body), acting on its mean from the plane's start through the
+/// decision door with the real physics and imaging, reaches the plane (the perception's probability
+/// above 0.95) on at least two of the paths of val subject 0, and more often than staying at each
+/// path's start does there. (Measured at b08becd on val subjects 0-5: the policy on 5-59 paths of
+/// each, staying on 0-10; the paths-reached rates of the other planes hang on few easy subjects.)
+#[test]
+fn a_shipped_plane_policy_finds_its_plane_on_a_validation_subject() {
+    use sono_scan::plane_search::{Learner, SearchMode, SearchSpec, search_subject};
+    let plane = 3;
+    let perception = Arc::new(sono_policies::liver::LiverPerception::shipped().unwrap());
+    let detector = sono_policies::body::BodyDetector::shipped().unwrap();
+    let reached = |mode: SearchMode| {
+        let sac = sono_policies::sac::shipped_policy(plane).unwrap();
+        let learner = Arc::new(Mutex::new(Learner::acting(sac, 0)));
+        let spec = SearchSpec {
+            plane,
+            steps: 110,
+            mode,
+            turn: None,
+            perception: Arc::clone(&perception),
+        };
+        let outcome = search_subject(
+            &learner,
+            &detector,
+            Subject::generate(Split::Val, 0),
+            0,
+            spec,
+        )
+        .unwrap();
+        assert!(outcome.status.success, "{:?}", outcome.status);
+        let stats = learner.lock().unwrap().stats;
+        (stats.successes, stats.paths)
+    };
+    let (policy, paths) = reached(SearchMode::Act);
+    let (stay, _) = reached(SearchMode::Stay);
+    println!(
+        "plane {plane}: the policy reached it on {policy} of {paths} paths, staying on {stay}"
+    );
+    assert!(policy >= 2, "{policy} of {paths} paths");
+    assert!(policy > stay, "policy {policy}, staying {stay}");
+}
