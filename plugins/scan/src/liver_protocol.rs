@@ -655,16 +655,9 @@ pub fn run_protocol(
     switches: ControlSwitches,
     max_driven_s: f64,
 ) -> anyhow::Result<ProtocolRun> {
-    use crate::region::{LandmarkSource, RegionConfig, plan_from_overhead, planning_world};
+    use crate::plane_search::{contact_scenario, planned_region, run_liver_decider};
     use anyhow::Context;
-    let world = planning_world(subject.clone(), seed)?;
-    let (region, _) = plan_from_overhead(
-        &world,
-        LandmarkSource::Detected(detector),
-        seed,
-        &RegionConfig::default(),
-    )
-    .with_context(|| format!("subject {}: no scan region", subject.id))?;
+    let region = planned_region(&subject, seed, detector)?;
     let first = stages()
         .into_iter()
         .find_map(|s| match s {
@@ -672,12 +665,7 @@ pub fn run_protocol(
             _ => None,
         })
         .with_context(|| format!("subject {}: no plane has a start", subject.id))?;
-    let mut scenario = crate::task::liver_protocol_scenario(seed)?;
-    scenario.landmark = crate::scenario::Landmark::SkinAbove {
-        x_m: first.1.skin.position_m.x,
-        y_m: first.1.skin.position_m.y,
-    };
-    scenario.routine.array_axis_world = region.array_axis(first.0).into();
+    let mut scenario = contact_scenario(&region, first.0, &first.1, seed)?;
     scenario.normal_alignment = switches.normal_alignment;
     if !switches.inspiration_force_increase {
         scenario.breathing.force_boost_n = 0.0;
@@ -690,23 +678,7 @@ pub fn run_protocol(
         ProtocolConfig::default(),
         Arc::clone(&log),
     );
-    let active = crate::decide::ActiveDecider::policy(
-        Box::new(protocol),
-        sono_decide::Task::Liver,
-        subject.id.clone(),
-        seed,
-        sono_decide::DECISION_PERIOD_S,
-    )
-    .frames_for_decisions_only()
-    .without_wrist_camera();
-    let (outcome, _) = crate::decide::run_decider_in(
-        sono_decide::Task::Liver,
-        scenario,
-        subject,
-        active,
-        max_driven_s,
-        None,
-    )?;
+    let outcome = run_liver_decider(Box::new(protocol), scenario, subject, seed, max_driven_s)?;
     let log = log
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner)

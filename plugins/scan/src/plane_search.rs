@@ -599,16 +599,8 @@ pub fn search_subject(
         turn,
         perception,
     } = spec;
-    use crate::region::{LandmarkSource, RegionConfig, plan_from_overhead, planning_world};
     use anyhow::Context;
-    let world = planning_world(subject.clone(), seed)?;
-    let (region, _) = plan_from_overhead(
-        &world,
-        LandmarkSource::Detected(detector),
-        seed,
-        &RegionConfig::default(),
-    )
-    .with_context(|| format!("subject {}: no scan region", subject.id))?;
+    let region = planned_region(&subject, seed, detector)?;
     let no_start = || {
         let why: Vec<String> = region.missing.iter().map(ToString::to_string).collect();
         format!(
@@ -618,12 +610,7 @@ pub fn search_subject(
         )
     };
     let start = region.search_start(plane).with_context(no_start)?;
-    let mut scenario = crate::task::liver_protocol_scenario(seed)?;
-    scenario.landmark = crate::scenario::Landmark::SkinAbove {
-        x_m: start.skin.position_m.x,
-        y_m: start.skin.position_m.y,
-    };
-    scenario.routine.array_axis_world = region.array_axis(plane).into();
+    let scenario = contact_scenario(&region, plane, start, seed)?;
     let tilt = region.start_tilt(plane).with_context(no_start)?;
     if let Some(t) = &turn {
         t.turns.begin_subject(t.env);
@@ -637,8 +624,60 @@ pub fn search_subject(
         turn,
         tilt,
     );
+    // A path of 11 steps and its way back take at most 4.1 s.
+    let max_driven_s = steps as f64 * 0.4 + 5.0;
+    run_liver_decider(Box::new(search), scenario, subject, seed, max_driven_s)
+}
+
+/// The scan region of `subject` (episode `seed`), planned from the overhead camera's frame with the
+/// body keypoints `detector` finds: what the liver decision makers know of the body.
+pub fn planned_region(
+    subject: &sono_sim::subject::Subject,
+    seed: u64,
+    detector: &sono_policies::body::BodyDetector,
+) -> anyhow::Result<crate::region::ScanRegion> {
+    use crate::region::{LandmarkSource, RegionConfig, plan_from_overhead, planning_world};
+    use anyhow::Context;
+    let world = planning_world(subject.clone(), seed)?;
+    let (region, _) = plan_from_overhead(
+        &world,
+        LandmarkSource::Detected(detector),
+        seed,
+        &RegionConfig::default(),
+    )
+    .with_context(|| format!("subject {}: no scan region", subject.id))?;
+    Ok(region)
+}
+
+/// The protocol's scenario (`liver_protocol`, episode `seed`) with the routine making contact at
+/// `start`, plane `plane`'s search start, the array held the way that plane's view is held.
+pub fn contact_scenario(
+    region: &crate::region::ScanRegion,
+    plane: u8,
+    start: &crate::region::StartPoint,
+    seed: u64,
+) -> anyhow::Result<crate::scenario::Scenario> {
+    let mut scenario = crate::task::liver_protocol_scenario(seed)?;
+    scenario.landmark = crate::scenario::Landmark::SkinAbove {
+        x_m: start.skin.position_m.x,
+        y_m: start.skin.position_m.y,
+    };
+    scenario.routine.array_axis_world = region.array_axis(plane).into();
+    Ok(scenario)
+}
+
+/// Runs a liver decision maker (a plane search or the protocol) on `subject` under `scenario` through
+/// the decision door until it finishes or `max_driven_s`: only the frames its decisions read are
+/// formed, and no wrist camera's (they read none).
+pub fn run_liver_decider(
+    policy: Box<dyn Policy>,
+    scenario: crate::scenario::Scenario,
+    subject: sono_sim::subject::Subject,
+    seed: u64,
+    max_driven_s: f64,
+) -> anyhow::Result<crate::decide::PolicyOutcome> {
     let active = crate::decide::ActiveDecider::policy(
-        Box::new(search),
+        policy,
         sono_decide::Task::Liver,
         subject.id.clone(),
         seed,
@@ -646,8 +685,6 @@ pub fn search_subject(
     )
     .frames_for_decisions_only()
     .without_wrist_camera();
-    // A path of 11 steps and its way back take at most 4.1 s.
-    let max_driven_s = steps as f64 * 0.4 + 5.0;
     Ok(crate::decide::run_decider_in(
         sono_decide::Task::Liver,
         scenario,
