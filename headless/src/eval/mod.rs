@@ -54,7 +54,7 @@ pub struct EvalArgs {
     #[arg(long, value_parser = crate::bounded(1.0, 3600.0, "s"))]
     max_s: Option<f64>,
     /// `--task liver`: the conditions to run (comma separated; default all): `full`,
-    /// `no_normal_alignment`, `no_force_increase`.
+    /// `no_normal_alignment`, `no_force_increase`, `neither` (both off).
     #[arg(long, value_delimiter = ',')]
     conditions: Vec<String>,
     /// Weights of the encoder (`--task landmarks`), the body-keypoint detector (`--task body`) or

@@ -19,8 +19,9 @@ use sono_sim::subject::{Split, Subject};
 use super::{BMI_EDGES, EvalArgs, bmi_label};
 use crate::train::bar;
 
-/// The conditions compared: the full controller and each ablation.
-pub const CONDITIONS: [(&str, ControlSwitches); 3] = [
+/// The conditions compared: the full controller, each ablation, and both off (the force increase
+/// judged without the normal alignment too).
+pub const CONDITIONS: [(&str, ControlSwitches); 4] = [
     (
         "full",
         ControlSwitches {
@@ -39,6 +40,13 @@ pub const CONDITIONS: [(&str, ControlSwitches); 3] = [
         "no_force_increase",
         ControlSwitches {
             normal_alignment: true,
+            inspiration_force_increase: false,
+        },
+    ),
+    (
+        "neither",
+        ControlSwitches {
+            normal_alignment: false,
             inspiration_force_increase: false,
         },
     ),
@@ -263,11 +271,13 @@ pub fn evaluate(
         .filter(|(name, _)| a.conditions.is_empty() || a.conditions.iter().any(|c| c == name))
         .copied()
         .collect();
-    anyhow::ensure!(
-        !conditions.is_empty(),
-        "--conditions: none of {:?} is known (known: full, no_normal_alignment, no_force_increase)",
-        a.conditions
-    );
+    let known: Vec<&str> = CONDITIONS.iter().map(|(name, _)| *name).collect();
+    if let Some(unknown) = a.conditions.iter().find(|c| !known.contains(&c.as_str())) {
+        anyhow::bail!(
+            "--conditions: {unknown:?} is not a condition (known: {})",
+            known.join(", ")
+        );
+    }
     // Fail early, naming the file, if a policy's weights do not load.
     sono_scan::liver_protocol::PlanePolicies::shipped()?;
     let seeds: Vec<u64> = (a.first_subject_seed..a.first_subject_seed + a.trials).collect();
