@@ -66,13 +66,9 @@ impl ScanWatch {
 
     /// Runs the encoder on the observation's frame if it is new; `true` when it was.
     pub fn look(&mut self, detector: &Detector, observation: &Observation) -> bool {
-        let Some(us) = &observation.ultrasound else {
+        let Some(us) = observation.unseen_ultrasound(&mut self.frame_index) else {
             return false;
         };
-        if self.frame_index == Some(us.index) {
-            return false;
-        }
-        self.frame_index = Some(us.index);
         let (seen, features) = detector.detect(&us.pixels, us.width, us.height);
         self.seen = Some(seen);
         self.features = features;

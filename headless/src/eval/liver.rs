@@ -98,7 +98,7 @@ struct Report {
 }
 
 /// `0.912 [0.881, 0.940]`
-fn cell(i: &Interval) -> String {
+pub(super) fn cell(i: &Interval) -> String {
     format!("{:.3} [{:.3}, {:.3}]", i.value, i.low, i.high)
 }
 

@@ -178,7 +178,11 @@ impl Rate {
     }
 
     fn cell(&self) -> String {
-        format!("{:.3} [{:.3}, {:.3}]", self.rate, self.low, self.high)
+        super::liver::cell(&sono_policies::scores::Interval {
+            value: self.rate,
+            low: self.low,
+            high: self.high,
+        })
     }
 }
 

@@ -106,6 +106,17 @@ impl Observation {
         self.sensed.time_s
     }
 
+    /// The ultrasound frame, if it is not the one `last` names (a decision maker reads each frame
+    /// once, while decisions may come faster than frames); `last` then names it.
+    pub fn unseen_ultrasound(&self, last: &mut Option<u64>) -> Option<&UltrasoundImage> {
+        let us = self.ultrasound.as_deref()?;
+        if *last == Some(us.index) {
+            return None;
+        }
+        *last = Some(us.index);
+        Some(us)
+    }
+
     /// Pressing force along probe z from the compensated wrench (N, positive into the tissue), 0 before
     /// calibration.
     pub fn pressing_force_n(&self) -> f64 {

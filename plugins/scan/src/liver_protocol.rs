@@ -525,12 +525,7 @@ impl LiverProtocol {
                 space,
             } => match self.step_poses(poses, frame, |log, f| log.fan_frames.push(f)) {
                 Step::Done if *space == 0 => {
-                    let second = Isometry3::from_parts(
-                        Translation3::from(
-                            centre.translation.vector - Vector3::x() * self.config.second_space_m,
-                        ),
-                        centre.rotation,
-                    );
+                    let second = Translation3::new(-self.config.second_space_m, 0.0, 0.0) * *centre;
                     *centre = second;
                     *poses = self.fan(&second);
                     *space = 1;
@@ -593,13 +588,12 @@ impl Policy for LiverProtocol {
 
     fn act(&mut self, observation: &Observation) -> Decision {
         let hold = Decision::one(Action::hold(self.pressing_force_n));
-        let Some(frame) = observation.ultrasound.as_ref() else {
-            return hold;
-        };
-        if self.done || self.last_frame == Some(frame.index) {
+        if self.done {
             return hold;
         }
-        self.last_frame = Some(frame.index);
+        let Some(frame) = observation.unseen_ultrasound(&mut self.last_frame) else {
+            return hold;
+        };
         let reading = self
             .perception
             .read(&frame.pixels, frame.width, frame.height);

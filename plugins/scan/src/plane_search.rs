@@ -406,13 +406,9 @@ impl Policy for PlaneSearch {
 
     fn act(&mut self, observation: &Observation) -> Decision {
         let hold = Decision::one(Action::hold(self.pressing_force_n));
-        let Some(frame) = observation.ultrasound.as_ref() else {
+        let Some(frame) = observation.unseen_ultrasound(&mut self.last_frame) else {
             return hold;
         };
-        if self.last_frame == Some(frame.index) {
-            return hold;
-        }
-        self.last_frame = Some(frame.index);
         let started = std::time::Instant::now();
         let reading = self
             .perception
