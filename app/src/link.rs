@@ -342,6 +342,10 @@ impl SimThread {
             self.history.push_back(WrenchSample {
                 time_s: t,
                 wrench: w,
+                force_target_n: Some(world.resource::<ControlStatus>().force_target_n),
+                inspiration: world
+                    .resource::<sono_control::plugin::ContactSense>()
+                    .inspiration_detected,
             });
         }
         while self

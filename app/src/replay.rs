@@ -144,9 +144,12 @@ impl Replay {
                         .push((t, JointVector::from_column_slice(&j.position_rad)));
                 }
                 Sample::ProbePose(p) => r.poses.push((t, *p)),
+                // The recording keeps the wrench, not the controller's target or breathing at each.
                 Sample::Wrench(w) => r.wrench.push(WrenchSample {
                     time_s: t,
                     wrench: *w,
+                    force_target_n: None,
+                    inspiration: None,
                 }),
                 Sample::Mode(m) => r.modes.push((t, m.mode, m.force_target_n)),
                 Sample::Safety(l) | Sample::Mark(l) => r

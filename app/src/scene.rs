@@ -1,6 +1,8 @@
 //! The 3-D scene: bed, the patient as one closed body whose skin is the contact surface and breathes
 //! with it ([`sono_sim::patient::mesh`]), the arm and probe as primitives from the URDF's kinematic
-//! chain, the probe marker, the contact force as an arrow, and an orbit camera with presets.
+//! chain, the probe marker, the contact force as an arrow, the driving policy's plan and what it
+//! planned on the body (the scan region's outline, its landmarks and starts), and an orbit camera with
+//! presets.
 //! World frame z-up (the simulation's) is drawn in Bevy's y-up by one fixed rotation.
 
 use std::sync::Arc;
@@ -229,6 +231,7 @@ impl Plugin for ScenePlugin {
     fn build(&self, app: &mut App) {
         app.init_resource::<SceneState>()
             .init_resource::<CurrentView>()
+            .init_resource::<SceneLabels>()
             .add_systems(Startup, setup)
             .init_resource::<SceneRate>()
             .init_resource::<RenderScale>()
@@ -241,6 +244,7 @@ impl Plugin for ScenePlugin {
                     draw_force,
                     draw_plan,
                     orbit,
+                    draw_body_plan,
                 )
                     .chain(),
             );
@@ -569,6 +573,62 @@ fn draw_plan(view: Res<CurrentView>, ui: Res<crate::panels::UiState>, mut gizmos
                     Color::srgb(0.35, 0.65, 1.0),
                 );
             }
+        }
+    }
+}
+
+/// Names to print over the 3-D view, each at its point's place as shares of the view (0 to 1 from the
+/// top left): the body plan's points, placed each frame for the viewport to label.
+#[derive(Resource, Debug, Default, Clone)]
+pub struct SceneLabels(pub Vec<(String, Vec2)>);
+
+/// Height the body plan is drawn above the skin, so that the skin does not hide it (m).
+const PLAN_LIFT_M: f64 = 0.002;
+
+/// The colour of a body plan's point: landmarks white, the intercostal start cyan, plane starts orange.
+pub fn plan_point_colour(name: &str) -> Color {
+    match name {
+        "xiphoid" | "navel" => Color::WHITE,
+        "intercostal" => Color::srgb(0.3, 0.9, 1.0),
+        _ => Color::srgb(1.0, 0.6, 0.15),
+    }
+}
+
+/// What the driving decision maker planned on the body: the scan region's outline (green loop on the
+/// skin), its landmarks and the searches' starts (dots), with their names placed for the viewport.
+fn draw_body_plan(
+    view: Res<CurrentView>,
+    mut gizmos: Gizmos,
+    mut labels: ResMut<SceneLabels>,
+    cams: Query<(&Camera, &GlobalTransform), With<WorldCamera>>,
+    target: Res<SceneTarget>,
+) {
+    labels.0.clear();
+    let Some(plan) = view
+        .0
+        .explanation
+        .as_ref()
+        .and_then(|e| e.body_plan.as_ref())
+    else {
+        return;
+    };
+    let lift = |p: &Point3<f64>| to_bevy(&(p.coords + Vector3::z() * PLAN_LIFT_M));
+    let mut outline: Vec<Vec3> = plan.outline_world_m.iter().map(lift).collect();
+    if let Some(first) = outline.first().copied() {
+        outline.push(first);
+    }
+    gizmos.linestrip(outline, Color::srgb(0.3, 0.95, 0.45));
+    let camera = cams.single().ok();
+    let size = target.size_px.as_vec2().max(Vec2::ONE);
+    for (name, p) in &plan.points_world_m {
+        let at = lift(p);
+        gizmos.sphere(
+            Isometry3d::from_translation(at),
+            0.005,
+            plan_point_colour(name),
+        );
+        if let Some(px) = camera.and_then(|(c, t)| c.world_to_viewport(t, at).ok()) {
+            labels.0.push((name.clone(), px / size));
         }
     }
 }

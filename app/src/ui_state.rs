@@ -72,10 +72,7 @@ pub fn decider_entries() -> Vec<DeciderEntry> {
     Decider::all()
         .into_iter()
         .map(|d| {
-            let unavailable = match &d {
-                Decider::Policy(name) => sono_scan::policies::missing_weights(name),
-                _ => None,
-            };
+            let unavailable = d.missing_weights();
             DeciderEntry {
                 label: d.label(),
                 decider: unavailable.is_none().then_some(d),
@@ -390,8 +387,14 @@ mod tests {
     fn the_picker_lists_every_policy_and_says_which_lack_weights() {
         let e = decider_entries();
         let registry = sono_scan::policies::PolicyRegistry::builtin();
-        // The routine, the scripted sonographer, the operator, then every registered policy.
-        assert_eq!(e.len(), 3 + registry.names().len());
+        // The routine, the scripted sonographer, the operator, the liver protocol, then every
+        // registered policy.
+        assert_eq!(e.len(), 4 + registry.names().len());
+        let protocol = e
+            .iter()
+            .find(|d| d.label == "learned liver protocol")
+            .unwrap();
+        assert_eq!(protocol.decider, Some(Decider::LiverProtocol), "shipped");
         for name in registry.names() {
             let entry = e
                 .iter()

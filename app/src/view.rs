@@ -39,6 +39,31 @@ pub struct RgbImage {
 pub struct WrenchSample {
     pub time_s: f64,
     pub wrench: Wrench,
+    /// The pressing force the controller aimed at (N, its inspiration increase included), where known.
+    pub force_target_n: Option<f64>,
+    /// Whether breathing detection saw inspiration under the probe, when detection runs.
+    pub inspiration: Option<bool>,
+}
+
+/// The spans of `history` during which inspiration was detected (start, end simulated s; a span still
+/// open ends at the last sample).
+pub fn inspiration_spans(history: &[WrenchSample]) -> Vec<(f64, f64)> {
+    let mut spans = Vec::new();
+    let mut open: Option<f64> = None;
+    for s in history {
+        match (open, s.inspiration == Some(true)) {
+            (None, true) => open = Some(s.time_s),
+            (Some(from), false) => {
+                spans.push((from, s.time_s));
+                open = None;
+            }
+            _ => {}
+        }
+    }
+    if let (Some(from), Some(last)) = (open, history.last()) {
+        spans.push((from, last.time_s));
+    }
+    spans
 }
 
 /// The recording session as the operator sees it.
@@ -132,5 +157,42 @@ impl View {
     /// The pressing force (N), positive pushing into the patient.
     pub fn pressing_force_n(&self) -> Option<f64> {
         self.wrench.map(|w| -w.force_n.z)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(time_s: f64, inspiration: Option<bool>) -> WrenchSample {
+        WrenchSample {
+            time_s,
+            wrench: Wrench::default(),
+            force_target_n: Some(8.0),
+            inspiration,
+        }
+    }
+
+    #[test]
+    fn inspiration_spans_run_from_the_first_to_the_first_after() {
+        let marks = [
+            None,
+            Some(false),
+            Some(true),
+            Some(true),
+            Some(false),
+            Some(true),
+        ];
+        let h: Vec<WrenchSample> = marks
+            .iter()
+            .enumerate()
+            .map(|(k, m)| sample(k as f64 * 0.1, *m))
+            .collect();
+        let spans = inspiration_spans(&h);
+        assert_eq!(spans.len(), 2, "{spans:?}");
+        assert!((spans[0].0 - 0.2).abs() < 1e-12 && (spans[0].1 - 0.4).abs() < 1e-12);
+        // Still open at the end: up to the last sample.
+        assert!((spans[1].0 - 0.5).abs() < 1e-12 && (spans[1].1 - 0.5).abs() < 1e-12);
+        assert!(inspiration_spans(&h[..2]).is_empty());
     }
 }

@@ -277,12 +277,18 @@ struct SetHeader {
 /// Box-filters a `width x height` grey image to `out_px x out_px` (each output pixel the mean of the
 /// input pixels whose centres fall in it).
 pub fn downsample(pixels: &[u8], width: usize, height: usize, out_px: usize) -> Vec<u8> {
-    let mut sum = vec![0u32; out_px * out_px];
-    let mut count = vec![0u32; out_px * out_px];
+    downsample_to(pixels, (width, height), (out_px, out_px))
+}
+
+/// Box-filters a grey image of `size` (width, height) to `out` (width, height), as [`downsample`].
+pub fn downsample_to(pixels: &[u8], size: (usize, usize), out: (usize, usize)) -> Vec<u8> {
+    let ((width, height), (out_w, out_h)) = (size, out);
+    let mut sum = vec![0u32; out_w * out_h];
+    let mut count = vec![0u32; out_w * out_h];
     for v in 0..height {
-        let ov = v * out_px / height;
+        let ov = v * out_h / height;
         for u in 0..width {
-            let o = ov * out_px + u * out_px / width;
+            let o = ov * out_w + u * out_w / width;
             sum[o] += u32::from(pixels[v * width + u]);
             count[o] += 1;
         }

@@ -139,6 +139,7 @@ impl Policy for VisualServo {
             guidance_probe_m: None,
             activity,
             finished: self.watch.finished(),
+            ..Explanation::default()
         })
     }
 }

@@ -63,8 +63,11 @@ impl PanelImage {
 pub struct PanelImages {
     ultrasound: PanelImage,
     wrist: PanelImage,
+    thumbnails: Vec<PanelImage>,
     pub ultrasound_id: Option<egui::TextureId>,
     pub wrist_id: Option<egui::TextureId>,
+    /// The scan parts' kept frames, by part ([`sono_decide::Progress::parts`]).
+    pub thumbnail_ids: Vec<Option<egui::TextureId>>,
 }
 
 fn grey_to_rgba(grey: &[u8]) -> Vec<u8> {
@@ -104,4 +107,24 @@ pub(super) fn update_images(
             || rgb_to_rgba(&img.rgb),
         );
     }
+    let parts = v
+        .explanation
+        .as_ref()
+        .and_then(|e| e.progress.as_ref())
+        .map_or(&[][..], |p| &p.parts[..]);
+    p.thumbnails.resize_with(parts.len(), PanelImage::default);
+    p.thumbnail_ids = parts
+        .iter()
+        .zip(&mut p.thumbnails)
+        .map(|(part, image)| {
+            let t = part.thumbnail.as_ref()?;
+            image.update(
+                &mut contexts,
+                &mut images,
+                t.frame,
+                (t.width, t.height),
+                || grey_to_rgba(&t.pixels),
+            )
+        })
+        .collect();
 }

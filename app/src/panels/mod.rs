@@ -1,5 +1,6 @@
-//! The egui panels: episode pickers, controller, recording controls and log (left); ultrasound with the
-//! trainee overlays, score, wrist camera and wrench plots (right); run controls, camera presets and
+//! The egui panels: episode pickers, controller, policy, recording controls and log (left); ultrasound
+//! with the trainee overlays, score, a multi-part scan's progress, wrist camera, and the pressing force
+//! and wrench plots (right); run controls, camera presets and
 //! replay (top); status bar (bottom). The 3-D viewport takes what is left.
 //!
 //! This module holds the panels' resources, the plugin and the layout; each panel is its own module.
@@ -9,6 +10,7 @@ mod episode;
 mod images;
 mod plots;
 mod policy;
+mod protocol;
 mod recording;
 mod run_bar;
 mod state;
@@ -28,7 +30,7 @@ pub use state::UiState;
 
 use crate::link::SimLink;
 use crate::replay::{Playback, Replay};
-use crate::scene::{CurrentView, OrbitCamera, RenderScale, SceneTarget, WorldCamera};
+use crate::scene::{CurrentView, OrbitCamera, RenderScale, SceneLabels, SceneTarget, WorldCamera};
 
 /// The simulation thread, as a resource.
 #[derive(Debug, Resource)]
@@ -88,6 +90,7 @@ fn draw_panels(
     mut target: ResMut<SceneTarget>,
     mut images: ResMut<Assets<Image>>,
     render_scale: Res<RenderScale>,
+    labels: Res<SceneLabels>,
 ) -> Result {
     let ctx = contexts.ctx_mut()?.clone();
     let st = &mut *ui_state;
@@ -135,6 +138,11 @@ fn draw_panels(
             egui::ScrollArea::vertical().show(ui, |ui| {
                 let r = ultrasound::ultrasound_panel(ui, panel_images.ultrasound_id, st, v);
                 rects.ultrasound = r.map(|r| physical(r, scale));
+                if let Some(e) = &v.explanation
+                    && let Some(progress) = &e.progress
+                {
+                    protocol::protocol_panel(ui, progress, &e.classes, &panel_images.thumbnail_ids);
+                }
                 wrist::wrist_panel(ui, panel_images.wrist_id, v);
                 plots::plots(ui, v);
             });
@@ -148,6 +156,7 @@ fn draw_panels(
         &mut images,
         &render_scale,
         scale,
+        &labels,
     );
     rects.viewport = Some(physical(central, scale));
     pointer.0 = ctx.is_pointer_over_egui() && !hovered;

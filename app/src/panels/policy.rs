@@ -1,6 +1,6 @@
 //! The policy panel, while a policy drives: what it is doing and why it stopped, what it sees with
-//! its confidence, the plan overlays' switch, other plans on demand (the diffusion's spread), and the
-//! operator's take-over (assist mode) and hand-back.
+//! its confidence, the plan overlays' switch, other plans on demand (the diffusion's spread, for a
+//! policy that can draw them), and the operator's take-over (assist mode) and hand-back.
 
 use bevy_egui::egui::{self, Color32};
 
@@ -33,6 +33,9 @@ pub(super) fn policy_panel(ui: &mut egui::Ui, st: &mut UiState, v: &View, link: 
         "show the plan (3-D path, track on the image)",
     );
     ui.horizontal(|ui| {
+        if !e.samples_plans {
+            return;
+        }
         let button = ui
             .add_enabled(
                 e.plan.is_some(),

@@ -22,6 +22,8 @@ pub struct UiState {
     pub show_labels: bool,
     /// Draw the policy's plan (3-D path, the artery's track on the image) and sampled plans.
     pub show_plan: bool,
+    /// Draw the policy's segmentation over the ultrasound image.
+    pub show_segmentation: bool,
     pub fast_setup: bool,
     /// The task's score over the frames since the decision maker took the probe in contact (live) or
     /// up to the playhead (replay); none for a recording of an unknown task.
@@ -41,6 +43,7 @@ impl UiState {
             run: RunControls { paused, speed: 1.0 },
             show_labels: true,
             show_plan: true,
+            show_segmentation: true,
             fast_setup: true,
             score: None,
             score_index: 0,

@@ -16,9 +16,14 @@ pub(super) fn ultrasound_panel(
     st: &mut UiState,
     v: &View,
 ) -> Option<Rect> {
+    let segmentation = v.explanation.as_ref().and_then(|e| e.segmentation.as_ref());
     ui.horizontal(|ui| {
         ui.heading("Ultrasound");
         ui.checkbox(&mut st.show_labels, "labels");
+        if segmentation.is_some() {
+            ui.checkbox(&mut st.show_segmentation, "segmentation")
+                .on_hover_text("the policy's organ segmentation of its newest frame");
+        }
     });
     let img = v.ultrasound.as_ref()?;
     let tex = texture?;
@@ -29,6 +34,9 @@ pub(super) fn ultrasound_panel(
     let sx = r.width() / img.width as f32;
     let sy = r.height() / img.height as f32;
     let to = |u: f64, vv: f64| Pos2::new(r.min.x + u as f32 * sx, r.min.y + vv as f32 * sy);
+    if let Some(seg) = segmentation.filter(|_| st.show_segmentation) {
+        segmentation_overlay(ui, &p, r, seg);
+    }
     // Image centre line, and the marker dot (image left = probe marker side).
     let cx = r.center().x;
     p.line_segment(
@@ -140,6 +148,60 @@ pub(super) fn ultrasound_panel(
         None => ui.label(format!("no score for the task `{}`", v.task)),
     };
     Some(r)
+}
+
+/// A label's colour in the segmentation overlay (0, the background, is not drawn).
+fn label_colour(label: u8) -> Color32 {
+    const PALETTE: [(u8, u8, u8); 11] = [
+        (200, 120, 60),
+        (60, 120, 255),
+        (60, 220, 255),
+        (150, 60, 255),
+        (255, 60, 60),
+        (90, 230, 90),
+        (255, 220, 60),
+        (240, 240, 240),
+        (120, 120, 120),
+        (255, 120, 200),
+        (160, 200, 255),
+    ];
+    let (r, g, b) = PALETTE[usize::from(label.max(1) - 1) % PALETTE.len()];
+    Color32::from_rgb(r, g, b)
+}
+
+/// The policy's segmentation as translucent cells over the image `r`, and a legend of the classes it
+/// shows.
+fn segmentation_overlay(
+    ui: &mut egui::Ui,
+    p: &egui::Painter,
+    r: Rect,
+    seg: &sono_decide::LabelMap,
+) {
+    if seg.side == 0 {
+        return;
+    }
+    let cell = Vec2::new(r.width(), r.height()) / seg.side as f32;
+    let mut shown = [false; 256];
+    for (k, &label) in seg.labels.iter().enumerate() {
+        if label == 0 {
+            continue;
+        }
+        shown[usize::from(label)] = true;
+        let (row, col) = (k / seg.side, k % seg.side);
+        let min = r.min + Vec2::new(col as f32 * cell.x, row as f32 * cell.y);
+        p.rect_filled(
+            Rect::from_min_size(min, cell),
+            0.0,
+            label_colour(label).linear_multiply(0.27),
+        );
+    }
+    ui.horizontal_wrapped(|ui| {
+        for (label, name) in seg.names.iter().enumerate().skip(1) {
+            if shown.get(label).copied().unwrap_or(false) {
+                ui.colored_label(label_colour(label as u8), name);
+            }
+        }
+    });
 }
 
 /// What the driving policy sees and plans, drawn over the image: its artery (green when detected,

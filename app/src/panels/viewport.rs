@@ -5,7 +5,7 @@ use bevy::prelude::*;
 use bevy_egui::EguiContexts;
 use bevy_egui::egui::{self, Rect};
 
-use crate::scene::{RenderScale, SceneTarget};
+use crate::scene::{RenderScale, SceneLabels, SceneTarget};
 
 /// Fills what the panels leave in `root` with the 3-D view (resizing its target to that area, `scale`
 /// physical pixels a point); returns the area and whether the pointer is over it.
@@ -16,6 +16,7 @@ pub(super) fn viewport(
     images: &mut ResMut<Assets<Image>>,
     render_scale: &RenderScale,
     scale: f32,
+    labels: &SceneLabels,
 ) -> (Rect, bool) {
     let central = root.available_rect_before_wrap();
     let render_scale = render_scale.0.unwrap_or(1.0);
@@ -41,5 +42,17 @@ pub(super) fn viewport(
         central,
         egui::Image::new((id, central.size())).sense(egui::Sense::hover()),
     );
+    // The scene's labels, over its image.
+    let painter = root.painter_at(central);
+    for (name, share) in &labels.0 {
+        let at = central.min + egui::vec2(share.x * central.width(), share.y * central.height());
+        painter.text(
+            at + egui::vec2(6.0, -6.0),
+            egui::Align2::LEFT_BOTTOM,
+            name,
+            egui::FontId::proportional(12.0),
+            egui::Color32::WHITE,
+        );
+    }
     (central, response.hovered())
 }

@@ -191,3 +191,114 @@ fn a_policy_explains_itself_samples_plans_and_is_taken_over() {
         v.session.log
     );
 }
+
+/// The learned liver protocol in the window: once the contact routine hands over it shows its
+/// progress (plane 1 running with its best frame so far, the step counter), the classifier's readings,
+/// its segmentation and the region it planned on the body; the pressing force plot's target rises by
+/// the inspiration increase while inspiration is detected; the operator takes the probe, the protocol
+/// waits, and after the hand-back it goes on.
+#[test]
+fn the_liver_protocol_shows_its_progress_and_is_taken_over() {
+    use sono_decide::PartState;
+    let dir = tempfile::tempdir().unwrap();
+    let choice = EpisodeChoice {
+        task: sono_scan::task::Task::Liver,
+        decider: Decider::LiverProtocol,
+        ..EpisodeChoice::default()
+    };
+    let link = SimLink::start(options_for(&choice, &settings(dir.path())).unwrap(), true);
+    link.send(SimCommand::SetSpeed(8.0));
+    let moves = |v: &View| {
+        v.explanation
+            .as_ref()
+            .and_then(|e| e.progress.as_ref())
+            .map_or(0, |p| p.total_moves)
+    };
+    let v = wait_for(&link, "the protocol's policy moves", 900.0, |v| {
+        moves(v) >= 3
+    });
+    assert!(v.can_take_over && !v.operator_has_probe);
+    assert_eq!(v.controller, "force_position");
+    let e = v.explanation.as_ref().unwrap();
+    let progress = e.progress.as_ref().unwrap();
+    assert_eq!(progress.parts[0].state, PartState::Running);
+    assert_eq!(progress.moves_limit, Some(20));
+    assert!(
+        progress.parts[0].thumbnail.is_some(),
+        "plane 1's best frame so far"
+    );
+    assert_eq!(e.classes.len(), 10);
+    assert!(e.segmentation.is_some());
+    let plan = e.body_plan.as_ref().unwrap();
+    assert!(
+        plan.outline_world_m.len() > 20,
+        "{}",
+        plan.outline_world_m.len()
+    );
+    assert!(plan.points_world_m.iter().any(|(n, _)| n == "intercostal"));
+    // The plan's points lie on the patient: within 1.5 cm of the body's surface (it breathes).
+    let body = v.body.as_ref().unwrap();
+    for (name, p) in &plan.points_world_m {
+        let skin = body.surface_height_m(p.x, p.y, 0.0).unwrap();
+        assert!((p.z - skin).abs() < 0.015, "{name}: {} vs skin {skin}", p.z);
+    }
+
+    // Breathing: inspiration detected, and the target higher then by the scenario's increase.
+    // A whole inspiration: detected, then no longer.
+    let closed = |v: &View| {
+        v.history
+            .iter()
+            .skip_while(|s| s.inspiration != Some(true))
+            .any(|s| s.inspiration == Some(false))
+    };
+    let v = wait_for(&link, "an inspiration in the force plot", 300.0, closed);
+    // The controller's target is rate-limited (force_position: 1.25 N/s), so it climbs through each
+    // inspiration (about 3 s here: the whole 2 N) and falls after it; over a span it rises by more
+    // than half the increase.
+    let at = |t: f64| {
+        v.history
+            .iter()
+            .find(|s| s.time_s >= t)
+            .and_then(|s| s.force_target_n)
+            .unwrap()
+    };
+    let mut spans = sonodojo_app::view::inspiration_spans(&v.history);
+    // The last span may still be open.
+    if v.history.last().unwrap().inspiration == Some(true) {
+        spans.pop();
+    }
+    assert!(!spans.is_empty());
+    let rises: Vec<f64> = spans.iter().map(|(a, b)| at(*b) - at(*a)).collect();
+    let trace: Vec<String> = v
+        .history
+        .iter()
+        .step_by(10)
+        .map(|s| {
+            format!(
+                "{:.2}:{:?}:{:.2}",
+                s.time_s,
+                s.inspiration,
+                s.force_target_n.unwrap()
+            )
+        })
+        .collect();
+    assert!(
+        rises.iter().all(|r| *r > 1.0),
+        "the target over the spans {spans:?} rose by {rises:?}; {trace:?}"
+    );
+    link.send(SimCommand::TakeOver(true));
+    let v = wait_for(&link, "taken over", 60.0, |v| v.operator_has_probe);
+    let held = moves(&v);
+    let t = v.time_s;
+    let v = wait_for(&link, "a second with the operator", 120.0, |v| {
+        v.time_s > t + 1.0
+    });
+    assert_eq!(
+        moves(&v),
+        held,
+        "the protocol waits while the operator has the probe"
+    );
+    link.send(SimCommand::TakeOver(false));
+    wait_for(&link, "handed back", 60.0, |v| !v.operator_has_probe);
+    wait_for(&link, "the protocol going on", 300.0, |v| moves(v) > held);
+}

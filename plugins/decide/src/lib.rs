@@ -18,6 +18,9 @@ pub mod policy;
 pub mod score;
 
 pub use action::Action;
-pub use explain::{Explanation, PlannedPath, SeenLandmark};
+pub use explain::{
+    BodyPlan, ClassReading, Explanation, LabelMap, PartState, PlannedPath, Progress, ScanPart,
+    SeenLandmark, Thumbnail,
+};
 pub use observation::{ContactGuess, Observation, RgbdImage, Sensed, UltrasoundImage};
 pub use policy::{DECISION_PERIOD_S, Decision, EpisodeContext, Policy, Task};

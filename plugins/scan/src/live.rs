@@ -3,8 +3,9 @@
 //! app's controls). `headless teleop` runs one with the operator deciding; the app runs every kind.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
-use anyhow::Result;
+use anyhow::{Result, bail};
 use bevy::app::{App, FixedUpdate, Update};
 use bevy::ecs::message::MessageReader;
 use bevy::ecs::prelude::*;
@@ -24,6 +25,7 @@ use sono_record::plugin::{RecordPlugin, Recording, Sink};
 
 use crate::decide::{ActiveDecider, DECISION_PERIOD_S, DecisionSystems, set_decider};
 use crate::demo::{imager_for, scripted_sonographer};
+use crate::liver_protocol::{ControlSwitches, prepare_protocol};
 use crate::policies::PolicyRegistry;
 use crate::scan::{ScanApp, ScanSystems};
 use crate::scenario::Scenario;
@@ -39,18 +41,23 @@ pub enum Decider {
     ScriptedSonographer,
     /// A person with the devices (gamepad, keyboard, SpaceMouse, haptic bridge), assist or teleop mode.
     Operator,
+    /// The learned liver protocol ([`crate::liver_protocol`]): the scan region planned from the
+    /// overhead camera, the eight planes' SAC policies and the plane classifier, under the hybrid
+    /// force-position controller; it takes over from the contact routine at plane 1's start.
+    LiverProtocol,
     /// A policy of the [`PolicyRegistry`], by name: it takes over from the routine in contact.
     Policy(String),
 }
 
 impl Decider {
     /// Every decision maker a session can run: the routine, the scripted sonographer, the operator,
-    /// then each policy of the built-in registry.
+    /// the liver protocol, then each policy of the built-in registry.
     pub fn all() -> Vec<Decider> {
         let mut out = vec![
             Decider::Routine,
             Decider::ScriptedSonographer,
             Decider::Operator,
+            Decider::LiverProtocol,
         ];
         let registry = PolicyRegistry::builtin();
         out.extend(
@@ -67,6 +74,7 @@ impl Decider {
             Decider::Routine => "routine",
             Decider::ScriptedSonographer => "scripted",
             Decider::Operator => "operator",
+            Decider::LiverProtocol => "liver_protocol",
             Decider::Policy(name) => name,
         }
     }
@@ -76,7 +84,29 @@ impl Decider {
             Decider::Routine => "autonomous routine".into(),
             Decider::ScriptedSonographer => "scripted sonographer".into(),
             Decider::Operator => "operator (devices)".into(),
+            Decider::LiverProtocol => "learned liver protocol".into(),
             Decider::Policy(name) => format!("policy `{name}`"),
+        }
+    }
+
+    /// Why it cannot run here, without loading anything: the shipped weights (or manifests) it needs
+    /// that are missing, by path.
+    pub fn missing_weights(&self) -> Option<String> {
+        match self {
+            Decider::Policy(name) => crate::policies::missing_weights(name),
+            Decider::LiverProtocol => {
+                let mut models: Vec<String> =
+                    (1..=8).map(sono_policies::sac::plane_model).collect();
+                models.extend(
+                    [
+                        sono_policies::liver::LIVER_MODEL,
+                        sono_policies::body::BODY_MODEL,
+                    ]
+                    .map(String::from),
+                );
+                crate::policies::missing_models(&models)
+            }
+            Decider::Routine | Decider::ScriptedSonographer | Decider::Operator => None,
         }
     }
 
@@ -260,33 +290,73 @@ pub fn take_over(world: &mut World, take: bool) -> Result<String, String> {
     Ok(line)
 }
 
-/// The scenario a live session of `task` with `decider` runs.
-pub fn live_scenario(
-    task: Task,
-    decider: &Decider,
-    subject: &Subject,
-    seed: u64,
-) -> Result<Scenario> {
-    match decider {
+/// The scenario a live session runs and the decision maker behind its door.
+fn session_decider(o: &LiveOptions) -> Result<(Scenario, ActiveDecider)> {
+    let subject = || o.subject.id.clone();
+    Ok(match &o.decider {
         Decider::Routine => {
-            let mut scenario = Scenario::find(routine_scenario(task))?;
-            scenario.seed = seed;
-            Ok(scenario)
+            let mut scenario = Scenario::find(routine_scenario(o.task))?;
+            scenario.seed = o.seed;
+            (scenario, ActiveDecider::routine())
         }
-        Decider::ScriptedSonographer | Decider::Operator | Decider::Policy(_) => {
-            demo_scenario(task, subject, seed)
+        Decider::ScriptedSonographer => (
+            demo_scenario(o.task, &o.subject, o.seed)?,
+            ActiveDecider::demonstrator(
+                scripted_sonographer(o.task, &o.subject, o.seed)?,
+                subject(),
+                o.seed,
+            ),
+        ),
+        Decider::Operator => (
+            demo_scenario(o.task, &o.subject, o.seed)?,
+            ActiveDecider::operator(o.task, subject(), o.seed),
+        ),
+        Decider::Policy(name) => {
+            // Real time: the policy must not stall the loop (the app).
+            let mut policy = PolicyRegistry::builtin().make(name, o.task)?;
+            policy.decide_off_loop();
+            (
+                demo_scenario(o.task, &o.subject, o.seed)?,
+                ActiveDecider::policy(policy, o.task, subject(), o.seed, DECISION_PERIOD_S),
+            )
         }
-    }
+        Decider::LiverProtocol => {
+            if o.task != Task::Liver {
+                bail!(
+                    "the learned liver protocol scans the liver only, not the task `{}`",
+                    o.task.as_str()
+                );
+            }
+            let detector = sono_policies::body::BodyDetector::shipped()?;
+            let perception = Arc::new(sono_policies::liver::LiverPerception::shipped()?);
+            let setup = prepare_protocol(
+                &o.subject,
+                o.seed,
+                &detector,
+                perception,
+                ControlSwitches::default(),
+            )?;
+            let active = ActiveDecider::policy(
+                Box::new(setup.protocol),
+                o.task,
+                subject(),
+                o.seed,
+                DECISION_PERIOD_S,
+            );
+            (setup.scenario, active)
+        }
+    })
 }
 
 /// The live session's app, before it runs (the caller steps it: in real time, or as fast as it can).
 pub fn live_app(o: &LiveOptions) -> Result<ScanApp> {
-    let scenario = live_scenario(o.task, &o.decider, &o.subject, o.seed)?;
+    let (scenario, active) = session_decider(o)?;
     let (operator, device) = match &o.decider {
         Decider::Routine => ("routine".to_string(), "autonomous"),
         Decider::ScriptedSonographer => ("scripted-sonographer".to_string(), "scripted"),
         Decider::Operator => (o.operator.clone(), "teleop"),
         Decider::Policy(name) => (name.clone(), "policy"),
+        Decider::LiverProtocol => ("liver_protocol".to_string(), "policy"),
     };
     let meta = crate::collect::episode_meta(
         o.task,
@@ -299,27 +369,6 @@ pub fn live_app(o: &LiveOptions) -> Result<ScanApp> {
     let session = RecordingSession::new(&o.out, meta, RecorderConfig::default())?;
     let controller = scenario.controller.as_str().to_string();
     let devices = o.devices.clone();
-    let active = match &o.decider {
-        Decider::Policy(name) => ActiveDecider::policy(
-            {
-                // Real time: the policy must not stall the loop (the app).
-                let mut policy = PolicyRegistry::builtin().make(name, o.task)?;
-                policy.decide_off_loop();
-                policy
-            },
-            o.task,
-            o.subject.id.clone(),
-            o.seed,
-            DECISION_PERIOD_S,
-        ),
-        Decider::ScriptedSonographer => ActiveDecider::demonstrator(
-            scripted_sonographer(o.task, &o.subject, o.seed)?,
-            o.subject.id.clone(),
-            o.seed,
-        ),
-        Decider::Operator => ActiveDecider::operator(o.task, o.subject.id.clone(), o.seed),
-        Decider::Routine => ActiveDecider::routine(),
-    };
     let (decider, seed) = (o.decider.clone(), o.seed);
     ScanApp::with_extras(&scenario, o.subject.clone(), None, move |app: &mut App| {
         // The probe images from the first step: out of contact it shows what a probe in air shows.
@@ -341,7 +390,10 @@ pub fn live_app(o: &LiveOptions) -> Result<ScanApp> {
                         .after(DecisionSystems::Drive),
                 );
             }
-            Decider::ScriptedSonographer | Decider::Routine | Decider::Policy(_) => {
+            Decider::ScriptedSonographer
+            | Decider::Routine
+            | Decider::Policy(_)
+            | Decider::LiverProtocol => {
                 app.add_systems(
                     FixedUpdate,
                     note_contact

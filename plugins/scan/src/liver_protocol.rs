@@ -30,12 +30,15 @@ use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
-use sono_decide::{Action, Decision, EpisodeContext, Observation, Policy};
-use sono_policies::liver::{LiverPerception, LiverReading, PLANE_CLASSES};
+use sono_decide::{
+    Action, BodyPlan, ClassReading, Decision, EpisodeContext, Explanation, LabelMap, Observation,
+    PartState, PlannedPath, Policy, Progress, ScanPart, Thumbnail,
+};
+use sono_policies::liver::{LiverPerception, LiverReading, PLANE_CLASSES, SEG_NAMES};
 use sono_policies::sac::Sac;
 
 use crate::plane_search::{glide_decision, increment, state, within_reach};
-use crate::region::ScanRegion;
+use crate::region::{INTERCOSTAL, ScanRegion};
 
 /// The protocol's numbers (the paper's, where it gives them).
 #[derive(Clone, Debug, PartialEq)]
@@ -217,6 +220,52 @@ impl std::fmt::Debug for PlanePolicies {
     }
 }
 
+/// The plane classifier's and the intercostal head's readings, named.
+fn classes(r: &LiverReading) -> Vec<ClassReading> {
+    let mut out: Vec<ClassReading> = r
+        .plane_probabilities
+        .iter()
+        .enumerate()
+        .map(|(k, &probability)| ClassReading {
+            name: if k == 0 {
+                "no standard plane".into()
+            } else {
+                format!("plane {k}")
+            },
+            probability,
+        })
+        .collect();
+    out.push(ClassReading {
+        name: "intercostal space".into(),
+        probability: r.intercostal_probability,
+    });
+    out
+}
+
+/// The region as planned: its outline on the skin, the landmarks it was planned from and where each
+/// search begins.
+pub fn body_plan(region: &ScanRegion) -> BodyPlan {
+    let mut points = vec![
+        ("xiphoid".to_string(), region.landmarks.xiphoid_m),
+        ("navel".to_string(), region.landmarks.navel_m),
+    ];
+    points.extend(
+        region
+            .search_starts
+            .iter()
+            .map(|s| (format!("{}", s.plane), s.skin.position_m)),
+    );
+    points.extend(
+        region
+            .start(INTERCOSTAL)
+            .map(|s| ("intercostal".to_string(), s.skin.position_m)),
+    );
+    BodyPlan {
+        outline_world_m: region.outline_m.clone(),
+        points_world_m: points,
+    }
+}
+
 /// What a step of the running part asks for.
 enum Step {
     Move(Decision),
@@ -276,6 +325,32 @@ pub struct LiverProtocol {
     rng: ChaCha8Rng,
     last_frame: Option<u64>,
     done: bool,
+    /// What the trainee is shown: the newest frame's reading and a thumbnail of it, each plane's
+    /// kept frame (the best so far while it runs), the last move, the moves made.
+    last_reading: Option<LiverReading>,
+    frame_thumbnail: Option<Arc<Thumbnail>>,
+    kept: [Option<Arc<Thumbnail>>; 8],
+    last_move: Option<PlannedPath>,
+    total_moves: usize,
+    now_s: f64,
+    /// An operator moved the probe: the target is taken from the next observation.
+    resync: bool,
+}
+
+/// Largest side of a kept frame's thumbnail (px).
+pub const THUMBNAIL_PX: usize = 96;
+
+/// A thumbnail of a `width x height` grey frame, its larger side [`THUMBNAIL_PX`].
+pub fn thumbnail(frame: u64, pixels: &[u8], width: usize, height: usize) -> Thumbnail {
+    let scale = THUMBNAIL_PX as f64 / width.max(height).max(1) as f64;
+    let side = |n: usize| ((n as f64 * scale).round() as usize).clamp(1, n.max(1));
+    let (w, h) = (side(width), side(height));
+    Thumbnail {
+        frame,
+        width: w,
+        height: h,
+        pixels: sono_policies::encoder::downsample_to(pixels, (width, height), (w, h)),
+    }
 }
 
 impl std::fmt::Debug for LiverProtocol {
@@ -309,6 +384,13 @@ impl LiverProtocol {
             rng: ChaCha8Rng::seed_from_u64(0),
             last_frame: None,
             done: false,
+            last_reading: None,
+            frame_thumbnail: None,
+            kept: Default::default(),
+            last_move: None,
+            total_moves: 0,
+            now_s: 0.0,
+            resync: false,
         }
     }
 
@@ -318,9 +400,94 @@ impl LiverProtocol {
             .unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
+    /// One line on the part under way.
+    fn activity(&self, log: &ProtocolLog) -> String {
+        match &self.active {
+            None => "waiting for the first frame in contact".into(),
+            Some(Active::Plane(run)) if run.moves == 0 => {
+                format!("plane {}: to its start", run.plane)
+            }
+            Some(Active::Plane(run)) => format!(
+                "plane {}: policy move {} of {}, best p {:.2}",
+                run.plane,
+                run.moves,
+                self.config.moves_per_plane,
+                run.best.map_or(0.0, |b| b.0)
+            ),
+            Some(Active::Sweep(_)) => format!(
+                "left-lobe sweep: frame {} of {}",
+                log.sweep_frames.len(),
+                self.config.sweep_poses
+            ),
+            Some(Active::Intercostal(Intercostal::Candidates { next, .. })) => format!(
+                "intercostal search: candidate {next} of {}",
+                intercostal_candidates().len()
+            ),
+            Some(Active::Intercostal(Intercostal::Fan { space, .. })) => format!(
+                "intercostal fan, space {}: {} frames",
+                space + 1,
+                log.fan_frames.len()
+            ),
+        }
+    }
+
+    /// How `stage` stands, for the trainee's progress list.
+    fn part(&self, stage: Stage, log: &ProtocolLog) -> ScanPart {
+        let running = log.stage == Some(stage) && !self.done;
+        let begun = log.stage_starts.iter().any(|(s, _)| *s == stage);
+        let (state, probability, thumbnail) = match stage {
+            Stage::Plane(p) => {
+                let kept = self.kept[usize::from(p - 1)].clone();
+                match log.planes.iter().find(|r| r.plane == p) {
+                    Some(r) if r.frame.is_none() => (PartState::Missed, None, None),
+                    Some(r) => (
+                        if r.found {
+                            PartState::Found
+                        } else {
+                            PartState::Kept
+                        },
+                        Some(r.probability),
+                        kept,
+                    ),
+                    None if running => {
+                        let best = match &self.active {
+                            Some(Active::Plane(run)) => run.best.map(|b| b.0),
+                            _ => None,
+                        };
+                        (PartState::Running, best, kept)
+                    }
+                    None => (PartState::Pending, None, None),
+                }
+            }
+            Stage::LeftLobeSweep | Stage::IntercostalSearch => (
+                if running {
+                    PartState::Running
+                } else if begun {
+                    PartState::Done
+                } else {
+                    PartState::Pending
+                },
+                None,
+                None,
+            ),
+        };
+        ScanPart {
+            name: stage.to_string(),
+            goal: matches!(stage, Stage::Plane(_)),
+            state,
+            probability,
+            thumbnail,
+        }
+    }
+
     /// A glide from the target to `to` over `periods` decision periods.
     fn glide_over(&mut self, to: Isometry3<f64>, periods: usize) -> Decision {
         let d = glide_decision(&self.target, &to, periods, self.pressing_force_n);
+        self.last_move = Some(PlannedPath {
+            planned_at_s: self.now_s,
+            world_from_probe: vec![self.target, to],
+            executed: 1,
+        });
         self.target = to;
         d
     }
@@ -412,6 +579,7 @@ impl LiverProtocol {
         let here = self.target.translation.vector;
         if run.best.is_none_or(|(b, _, _)| p > b) {
             run.best = Some((p, frame, [here.x, here.y, here.z]));
+            self.kept[usize::from(run.plane - 1)] = self.frame_thumbnail.clone();
         }
         let found = p > self.config.confidence;
         if found || run.moves >= self.config.moves_per_plane {
@@ -446,6 +614,7 @@ impl LiverProtocol {
             policy.act(&s, Some(&mut self.rng))
         };
         run.moves += 1;
+        self.total_moves += 1;
         self.log().moves = run.moves;
         let next = within_reach(&run.start, self.target * increment(&action));
         // A move lasts one period, as in training.
@@ -538,6 +707,8 @@ impl LiverProtocol {
 
     fn on_frame(&mut self, reading: &LiverReading, frame: u64, time_s: f64) -> Decision {
         self.log().probabilities = reading.plane_probabilities;
+        self.last_reading = Some(reading.clone());
+        self.now_s = time_s;
         loop {
             if self.active.is_none() {
                 let Some(stage) = self.pending.pop_front() else {
@@ -583,6 +754,12 @@ impl Policy for LiverProtocol {
         self.plane1_end = None;
         self.last_frame = None;
         self.done = false;
+        self.last_reading = None;
+        self.frame_thumbnail = None;
+        self.kept = Default::default();
+        self.last_move = None;
+        self.total_moves = 0;
+        self.resync = false;
         *self.log() = ProtocolLog::default();
     }
 
@@ -591,16 +768,61 @@ impl Policy for LiverProtocol {
         if self.done {
             return hold;
         }
+        if std::mem::take(&mut self.resync) {
+            self.target = observation.sensed.world_from_probe;
+        }
         let Some(frame) = observation.unseen_ultrasound(&mut self.last_frame) else {
             return hold;
         };
         let reading = self
             .perception
             .read(&frame.pixels, frame.width, frame.height);
+        self.frame_thumbnail = Some(Arc::new(thumbnail(
+            frame.index,
+            &frame.pixels,
+            frame.width,
+            frame.height,
+        )));
         self.on_frame(&reading, frame.index, frame.time_s)
     }
 
+    /// The probe is where the operator left it: the next moves start from there, and the part under
+    /// way goes on (its moves so far still count).
+    fn resume(&mut self) {
+        self.resync = true;
+    }
+
+    fn explain(&self) -> Option<Explanation> {
+        let finished = self.finished();
+        let log = self.log();
+        let activity = match &finished {
+            Some(why) => why.clone(),
+            None => self.activity(&log),
+        };
+        Some(Explanation {
+            plan: self.last_move.clone(),
+            activity,
+            finished,
+            classes: self.last_reading.as_ref().map_or_else(Vec::new, classes),
+            segmentation: self.last_reading.as_ref().map(|r| LabelMap {
+                side: r.seg_side,
+                labels: r.seg.clone(),
+                names: SEG_NAMES.iter().map(|n| n.to_string()).collect(),
+            }),
+            progress: Some(Progress {
+                parts: stages().into_iter().map(|s| self.part(s, &log)).collect(),
+                moves: log.moves,
+                moves_limit: matches!(self.active, Some(Active::Plane(_)))
+                    .then_some(self.config.moves_per_plane),
+                total_moves: self.total_moves,
+            }),
+            body_plan: Some(body_plan(&self.region)),
+            ..Explanation::default()
+        })
+    }
+
     fn finished(&self) -> Option<String> {
+        // (Called with the log unlocked: `explain` asks it first.)
         self.done.then(|| {
             let log = self.log();
             let found = log.planes.iter().filter(|p| p.found).count();
@@ -638,20 +860,28 @@ pub struct ProtocolRun {
     pub region: ScanRegion,
 }
 
-/// Runs the protocol on `subject` (episode `seed`): the region planned from the overhead camera with
-/// `detector`, the contact routine at plane 1's start, then the protocol through the decision door
-/// until it finishes (or `max_driven_s`).
-pub fn run_protocol(
-    subject: sono_sim::subject::Subject,
+/// The protocol ready to run on a subject: the region planned for it, the protocol and its log, and
+/// the scenario whose contact routine hands over at plane 1's start.
+#[derive(Debug)]
+pub struct ProtocolSetup {
+    pub protocol: LiverProtocol,
+    pub scenario: crate::scenario::Scenario,
+    pub region: ScanRegion,
+    pub log: Arc<Mutex<ProtocolLog>>,
+}
+
+/// Sets the protocol up on `subject` (episode `seed`): the region planned from the overhead camera
+/// with `detector`, the shipped plane policies, the controller `switches`.
+pub fn prepare_protocol(
+    subject: &sono_sim::subject::Subject,
     seed: u64,
     detector: &sono_policies::body::BodyDetector,
     perception: Arc<LiverPerception>,
     switches: ControlSwitches,
-    max_driven_s: f64,
-) -> anyhow::Result<ProtocolRun> {
-    use crate::plane_search::{contact_scenario, planned_region, run_liver_decider};
+) -> anyhow::Result<ProtocolSetup> {
+    use crate::plane_search::{contact_scenario, planned_region};
     use anyhow::Context;
-    let region = planned_region(&subject, seed, detector)?;
+    let region = planned_region(subject, seed, detector)?;
     let first = stages()
         .into_iter()
         .find_map(|s| match s {
@@ -672,15 +902,42 @@ pub fn run_protocol(
         ProtocolConfig::default(),
         Arc::clone(&log),
     );
-    let outcome = run_liver_decider(Box::new(protocol), scenario, subject, seed, max_driven_s)?;
-    let log = log
+    Ok(ProtocolSetup {
+        protocol,
+        scenario,
+        region,
+        log,
+    })
+}
+
+/// Runs the protocol on `subject` (episode `seed`), set up by [`prepare_protocol`]: the contact
+/// routine at plane 1's start, then the protocol through the decision door until it finishes (or
+/// `max_driven_s`).
+pub fn run_protocol(
+    subject: sono_sim::subject::Subject,
+    seed: u64,
+    detector: &sono_policies::body::BodyDetector,
+    perception: Arc<LiverPerception>,
+    switches: ControlSwitches,
+    max_driven_s: f64,
+) -> anyhow::Result<ProtocolRun> {
+    let setup = prepare_protocol(&subject, seed, detector, perception, switches)?;
+    let outcome = crate::plane_search::run_liver_decider(
+        Box::new(setup.protocol),
+        setup.scenario,
+        subject,
+        seed,
+        max_driven_s,
+    )?;
+    let log = setup
+        .log
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner)
         .clone();
     Ok(ProtocolRun {
         outcome,
         log,
-        region,
+        region: setup.region,
     })
 }
 
@@ -707,7 +964,12 @@ mod tests {
     }
 
     fn protocol() -> (LiverProtocol, Arc<Mutex<ProtocolLog>>) {
-        let features = 4;
+        protocol_with_features(4)
+    }
+
+    /// The protocol with toy policies over `features` perception features (the shipped perception's
+    /// own count, for a protocol that reads frames).
+    fn protocol_with_features(features: usize) -> (LiverProtocol, Arc<Mutex<ProtocolLog>>) {
         let config = SacConfig::new(crate::plane_search::state_dim(features), 5).with_hidden(8);
         let policies = PlanePolicies((0..8).map(|i| Sac::new(config.clone(), i)).collect());
         let log = Arc::new(Mutex::new(ProtocolLog::default()));
@@ -842,6 +1104,118 @@ mod tests {
             );
             assert!((r.probability - 0.75).abs() < 1e-12);
         }
+    }
+
+    /// An observation of the probe at `world_from_probe` with a frame `index` of grey level `grey`.
+    fn observation(world_from_probe: Isometry3<f64>, index: u64, grey: u8) -> Observation {
+        let sensed = sono_decide::Sensed {
+            time_s: index as f64 * 0.1,
+            q_rad: sono_sim::robot::model::JointVector::zeros(),
+            world_from_probe,
+            ft_raw_sensor: sono_sim::ft_sensor::Wrench::ZERO,
+            wrench_probe: None,
+            contact: None,
+            inspiration: None,
+        };
+        let frame = sono_decide::UltrasoundImage {
+            time_s: index as f64 * 0.1,
+            index,
+            width: 192,
+            height: 128,
+            pixels: vec![grey; 192 * 128],
+        };
+        Observation::new(sensed, Some(Arc::new(frame)), None)
+    }
+
+    #[test]
+    fn the_protocol_explains_its_progress_and_goes_on_from_where_an_operator_left_the_probe() {
+        let features = LiverPerception::shipped()
+            .unwrap()
+            .read(&[0; 64], 8, 8)
+            .features
+            .len();
+        let (mut p, _log) = protocol_with_features(features);
+        let start = box_region().start_pose(1).unwrap();
+        // The first frame glides to plane 1's start; then policy moves, each frame a new one.
+        for k in 0..4 {
+            p.act(&observation(start, k, 40 + 10 * k as u8));
+        }
+        let e = p.explain().unwrap();
+        let progress = e.progress.as_ref().unwrap();
+        assert_eq!(progress.parts.len(), stages().len());
+        assert_eq!(progress.parts[0].name, "plane 1");
+        assert_eq!(progress.parts[0].state, PartState::Running);
+        assert!(
+            progress.parts[1..]
+                .iter()
+                .all(|q| q.state == PartState::Pending)
+        );
+        assert_eq!(progress.parts.iter().filter(|q| q.goal).count(), 8);
+        assert_eq!((progress.moves, progress.moves_limit), (3, Some(20)));
+        assert_eq!(progress.total_moves, 3);
+        assert!(
+            e.activity.contains("plane 1: policy move 3 of 20"),
+            "{}",
+            e.activity
+        );
+        // The kept frame's thumbnail: the best-rated frame so far, its sides scaled to 96 px.
+        let t = progress.parts[0].thumbnail.as_ref().unwrap();
+        assert_eq!((t.width, t.height), (THUMBNAIL_PX, 64));
+        assert!(t.frame >= 1 && t.frame <= 3);
+        assert!(t.pixels.iter().all(|&g| g == 40 + 10 * t.frame as u8));
+        // The classifier's ten readings, the segmentation, the region with its points.
+        assert_eq!(e.classes.len(), PLANE_CLASSES + 1);
+        assert_eq!(e.classes[3].name, "plane 3");
+        let total: f64 = e.classes[..PLANE_CLASSES]
+            .iter()
+            .map(|c| c.probability)
+            .sum();
+        assert!((total - 1.0).abs() < 1e-4, "{total}");
+        let seg = e.segmentation.as_ref().unwrap();
+        assert_eq!(seg.labels.len(), seg.side * seg.side);
+        assert_eq!(seg.names.len(), SEG_NAMES.len());
+        let plan = e.body_plan.as_ref().unwrap();
+        assert_eq!(plan.outline_world_m, box_region().outline_m);
+        let names: Vec<&str> = plan
+            .points_world_m
+            .iter()
+            .map(|(n, _)| n.as_str())
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "xiphoid",
+                "navel",
+                "1",
+                "2",
+                "3",
+                "4",
+                "5",
+                "6",
+                "7",
+                "8",
+                "intercostal"
+            ]
+        );
+        assert!(
+            e.plan
+                .as_ref()
+                .is_some_and(|m| m.world_from_probe.len() == 2)
+        );
+
+        // An operator moved the probe 2 cm and handed back: the next move starts from there.
+        let moved = Isometry3::translation(0.0, 0.02, 0.0) * p.target;
+        p.resume();
+        let d = p.act(&observation(moved, 4, 90));
+        let from = e.plan.as_ref().unwrap().world_from_probe[1];
+        let step = d.actions.iter().fold(moved, |t, a| t * a.probe_delta);
+        assert!((p.target.translation.vector - step.translation.vector).norm() < 1e-9);
+        assert!((from.translation.vector - moved.translation.vector).norm() > 0.019);
+        assert_eq!(
+            p.explain().unwrap().progress.unwrap().moves,
+            4,
+            "its moves still count"
+        );
     }
 
     #[test]

@@ -164,11 +164,17 @@ pub fn missing_weights(name: &str) -> Option<String> {
     let base = name.split_once('@').map_or(name, |(b, _)| b);
     let mut models = Vec::new();
     if base == "vs" {
-        models.push(sono_policies::train::ENCODER_MODEL);
+        models.push(sono_policies::train::ENCODER_MODEL.to_string());
     }
     if let Some((_, model, _)) = CHUNK_POLICIES.iter().find(|(n, _, _)| *n == base) {
-        models.extend([sono_policies::train::ENCODER_MODEL, model]);
+        models.extend([sono_policies::train::ENCODER_MODEL, model].map(String::from));
     }
+    missing_models(&models)
+}
+
+/// Which of the shipped `models` (their weights or manifests) are missing, by path; `None` when every
+/// file is there.
+pub fn missing_models(models: &[String]) -> Option<String> {
     let missing: Vec<String> = models
         .iter()
         .flat_map(|m| {

@@ -241,6 +241,9 @@ pub struct ScanRegion {
     /// The region's corners: xiphoid, the costal line's contour end, the parallel line's contour end, the
     /// parallel line's medial end.
     pub corners: [Point2<f64>; 4],
+    /// The corners' loop on the skin (world, m; [`OUTLINE_STEP_M`] apart), for drawing the region on
+    /// the body.
+    pub outline_m: Vec<Point3<f64>>,
     /// Planes 1 to 8 in order, then the intercostal search; a start the cloud has no skin for is left
     /// out, and its reason kept in [`Self::missing`].
     pub starts: Vec<StartPoint>,
@@ -367,6 +370,9 @@ pub enum RegionError {
     },
 }
 
+/// Spacing of the region's outline on the skin (m).
+pub const OUTLINE_STEP_M: f64 = 0.01;
+
 /// Fewest points a skin patch is fitted to.
 const MIN_PATCH_POINTS: usize = 8;
 
@@ -451,12 +457,14 @@ pub fn plan_region(
             Err(e) => missing.push(e),
         }
     }
+    let corners = [xiphoid, contour, contour + down, xiphoid + down];
     Ok(ScanRegion {
         landmarks: *landmarks,
         costal,
         parallel,
         medial,
-        corners: [xiphoid, contour, contour + down, xiphoid + down],
+        corners,
+        outline_m: outline_on_skin(&corners, &body, config),
         starts,
         search_starts,
         missing,
@@ -573,21 +581,31 @@ fn start_point(
     body: &[&Point3<f64>],
     config: &RegionConfig,
 ) -> Result<StartPoint, RegionError> {
+    let skin = fit_skin(&top_m, body, config).map_err(|points| RegionError::NoSkin {
+        plane,
+        x_m: top_m.x,
+        y_m: top_m.y,
+        points,
+        radius_m: config.skin_patch_radius_m,
+    })?;
+    Ok(StartPoint { plane, top_m, skin })
+}
+
+/// The skin under the top-view point `top_m`: a plane fitted to the body's points within
+/// [`RegionConfig::skin_patch_radius_m`], or how few points there were.
+fn fit_skin(
+    top_m: &Point2<f64>,
+    body: &[&Point3<f64>],
+    config: &RegionConfig,
+) -> Result<SkinPoint, usize> {
     let r2 = config.skin_patch_radius_m.powi(2);
     let patch: Vec<&Point3<f64>> = body
         .iter()
         .copied()
         .filter(|p| (p.x - top_m.x).powi(2) + (p.y - top_m.y).powi(2) <= r2)
         .collect();
-    let no_skin = || RegionError::NoSkin {
-        plane,
-        x_m: top_m.x,
-        y_m: top_m.y,
-        points: patch.len(),
-        radius_m: config.skin_patch_radius_m,
-    };
     if patch.len() < MIN_PATCH_POINTS {
-        return Err(no_skin());
+        return Err(patch.len());
     }
     // Least squares in coordinates about the start point (well conditioned).
     let mut ata = Matrix3::zeros();
@@ -597,15 +615,35 @@ fn start_point(
         ata += row * row.transpose();
         atz += row * p.z;
     }
-    let coef = ata.lu().solve(&atz).ok_or_else(no_skin)?;
-    Ok(StartPoint {
-        plane,
-        top_m,
-        skin: SkinPoint {
-            position_m: Point3::new(top_m.x, top_m.y, coef.x),
-            normal: Vector3::new(-coef.y, -coef.z, 1.0).normalize(),
-        },
+    let coef = ata.lu().solve(&atz).ok_or(patch.len())?;
+    Ok(SkinPoint {
+        position_m: Point3::new(top_m.x, top_m.y, coef.x),
+        normal: Vector3::new(-coef.y, -coef.z, 1.0).normalize(),
     })
+}
+
+/// The region's outline on the skin: its four edges sampled every [`OUTLINE_STEP_M`] and lifted onto
+/// the skin fitted there (a point with no skin under it is left out).
+fn outline_on_skin(
+    corners: &[Point2<f64>; 4],
+    body: &[&Point3<f64>],
+    config: &RegionConfig,
+) -> Vec<Point3<f64>> {
+    let mut out = Vec::new();
+    for (i, from) in corners.iter().enumerate() {
+        let edge = Segment {
+            from: *from,
+            to: corners[(i + 1) % 4],
+        };
+        // Less a hair: an edge of a whole number of steps is not given one more.
+        let parts = (edge.length_m() / OUTLINE_STEP_M - 1e-9).ceil().max(1.0) as usize;
+        out.extend(
+            (0..parts)
+                .filter_map(|k| fit_skin(&edge.at(k as f64 / parts as f64), body, config).ok())
+                .map(|skin| skin.position_m),
+        );
+    }
+    out
 }
 
 #[cfg(test)]
@@ -741,6 +779,33 @@ mod tests {
         assert!((s.skin.position_m.z - (0.2 + 0.1 * 0.12)).abs() < 1e-9);
         let n = Vector3::new(0.0, -0.1, 1.0).normalize();
         assert!((s.skin.normal - n).norm() < 1e-9);
+        // The outline runs the corners' loop on that skin, 1 cm apart: the edges are 25, 6, 25 and
+        // 6 cm long, so 25 + 6 + 25 + 6 points, the first at each corner.
+        assert_eq!(r.outline_m.len(), 62);
+        for p in &r.outline_m {
+            assert!((p.z - (0.2 + 0.1 * p.y)).abs() < 1e-9, "{p:?}");
+            assert!(r.contains(&Point2::new(p.x, p.y)), "{p:?}");
+        }
+        for (k, c) in [
+            (0, r.corners[0]),
+            (25, r.corners[1]),
+            (31, r.corners[2]),
+            (56, r.corners[3]),
+        ] {
+            assert!(
+                close(&Point2::new(r.outline_m[k].x, r.outline_m[k].y), [c.x, c.y]),
+                "{k}"
+            );
+        }
+        let steps: Vec<f64> = r
+            .outline_m
+            .windows(2)
+            .map(|w| (w[1].xy() - w[0].xy()).norm())
+            .collect();
+        assert!(
+            steps.iter().all(|d| *d <= OUTLINE_STEP_M + 1e-9),
+            "{steps:?}"
+        );
     }
 
     fn shipped_subject(name: &str) -> Subject {

@@ -452,6 +452,8 @@ impl Policy for ChunkPolicy {
                 .then(|| Vector3::new(guidance_m, 0.0, 0.0)),
             activity,
             finished: self.watch.finished(),
+            samples_plans: self.model.config.method != Method::Bc,
+            ..Explanation::default()
         })
     }
 
