@@ -5,8 +5,9 @@
 use bevy_egui::egui::{self, Color32};
 use sono_decide::{ClassReading, PartState, Progress};
 
-/// Width of a part's thumbnail in the panel (points).
+/// Width of a part's thumbnail in the panel (points), and parts a row.
 const THUMB_W: f32 = 92.0;
+const PARTS_PER_ROW: usize = 4;
 
 pub(super) fn protocol_panel(
     ui: &mut egui::Ui,
@@ -31,33 +32,34 @@ pub(super) fn protocol_panel(
             progress.total_moves
         ),
     });
-    ui.horizontal_wrapped(|ui| {
-        for (k, part) in progress.parts.iter().enumerate() {
-            ui.vertical(|ui| {
-                ui.set_width(THUMB_W);
-                match thumbnails
-                    .get(k)
-                    .copied()
-                    .flatten()
-                    .zip(part.thumbnail.as_ref())
-                {
-                    Some((tex, t)) => {
+    // Four parts a row: the right panel's width.
+    egui::Grid::new("scan parts")
+        .spacing(egui::vec2(4.0, 4.0))
+        .show(ui, |ui| {
+            for (k, part) in progress.parts.iter().enumerate() {
+                ui.vertical(|ui| {
+                    ui.set_width(THUMB_W);
+                    if let Some((tex, t)) = thumbnails
+                        .get(k)
+                        .copied()
+                        .flatten()
+                        .zip(part.thumbnail.as_ref())
+                    {
                         let h = THUMB_W * t.height as f32 / t.width.max(1) as f32;
                         ui.image((tex, egui::vec2(THUMB_W, h)));
                     }
-                    None => {
-                        ui.add_space(4.0);
+                    let mut caption = format!("{} {}", part.name, state_mark(part.state));
+                    if let Some(p) = part.probability {
+                        caption.push_str(&format!(" {p:.2}"));
                     }
+                    ui.colored_label(state_colour(part.state), caption)
+                        .on_hover_text(state_text(part.state));
+                });
+                if k % PARTS_PER_ROW == PARTS_PER_ROW - 1 {
+                    ui.end_row();
                 }
-                let mut caption = format!("{} {}", part.name, state_mark(part.state));
-                if let Some(p) = part.probability {
-                    caption.push_str(&format!(" {p:.2}"));
-                }
-                ui.colored_label(state_colour(part.state), caption)
-                    .on_hover_text(state_text(part.state));
-            });
-        }
-    });
+            }
+        });
     if !classes.is_empty() {
         ui.label("classifier, newest frame:");
         for c in classes {

@@ -192,7 +192,7 @@ fn segmentation_overlay(
         p.rect_filled(
             Rect::from_min_size(min, cell),
             0.0,
-            label_colour(label).linear_multiply(0.27),
+            label_colour(label).linear_multiply(0.4),
         );
     }
     ui.horizontal_wrapped(|ui| {

@@ -36,9 +36,10 @@ use serde::Serialize;
 use sono_control::force_impedance::{AxisMode, ImpedanceTarget};
 use sono_control::plugin::{
     ActiveRoutine, ContactSense, ControlSystems, Controllers, DecisionTaken, OperatorCommand,
-    TargetCommand,
+    Safety, TargetCommand,
 };
 use sono_control::routine::{ControlCommand, Phase};
+use sono_control::safety::SafetyState;
 use sono_control::target::{DriveMode, OperatorInput, ProbeTarget, follow_twist};
 pub use sono_decide::DECISION_PERIOD_S;
 use sono_decide::{
@@ -105,6 +106,8 @@ pub struct ActiveDecider {
     /// An operator has taken the probe from the policy (assist or teleop mode) and not yet handed
     /// it back.
     operator_has_probe: bool,
+    /// Set once the safety supervisor has taken the arm from a policy: why it is no longer asked.
+    safety_has_arm: Option<String>,
     queue: VecDeque<Action>,
     action_period_s: f64,
     next_action_s: f64,
@@ -190,6 +193,7 @@ impl ActiveDecider {
             target: None,
             twist_target: None,
             operator_has_probe: false,
+            safety_has_arm: None,
             queue: VecDeque::new(),
             action_period_s: decision_period_s,
             next_action_s: f64::NEG_INFINITY,
@@ -342,10 +346,16 @@ impl ActiveDecider {
         self.operator_has_probe
     }
 
-    /// The policy's account of itself for the trainee's overlay (`None` for other decision makers).
+    /// The policy's account of itself for the trainee's overlay (`None` for other decision makers);
+    /// once the safety supervisor has the arm, that it is no longer asked.
     pub fn explain(&self) -> Option<Explanation> {
         match &self.occupant {
-            Occupant::Policy(p) => p.explain(),
+            Occupant::Policy(p) => p.explain().map(|mut e| {
+                if e.finished.is_none() {
+                    e.finished = self.safety_has_arm.clone();
+                }
+                e
+            }),
             _ => None,
         }
     }
@@ -469,6 +479,7 @@ fn drive_decider(
     mut in_flight: Option<ResMut<FramesInFlight>>,
     // A live session images from the first step; otherwise imaging starts at the hand-over.
     imager: Option<Res<UltrasoundImager>>,
+    safety: Option<Res<Safety>>,
 ) {
     let a = &mut *active;
     let s = sim.0.state();
@@ -634,9 +645,26 @@ fn drive_decider(
                 a.next_action_s = now;
                 policy.resume();
             }
+            // Once the safety supervisor has the arm (it holds, retracts or stops until it is
+            // cleared) the policy is not asked again and its queue is dropped: its moves would pile
+            // up behind the hold, and the arm would jump to them when released.
+            if let Some(state) = safety
+                .as_ref()
+                .map(|s| s.supervisor.state())
+                .filter(|s| !matches!(s, SafetyState::Normal))
+            {
+                a.queue.clear();
+                a.safety_has_arm.get_or_insert_with(|| {
+                    format!(
+                        "the safety supervisor {}: the policy is no longer asked",
+                        state.name()
+                    )
+                });
+            }
             if now + 1e-9 >= a.next_action_s {
                 // A finished policy is not asked again: its target is held (and kept fresh).
-                let finished = matches!(a.stage, Stage::Finished { .. });
+                let finished =
+                    matches!(a.stage, Stage::Finished { .. }) || a.safety_has_arm.is_some();
                 if a.queue.is_empty() && !finished {
                     let obs = observe(&sensors, &sense, a.ultrasound.clone(), a.wrist.clone());
                     let Decision {

@@ -121,6 +121,31 @@ fn the_hold_policy_decides_at_ten_hertz_and_keeps_the_contact() {
 }
 
 #[test]
+fn a_policy_is_not_asked_once_the_safety_supervisor_has_the_arm() {
+    let policy = Slide::new(0.0005, 1, None);
+    let seen = policy.seen.clone();
+    let mut scan = scan_with(Box::new(policy), subject(), 0);
+    // Half a second of driving.
+    while step_driving(&mut scan).is_none_or(|(now, t0)| now < t0 + 0.5) {}
+    let asked = seen.lock().unwrap().len();
+    assert!(asked >= 4, "{asked}");
+    scan.app
+        .world_mut()
+        .write_message(sono_control::plugin::SafetyRequest::EStop);
+    // A second more (the e-stop fails the run, so the updates go straight to the app).
+    for _ in 0..100 {
+        scan.app.update();
+    }
+    assert_ne!(scan.safety().supervisor.state().name(), "normal");
+    let after = seen.lock().unwrap().len();
+    // At most the decision of the step the stop came in.
+    assert!(
+        after <= asked + 1,
+        "asked {asked} times before the stop, {after} by 1 s after"
+    );
+}
+
+#[test]
 fn chunks_run_one_action_per_period_and_the_clock_asks_again_when_they_ran() {
     // Four actions of 0.5 mm, 50 ms each, per decision: 10 mm/s along probe x for 2 s.
     let mut registry = PolicyRegistry::new();
