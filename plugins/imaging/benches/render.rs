@@ -1,7 +1,9 @@
 //! One 256 x 256 linear-probe frame of the default subject's lower neck at 5 N (target: 4 ms or less on
 //! one core; also timed on two threads, `_2threads`),
 //! one 256 x 256 curvilinear frame of liver plane 4 at 6 N (target: 8 ms or less),
-//! and the RGB-D cameras: the 96 x 72 wrist camera (target: 1 ms or less) and the 160 x 120 overhead one.
+//! and the RGB-D cameras: the 96 x 72 wrist camera (target: 1 ms or less) and the 160 x 120 overhead one;
+//! and compounding that curvilinear frame into a 3 mm grid over the abdomen (`reconstruct/insert`,
+//! target: 33 ms or less on one core, the 30 Hz stream).
 
 use std::hint::black_box;
 
@@ -70,5 +72,47 @@ fn bench_cameras(c: &mut Criterion) {
     });
 }
 
-criterion_group!(benches, bench, bench_cameras);
+fn bench_reconstruct(c: &mut Criterion) {
+    use sono_imaging::reconstruct::{Reconstruction, VoxelGrid};
+    use sono_imaging::tissue::Label;
+    let subject = Subject::load(&sono_sim::assets::subject("default")).expect("default subject");
+    let body = PatientBody::from_subject(&subject);
+    let spec = named_view(&subject, &body, "liver-plane-4").expect("view");
+    let probe = ProbeSpec::load(&sono_sim::assets::probe(spec.probe)).expect("probe");
+    let face = probe.face_elements();
+    let v = spec.place(&face, &body);
+    let config = ImagingConfig::for_probe(&probe);
+    let frame = BmodeRenderer::new(config.clone()).render(
+        &PatientAnatomy::new(&subject),
+        &ScatterField { seed: 1 },
+        &ProbeView {
+            world_from_probe: &v.world_from_probe,
+            face: &face,
+            contact: &v.contact,
+            time_s: 0.0,
+            pressing_force_n: v.pressing_force_n,
+        },
+    );
+    let t = &subject.torso;
+    let grid = VoxelGrid::covering(
+        nalgebra::Point3::new(t.navel_x_m - 0.05, -0.15, 0.0),
+        nalgebra::Point3::new(t.xiphoid_x_m + 0.12, 0.20, 0.32),
+        0.003,
+    );
+    let mut r = Reconstruction::new(grid, 0.003);
+    let liver = Label::Liver as u8;
+    c.bench_function("reconstruct/insert_curvilinear_256x256", |b| {
+        b.iter(|| {
+            r.insert(
+                &config,
+                &frame.pixels,
+                |k| frame.labels[k] == liver,
+                &v.world_from_probe,
+            );
+            black_box(r.frames)
+        })
+    });
+}
+
+criterion_group!(benches, bench, bench_cameras, bench_reconstruct);
 criterion_main!(benches);

@@ -216,6 +216,24 @@ impl ImagingConfig {
         ]
     }
 
+    /// The probe-frame point (in the x-z image plane) at the centre of pixel (u, v): the inverse of
+    /// [`ImagingConfig::pixel_of`].
+    pub fn pixel_point(&self, u: usize, v: usize) -> Point3<f64> {
+        let (z0, sx, sz) = self.grid();
+        Point3::new(
+            (u as f64 + 0.5 - self.width_px as f64 / 2.0) * sx,
+            0.0,
+            z0 + (v as f64 + 0.5) * sz,
+        )
+    }
+
+    /// Whether a probe-frame point of the image plane lies in the scanned region (within the array's
+    /// lines and the imaging depth).
+    pub fn in_scan(&self, p_probe: &Point3<f64>) -> bool {
+        let (f, depth) = self.geometry.beam_coords(p_probe);
+        (0.0..=1.0).contains(&f) && (0.0..=self.depth_m).contains(&depth)
+    }
+
     /// Pixels per mm along u and v.
     pub fn px_per_mm(&self) -> [f64; 2] {
         let (_, sx, sz) = self.grid();
@@ -319,21 +337,16 @@ impl BmodeRenderer {
                     * 10f64.powf(c.dynamic_range_db * (f64::from(q) / 255.0 - 1.0) / 20.0)
             })
             .collect();
-        let (z0, sx, sz) = c.grid();
         let (w, h) = (c.width_px, c.height_px);
         let mut taps = Vec::with_capacity(w * h);
         for v in 0..h {
             for u in 0..w {
-                let p = Point3::new(
-                    (u as f64 + 0.5 - w as f64 / 2.0) * sx,
-                    0.0,
-                    z0 + (v as f64 + 0.5) * sz,
-                );
-                let (f, depth) = c.geometry.beam_coords(&p);
-                if !(0.0..=1.0).contains(&f) || !(0.0..=c.depth_m).contains(&depth) {
+                let p = c.pixel_point(u, v);
+                if !c.in_scan(&p) {
                     taps.push(None);
                     continue;
                 }
+                let (f, depth) = c.geometry.beam_coords(&p);
                 let li = (f * nl as f64 - 0.5).clamp(0.0, (nl - 1) as f64);
                 let ki = (depth / dz - 0.5).clamp(0.0, (ns - 1) as f64);
                 let (l0, k0) = (li.floor() as usize, ki.floor() as usize);

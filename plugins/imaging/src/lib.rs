@@ -7,7 +7,8 @@
 //! planes ([`planes`]) and per-frame ground truth ([`truth`]: lumen centres and radii, bifurcation,
 //! visible structures, plane class, intercostal flag, pixels per mm; for labels, metrics and the
 //! scripted demonstrators, never for a policy's input), and wrist and overhead RGB-D cameras
-//! ([`camera`], drawn by [`raster`]), and the structural similarity of two frames ([`ssim`]).
+//! ([`camera`], drawn by [`raster`]), the structural similarity of two frames ([`ssim`]), and 3-D
+//! reconstruction from tracked frames with its coverage of the true anatomy ([`reconstruct`]).
 //! [`plugin::ImagingPlugin`] renders frames at their own rate (30 Hz) after the physics step.
 
 pub mod anatomy;
@@ -18,6 +19,7 @@ pub mod planes;
 pub mod plugin;
 pub mod psf;
 pub mod raster;
+pub mod reconstruct;
 pub mod speckle;
 pub mod specular;
 pub mod ssim;

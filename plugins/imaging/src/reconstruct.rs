@@ -1,0 +1,402 @@
+//! 3-D reconstruction from tracked frames, and its coverage of the true anatomy (the abdominal paper's
+//! liver volume ratio, `interpretation.md`; the share imaged, which the paper could not measure).
+//!
+//! Each frame's pixels go through the probe's pose into a world voxel grid, spread over the beam's
+//! elevation thickness (the image plane is a slice of that thickness, not a plane): a voxel is
+//! *imaged* once a pixel fell in it, holds the mean grey level of the pixels that did (the compounded
+//! intensity volume, nearest-voxel compounding), and belongs to the *structure* followed (the liver)
+//! when most of them showed it. Which pixels show it is the caller's: the frame's label map, or a
+//! segmentation model's reading. Coverage compares with the truth on the same grid: the structure's
+//! reconstructed volume over its true volume (the paper's ratio, 1 when complete; it can exceed 1
+//! where the segmentation over-reports), and the share of the true volume imaged at least once.
+
+use nalgebra::{Isometry3, Point3, Vector3};
+use serde::Serialize;
+
+use crate::bmode::ImagingConfig;
+
+/// An axis-aligned grid of cubic voxels in the world frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct VoxelGrid {
+    /// The corner of voxel (0, 0, 0) with the smallest coordinates (m).
+    pub origin_m: Point3<f64>,
+    pub voxel_m: f64,
+    /// Voxels along x, y and z.
+    pub dims: [usize; 3],
+}
+
+impl VoxelGrid {
+    /// The grid of `voxel_m` voxels covering the box from `min_m` to `max_m`.
+    pub fn covering(min_m: Point3<f64>, max_m: Point3<f64>, voxel_m: f64) -> Self {
+        // Less a hair: a side of a whole number of voxels is not given one more.
+        let n = |a: f64, b: f64| (((b - a) / voxel_m - 1e-9).ceil().max(1.0)) as usize;
+        Self {
+            origin_m: min_m,
+            voxel_m,
+            dims: [
+                n(min_m.x, max_m.x),
+                n(min_m.y, max_m.y),
+                n(min_m.z, max_m.z),
+            ],
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.dims.iter().product()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The voxel holding `p`, or `None` outside the grid.
+    pub fn index_of(&self, p: &Point3<f64>) -> Option<usize> {
+        let q = (p - self.origin_m) / self.voxel_m;
+        let [nx, ny, nz] = self.dims;
+        let cell = |c: f64, n: usize| (c >= 0.0 && c < n as f64).then_some(c as usize);
+        let (i, j, k) = (cell(q.x, nx)?, cell(q.y, ny)?, cell(q.z, nz)?);
+        Some((k * ny + j) * nx + i)
+    }
+
+    /// The centre of voxel `index`.
+    pub fn centre(&self, index: usize) -> Point3<f64> {
+        let [nx, ny, _] = self.dims;
+        let (i, j, k) = (index % nx, (index / nx) % ny, index / (nx * ny));
+        self.origin_m + Vector3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * self.voxel_m
+    }
+
+    pub fn voxel_volume_m3(&self) -> f64 {
+        self.voxel_m.powi(3)
+    }
+}
+
+/// Frames compounded into a grid.
+#[derive(Clone, Debug)]
+pub struct Reconstruction {
+    pub grid: VoxelGrid,
+    /// The image slice's thickness across the image plane (m): the beam's elevation width.
+    pub slice_thickness_m: f64,
+    /// Pixels that fell in each voxel, the ones of them that showed the structure, and the sum of
+    /// their grey levels.
+    hits: Vec<u32>,
+    structure_hits: Vec<u32>,
+    grey_sum: Vec<u64>,
+    pub frames: usize,
+}
+
+impl Reconstruction {
+    pub fn new(grid: VoxelGrid, slice_thickness_m: f64) -> Self {
+        let n = grid.len();
+        Self {
+            grid,
+            slice_thickness_m,
+            hits: vec![0; n],
+            structure_hits: vec![0; n],
+            grey_sum: vec![0; n],
+            frames: 0,
+        }
+    }
+
+    /// Adds one frame imaged with `image` from `world_from_probe`: `pixels` its grey levels
+    /// (row-major), `shows_structure(k)` whether pixel `k` shows the structure followed. Pixels
+    /// outside the scanned region are left out; the slice is sampled across its thickness every half
+    /// voxel.
+    pub fn insert(
+        &mut self,
+        image: &ImagingConfig,
+        pixels: &[u8],
+        shows_structure: impl Fn(usize) -> bool,
+        world_from_probe: &Isometry3<f64>,
+    ) {
+        let layers = ((self.slice_thickness_m / (self.grid.voxel_m / 2.0)).ceil() as usize).max(1);
+        let elevation = world_from_probe.rotation * Vector3::y();
+        let (w, h) = (image.width_px, image.height_px);
+        for v in 0..h {
+            for u in 0..w {
+                let p = image.pixel_point(u, v);
+                if !image.in_scan(&p) {
+                    continue;
+                }
+                let k = v * w + u;
+                let (grey, structure) = (pixels.get(k).copied().unwrap_or(0), shows_structure(k));
+                let centre = world_from_probe * p;
+                for layer in 0..layers {
+                    // Layer centres spread evenly across the thickness.
+                    let y = ((layer as f64 + 0.5) / layers as f64 - 0.5) * self.slice_thickness_m;
+                    let Some(i) = self.grid.index_of(&(centre + elevation * y)) else {
+                        continue;
+                    };
+                    // Counts saturate (a probe held still for hours); the mean stays exact below.
+                    self.hits[i] = self.hits[i].saturating_add(1);
+                    self.structure_hits[i] =
+                        self.structure_hits[i].saturating_add(u32::from(structure));
+                    self.grey_sum[i] += u64::from(grey);
+                }
+            }
+        }
+        self.frames += 1;
+    }
+
+    /// Whether each voxel was imaged.
+    pub fn imaged(&self) -> Vec<bool> {
+        self.hits.iter().map(|&n| n > 0).collect()
+    }
+
+    /// Whether each voxel belongs to the structure: more than half its pixels showed it.
+    pub fn structure(&self) -> Vec<bool> {
+        self.hits
+            .iter()
+            .zip(&self.structure_hits)
+            .map(|(&n, &s)| 2 * s > n)
+            .collect()
+    }
+
+    /// The compounded intensity volume: each imaged voxel's mean grey level, `None` where not imaged.
+    pub fn intensity(&self) -> Vec<Option<f32>> {
+        self.hits
+            .iter()
+            .zip(&self.grey_sum)
+            .map(|(&n, &g)| (n > 0).then(|| (g as f64 / f64::from(n)) as f32))
+            .collect()
+    }
+}
+
+/// How much of a structure a reconstruction holds.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Coverage {
+    /// The structure's true volume on the grid (voxels whose centre lies in it), m^3.
+    pub true_volume_m3: f64,
+    /// The reconstructed structure's volume, m^3.
+    pub reconstructed_volume_m3: f64,
+    /// Reconstructed over true (the paper's liver volume ratio).
+    pub volume_ratio: f64,
+    /// The share of the true volume imaged at least once.
+    pub imaged_share: f64,
+    /// The share of the reconstructed structure that lies in the true one.
+    pub precision: f64,
+}
+
+/// The coverage of the structure whose true extent `inside` gives (a world point in it or not).
+pub fn coverage(r: &Reconstruction, inside: impl Fn(&Point3<f64>) -> bool) -> Coverage {
+    let (imaged, structure) = (r.imaged(), r.structure());
+    let (mut truth, mut truth_imaged, mut recon, mut recon_true) = (0usize, 0usize, 0usize, 0usize);
+    for i in 0..r.grid.len() {
+        let t = inside(&r.grid.centre(i));
+        truth += usize::from(t);
+        truth_imaged += usize::from(t && imaged[i]);
+        recon += usize::from(structure[i]);
+        recon_true += usize::from(t && structure[i]);
+    }
+    let share = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
+    let v = r.grid.voxel_volume_m3();
+    Coverage {
+        true_volume_m3: truth as f64 * v,
+        reconstructed_volume_m3: recon as f64 * v,
+        volume_ratio: share(recon, truth),
+        imaged_share: share(truth_imaged, truth),
+        precision: share(recon_true, recon),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::bmode::ArrayGeometry;
+
+    /// A linear probe imaging 40 mm deep over a 38 mm aperture, 128 x 128 pixels.
+    fn image() -> ImagingConfig {
+        ImagingConfig {
+            width_px: 128,
+            height_px: 128,
+            ..ImagingConfig::linear()
+        }
+    }
+
+    /// A sphere of radius 12 mm, 20 mm below the face of a probe at the origin (the beam along -z of
+    /// the world: the probe looks down), and sweeps of that probe across it along world y.
+    const R_M: f64 = 0.012;
+    fn centre() -> Point3<f64> {
+        Point3::new(0.0, 0.0, -0.020)
+    }
+
+    fn probe_at(y_m: f64) -> Isometry3<f64> {
+        // Probe x along world x, probe z (the beam) along world -z: a half turn about x.
+        Isometry3::new(
+            Vector3::new(0.0, y_m, 0.0),
+            Vector3::x() * std::f64::consts::PI,
+        )
+    }
+
+    fn sweep(from_m: f64, to_m: f64, step_m: f64, thickness_m: f64) -> Reconstruction {
+        let grid = VoxelGrid::covering(
+            Point3::new(-0.02, -0.02, -0.04),
+            Point3::new(0.02, 0.02, 0.0),
+            0.0005,
+        );
+        let mut r = Reconstruction::new(grid, thickness_m);
+        let c = image();
+        let n = ((to_m - from_m) / step_m).round() as usize;
+        for s in 0..=n {
+            let pose = probe_at(from_m + s as f64 * step_m);
+            let shows = |k: usize| {
+                let p = pose * c.pixel_point(k % c.width_px, k / c.width_px);
+                (p - centre()).norm() < R_M
+            };
+            let pixels = vec![200u8; c.width_px * c.height_px];
+            r.insert(&c, &pixels, shows, &pose);
+        }
+        r
+    }
+
+    fn in_sphere(p: &Point3<f64>) -> bool {
+        (p - centre()).norm() < R_M
+    }
+
+    #[test]
+    fn pixels_map_to_the_probe_plane_and_back() {
+        for c in [image(), ImagingConfig::curvilinear()] {
+            for (u, v) in [
+                (0, 0),
+                (c.width_px / 2, c.height_px / 3),
+                (7, c.height_px - 1),
+            ] {
+                let p = c.pixel_point(u, v);
+                assert!(p.y.abs() < f64::EPSILON);
+                let [pu, pv] = c.pixel_of(&p);
+                assert!(
+                    (pu - (u as f64 + 0.5)).abs() < 1e-9 && (pv - (v as f64 + 0.5)).abs() < 1e-9
+                );
+            }
+        }
+        let c = image();
+        assert!(c.in_scan(&c.pixel_point(64, 64)));
+        let convex = ImagingConfig::curvilinear();
+        assert!(matches!(convex.geometry, ArrayGeometry::Convex { .. }));
+        // The corners of a convex image lie outside the sector.
+        assert!(!convex.in_scan(&convex.pixel_point(0, convex.height_px - 1)));
+    }
+
+    #[test]
+    fn a_sweep_over_a_sphere_reconstructs_its_volume_and_half_a_sweep_half() {
+        let true_m3 = 4.0 / 3.0 * std::f64::consts::PI * R_M.powi(3);
+        // Frames 0.5 mm apart, each a 1 mm slice: every voxel of the sphere is imaged.
+        let full = coverage(&sweep(-0.016, 0.016, 0.0005, 0.001), in_sphere);
+        assert!(
+            (full.true_volume_m3 / true_m3 - 1.0).abs() < 0.02,
+            "{:?}",
+            full
+        );
+        // The majority rule loses a little of the boundary voxels (0.979 measured at 0.5 mm voxels).
+        assert!((full.volume_ratio - 1.0).abs() < 0.03, "{full:?}");
+        assert!(full.imaged_share > 0.999, "{full:?}");
+        assert!(full.precision > 0.98, "{full:?}");
+        // Up to the sphere's centre (the last slice ends at y = 0): half of it.
+        let half = coverage(&sweep(-0.016, -0.0005, 0.0005, 0.001), in_sphere);
+        assert!((half.volume_ratio - 0.5).abs() < 0.02, "{half:?}");
+        assert!((half.imaged_share - 0.5).abs() < 0.02, "{half:?}");
+        // Frames 3 mm apart with 1 mm slices image about a third of it, and the ratio says so.
+        let sparse = coverage(&sweep(-0.015, 0.015, 0.003, 0.001), in_sphere);
+        assert!((sparse.imaged_share - 1.0 / 3.0).abs() < 0.05, "{sparse:?}");
+        assert!(
+            (sparse.volume_ratio - sparse.imaged_share).abs() < 0.03,
+            "{sparse:?}"
+        );
+    }
+
+    #[test]
+    fn the_intensity_volume_is_the_mean_of_the_pixels_in_each_voxel() {
+        let grid = VoxelGrid::covering(
+            Point3::new(-0.02, -0.002, -0.05),
+            Point3::new(0.02, 0.002, 0.0),
+            0.002,
+        );
+        let mut r = Reconstruction::new(grid, 0.001);
+        let c = image();
+        let pose = probe_at(0.0);
+        r.insert(&c, &vec![100; c.width_px * c.height_px], |_| false, &pose);
+        r.insert(&c, &vec![200; c.width_px * c.height_px], |_| true, &pose);
+        let intensity = r.intensity();
+        let imaged: Vec<f32> = intensity.iter().flatten().copied().collect();
+        assert!(!imaged.is_empty());
+        assert!(
+            imaged.iter().all(|g| (g - 150.0).abs() < 1e-3),
+            "{imaged:?}"
+        );
+        // Half the pixels showed the structure: not more than half, so no voxel is the structure.
+        assert!(r.structure().iter().all(|s| !s));
+        // Below the imaging depth nothing is imaged.
+        let deep = r.grid.index_of(&Point3::new(0.0, 0.0, -0.045)).unwrap();
+        assert!(intensity[deep].is_none());
+        assert_eq!(r.frames, 2);
+    }
+
+    /// A subject's true liver (the torso anatomy's label), imaged by virtual frames labelled from that
+    /// anatomy: transverse slices 4 mm thick and 4 mm apart from a convex array held 45 cm above the
+    /// bed and imaging 45 cm deep (its fan then spans the body). The liver is reconstructed whole, and
+    /// nothing else with it.
+    #[test]
+    fn a_dense_sweep_over_a_subjects_liver_reconstructs_it() {
+        use crate::tissue::Label;
+        use crate::torso::TorsoAnatomy;
+        let subject =
+            sono_sim::subject::Subject::load(&sono_sim::assets::subject("default")).unwrap();
+        let torso = TorsoAnatomy::new(&subject);
+        let frame = torso.frame(0.0);
+        let liver = |p: &Point3<f64>| torso.tissue_at(p, &frame).1 == Label::Liver;
+        let t = &subject.torso;
+        let (x0, x1) = (t.navel_x_m - 0.05, t.xiphoid_x_m + 0.12);
+        let grid = VoxelGrid::covering(
+            Point3::new(x0, -0.15, 0.0),
+            Point3::new(x1, 0.20, 0.32),
+            0.004,
+        );
+        // 3.2 mm pixels: every 4 mm voxel a slice cuts holds one.
+        let c = ImagingConfig {
+            width_px: 192,
+            height_px: 192,
+            depth_m: 0.45,
+            ..ImagingConfig::curvilinear()
+        };
+        let mut r = Reconstruction::new(grid, 0.004);
+        let steps = ((x1 - x0) / 0.004).round() as usize;
+        for s in 0..=steps {
+            // The array across the body (probe x along world y), the beam down.
+            let x = x0 + s as f64 * 0.004;
+            let pose = Isometry3::from_parts(
+                nalgebra::Translation3::new(x, 0.03, 0.45),
+                nalgebra::UnitQuaternion::from_basis_unchecked(&[
+                    Vector3::y(),
+                    Vector3::x(),
+                    -Vector3::z(),
+                ]),
+            );
+            let labels: Vec<bool> = (0..c.width_px * c.height_px)
+                .map(|k| liver(&(pose * c.pixel_point(k % c.width_px, k / c.width_px))))
+                .collect();
+            r.insert(&c, &vec![128; labels.len()], |k| labels[k], &pose);
+        }
+        let cov = coverage(&r, liver);
+        // About a litre and a half (the default subject).
+        assert!((0.8e-3..2.5e-3).contains(&cov.true_volume_m3), "{:?}", cov);
+        assert!(cov.imaged_share > 0.95, "{cov:?}");
+        // Measured: 98.6 % imaged and a ratio of 0.93 at 4 mm voxels; the majority rule loses part of
+        // the voxels on the liver's surface and around its vessels (labelled vessels, not liver).
+        assert!((0.9..1.02).contains(&cov.volume_ratio), "{cov:?}");
+        assert!(cov.precision > 0.95, "{cov:?}");
+    }
+
+    #[test]
+    fn grid_indices_and_centres_agree() {
+        let g = VoxelGrid::covering(
+            Point3::new(-0.01, 0.0, 0.1),
+            Point3::new(0.01, 0.005, 0.12),
+            0.002,
+        );
+        assert_eq!(g.dims, [10, 3, 10]);
+        for i in [0, 7, 123, g.len() - 1] {
+            assert_eq!(g.index_of(&g.centre(i)), Some(i));
+        }
+        assert_eq!(g.index_of(&Point3::new(-0.0101, 0.001, 0.11)), None);
+        assert_eq!(g.index_of(&Point3::new(0.0, 0.0061, 0.11)), None);
+    }
+}
