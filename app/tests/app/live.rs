@@ -243,6 +243,41 @@ fn the_liver_protocol_shows_its_progress_and_is_taken_over() {
         assert!((p.z - skin).abs() < 0.015, "{name}: {} vs skin {skin}", p.z);
     }
 
+    // Taken over as soon as the policy moves (the default subject's scan is stopped by the speed
+    // limit at about 43 s; see README): paused for each command, so that the sim time between them
+    // does not depend on the machine's load.
+    link.send(SimCommand::Pause);
+    wait_for(&link, "paused", 60.0, |v| !v.running);
+    link.send(SimCommand::TakeOver(true));
+    // The door sees the operator's mode at its next step.
+    link.send(SimCommand::Step);
+    let v = wait_for(&link, "taken over", 60.0, |v| v.operator_has_probe);
+    let held = moves(&v);
+    let t = v.time_s;
+    link.send(SimCommand::Run);
+    let v = wait_for(&link, "half a second with the operator", 120.0, |v| {
+        v.time_s > t + 0.5
+    });
+    assert_eq!(
+        moves(&v),
+        held,
+        "the protocol waits while the operator has the probe"
+    );
+    link.send(SimCommand::Pause);
+    wait_for(&link, "paused again", 60.0, |v| !v.running);
+    link.send(SimCommand::TakeOver(false));
+    link.send(SimCommand::Step);
+    let v = wait_for(&link, "handed back", 60.0, |v| !v.operator_has_probe);
+    let back_s = v.time_s;
+    link.send(SimCommand::Run);
+    // It decides again: a move planned after the hand-back.
+    wait_for(&link, "the protocol going on", 120.0, |v| {
+        v.explanation
+            .as_ref()
+            .and_then(|e| e.plan.as_ref())
+            .is_some_and(|p| p.planned_at_s > back_s)
+    });
+
     // Breathing: inspiration detected, and the target higher then by the scenario's increase.
     // A whole inspiration: detected, then no longer.
     let closed = |v: &View| {
@@ -286,19 +321,4 @@ fn the_liver_protocol_shows_its_progress_and_is_taken_over() {
         rises.iter().all(|r| *r > 1.0),
         "the target over the spans {spans:?} rose by {rises:?}; {trace:?}"
     );
-    link.send(SimCommand::TakeOver(true));
-    let v = wait_for(&link, "taken over", 60.0, |v| v.operator_has_probe);
-    let held = moves(&v);
-    let t = v.time_s;
-    let v = wait_for(&link, "a second with the operator", 120.0, |v| {
-        v.time_s > t + 1.0
-    });
-    assert_eq!(
-        moves(&v),
-        held,
-        "the protocol waits while the operator has the probe"
-    );
-    link.send(SimCommand::TakeOver(false));
-    wait_for(&link, "handed back", 60.0, |v| !v.operator_has_probe);
-    wait_for(&link, "the protocol going on", 300.0, |v| moves(v) > held);
 }
