@@ -32,7 +32,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use sono_decide::{
     Action, BodyPlan, ClassReading, Decision, EpisodeContext, Explanation, LabelMap, Observation,
-    PartState, PlannedPath, Policy, Progress, ScanPart, Thumbnail,
+    PartState, PlannedPath, Policy, Progress, ScanPart, Thumbnail, UltrasoundImage,
 };
 use sono_policies::liver::{LiverPerception, LiverReading, PLANE_CLASSES, SEG_NAMES};
 use sono_policies::sac::Sac;
@@ -325,10 +325,11 @@ pub struct LiverProtocol {
     rng: ChaCha8Rng,
     last_frame: Option<u64>,
     done: bool,
-    /// What the trainee is shown: the newest frame's reading and a thumbnail of it, each plane's
-    /// kept frame (the best so far while it runs), the last move, the moves made.
+    /// What the trainee is shown: the newest frame (shared, not copied) and its reading, a thumbnail
+    /// of each plane's kept frame (the best so far while it runs; made only when it changes), the
+    /// last move, the moves made.
     last_reading: Option<LiverReading>,
-    frame_thumbnail: Option<Arc<Thumbnail>>,
+    newest_frame: Option<Arc<UltrasoundImage>>,
     kept: [Option<Arc<Thumbnail>>; 8],
     last_move: Option<PlannedPath>,
     total_moves: usize,
@@ -385,7 +386,7 @@ impl LiverProtocol {
             last_frame: None,
             done: false,
             last_reading: None,
-            frame_thumbnail: None,
+            newest_frame: None,
             kept: Default::default(),
             last_move: None,
             total_moves: 0,
@@ -579,7 +580,10 @@ impl LiverProtocol {
         let here = self.target.translation.vector;
         if run.best.is_none_or(|(b, _, _)| p > b) {
             run.best = Some((p, frame, [here.x, here.y, here.z]));
-            self.kept[usize::from(run.plane - 1)] = self.frame_thumbnail.clone();
+            self.kept[usize::from(run.plane - 1)] = self
+                .newest_frame
+                .as_ref()
+                .map(|f| Arc::new(thumbnail(f.index, &f.pixels, f.width, f.height)));
         }
         let found = p > self.config.confidence;
         if found || run.moves >= self.config.moves_per_plane {
@@ -755,7 +759,7 @@ impl Policy for LiverProtocol {
         self.last_frame = None;
         self.done = false;
         self.last_reading = None;
-        self.frame_thumbnail = None;
+        self.newest_frame = None;
         self.kept = Default::default();
         self.last_move = None;
         self.total_moves = 0;
@@ -777,13 +781,9 @@ impl Policy for LiverProtocol {
         let reading = self
             .perception
             .read(&frame.pixels, frame.width, frame.height);
-        self.frame_thumbnail = Some(Arc::new(thumbnail(
-            frame.index,
-            &frame.pixels,
-            frame.width,
-            frame.height,
-        )));
-        self.on_frame(&reading, frame.index, frame.time_s)
+        let (index, time_s) = (frame.index, frame.time_s);
+        self.newest_frame = observation.ultrasound.clone();
+        self.on_frame(&reading, index, time_s)
     }
 
     /// The probe is where the operator left it: the next moves start from there, and the part under
