@@ -11,28 +11,53 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use sono_imaging::anatomy::PatientAnatomy;
 use sono_imaging::bmode::{BmodeRenderer, ImagingConfig, ProbeView};
 use sono_imaging::speckle::ScatterField;
-use sono_imaging::views::named_view;
+use sono_imaging::views::{StaticView, named_view};
 use sono_sim::patient::body::PatientBody;
-use sono_sim::probe::ProbeSpec;
+use sono_sim::probe::{FaceElement, ProbeSpec};
 use sono_sim::subject::Subject;
+
+/// The default subject under a named view, placed on the body with the view's probe.
+struct Placed {
+    subject: Subject,
+    config: ImagingConfig,
+    face: Vec<FaceElement>,
+    view: StaticView,
+}
+
+impl Placed {
+    fn new(view_name: &str) -> Self {
+        let subject =
+            Subject::load(&sono_sim::assets::subject("default")).expect("default subject");
+        let body = PatientBody::from_subject(&subject);
+        let spec = named_view(&subject, &body, view_name).expect("view");
+        let probe = ProbeSpec::load(&sono_sim::assets::probe(spec.probe)).expect("probe");
+        let face = probe.face_elements();
+        let view = spec.place(&face, &body);
+        Self {
+            config: ImagingConfig::for_probe(&probe),
+            subject,
+            face,
+            view,
+        }
+    }
+
+    fn probe_view(&self) -> ProbeView<'_> {
+        ProbeView {
+            world_from_probe: &self.view.world_from_probe,
+            face: &self.face,
+            contact: &self.view.contact,
+            time_s: 0.0,
+            pressing_force_n: self.view.pressing_force_n,
+        }
+    }
+}
 
 /// One frame of a named view of the default subject, with the view's probe.
 fn bench_view(c: &mut Criterion, name: &str, view_name: &str) {
-    let subject = Subject::load(&sono_sim::assets::subject("default")).expect("default subject");
-    let body = PatientBody::from_subject(&subject);
-    let spec = named_view(&subject, &body, view_name).expect("view");
-    let probe = ProbeSpec::load(&sono_sim::assets::probe(spec.probe)).expect("probe");
-    let face = probe.face_elements();
-    let v = spec.place(&face, &body);
-    let anatomy = PatientAnatomy::new(&subject);
-    let renderer = BmodeRenderer::new(ImagingConfig::for_probe(&probe));
-    let view = ProbeView {
-        world_from_probe: &v.world_from_probe,
-        face: &face,
-        contact: &v.contact,
-        time_s: 0.0,
-        pressing_force_n: v.pressing_force_n,
-    };
+    let placed = Placed::new(view_name);
+    let anatomy = PatientAnatomy::new(&placed.subject);
+    let renderer = BmodeRenderer::new(placed.config.clone());
+    let view = placed.probe_view();
     // The targets are for one core; the scanlines are formed in parallel where rayon has threads.
     for (threads, suffix) in [(1, ""), (2, "_2threads")] {
         let pool = rayon::ThreadPoolBuilder::new()
@@ -75,39 +100,22 @@ fn bench_cameras(c: &mut Criterion) {
 fn bench_reconstruct(c: &mut Criterion) {
     use sono_imaging::reconstruct::{Reconstruction, VoxelGrid};
     use sono_imaging::tissue::Label;
-    let subject = Subject::load(&sono_sim::assets::subject("default")).expect("default subject");
-    let body = PatientBody::from_subject(&subject);
-    let spec = named_view(&subject, &body, "liver-plane-4").expect("view");
-    let probe = ProbeSpec::load(&sono_sim::assets::probe(spec.probe)).expect("probe");
-    let face = probe.face_elements();
-    let v = spec.place(&face, &body);
-    let config = ImagingConfig::for_probe(&probe);
-    let frame = BmodeRenderer::new(config.clone()).render(
-        &PatientAnatomy::new(&subject),
+    let placed = Placed::new("liver-plane-4");
+    let frame = BmodeRenderer::new(placed.config.clone()).render(
+        &PatientAnatomy::new(&placed.subject),
         &ScatterField { seed: 1 },
-        &ProbeView {
-            world_from_probe: &v.world_from_probe,
-            face: &face,
-            contact: &v.contact,
-            time_s: 0.0,
-            pressing_force_n: v.pressing_force_n,
-        },
+        &placed.probe_view(),
     );
-    let t = &subject.torso;
-    let grid = VoxelGrid::covering(
-        nalgebra::Point3::new(t.navel_x_m - 0.05, -0.15, 0.0),
-        nalgebra::Point3::new(t.xiphoid_x_m + 0.12, 0.20, 0.32),
-        0.003,
-    );
+    let grid = VoxelGrid::over_abdomen(&placed.subject, 0.003);
     let mut r = Reconstruction::new(grid, 0.003);
     let liver = Label::Liver as u8;
     c.bench_function("reconstruct/insert_curvilinear_256x256", |b| {
         b.iter(|| {
             r.insert(
-                &config,
+                &placed.config,
                 &frame.pixels,
                 |k| frame.labels[k] == liver,
-                &v.world_from_probe,
+                &placed.view.world_from_probe,
             );
             black_box(r.frames)
         })

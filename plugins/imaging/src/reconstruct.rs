@@ -41,6 +41,17 @@ impl VoxelGrid {
         }
     }
 
+    /// The grid over a subject's liver and its surroundings: from 5 cm below the navel to 12 cm above
+    /// the xiphoid, 15 cm left of the midline to 20 cm right, the bed to 32 cm above it.
+    pub fn over_abdomen(subject: &sono_sim::subject::Subject, voxel_m: f64) -> Self {
+        let t = &subject.torso;
+        Self::covering(
+            Point3::new(t.navel_x_m - 0.05, -0.15, 0.0),
+            Point3::new(t.xiphoid_x_m + 0.12, 0.20, 0.32),
+            voxel_m,
+        )
+    }
+
     pub fn len(&self) -> usize {
         self.dims.iter().product()
     }
@@ -343,12 +354,10 @@ mod tests {
         let torso = TorsoAnatomy::new(&subject);
         let frame = torso.frame(0.0);
         let liver = |p: &Point3<f64>| torso.tissue_at(p, &frame).1 == Label::Liver;
-        let t = &subject.torso;
-        let (x0, x1) = (t.navel_x_m - 0.05, t.xiphoid_x_m + 0.12);
-        let grid = VoxelGrid::covering(
-            Point3::new(x0, -0.15, 0.0),
-            Point3::new(x1, 0.20, 0.32),
-            0.004,
+        let grid = VoxelGrid::over_abdomen(&subject, 0.004);
+        let (x0, x1) = (
+            grid.origin_m.x,
+            grid.origin_m.x + grid.dims[0] as f64 * grid.voxel_m,
         );
         // 3.2 mm pixels: every 4 mm voxel a slice cuts holds one.
         let c = ImagingConfig {
