@@ -108,6 +108,8 @@ pub struct ActiveDecider {
     operator_has_probe: bool,
     /// Set once the safety supervisor has taken the arm from a policy: why it is no longer asked.
     safety_has_arm: Option<String>,
+    /// When the supervisor took the arm (simulated s).
+    safety_since_s: Option<f64>,
     queue: VecDeque<Action>,
     action_period_s: f64,
     next_action_s: f64,
@@ -194,6 +196,7 @@ impl ActiveDecider {
             twist_target: None,
             operator_has_probe: false,
             safety_has_arm: None,
+            safety_since_s: None,
             queue: VecDeque::new(),
             action_period_s: decision_period_s,
             next_action_s: f64::NEG_INFINITY,
@@ -654,6 +657,7 @@ fn drive_decider(
                 .filter(|s| !matches!(s, SafetyState::Normal))
             {
                 a.queue.clear();
+                a.safety_since_s.get_or_insert(now);
                 a.safety_has_arm.get_or_insert_with(|| {
                     format!(
                         "the safety supervisor {}: the policy is no longer asked",
@@ -809,6 +813,24 @@ pub fn run_decider_recorded(
     run_decider_in(task, scenario, subject, active, max_driven_s, recorder)
 }
 
+/// How a headless policy episode ends at `now_s`, if it does: the policy finished; the safety
+/// supervisor has had the arm for [`crate::scan::AFTER_SAFETY_STOP_S`] (the policy is no longer asked,
+/// so nothing would change until a person cleared it); or the policy drove `max_driven_s` unfinished.
+pub fn policy_episode_ending(a: &ActiveDecider, now_s: f64, max_driven_s: f64) -> Option<Ending> {
+    if a.finished().is_some() {
+        return Some(Ending::Completed);
+    }
+    if a.safety_since_s
+        .is_some_and(|t| now_s - t >= crate::scan::AFTER_SAFETY_STOP_S)
+    {
+        return Some(Ending::SafetyStop);
+    }
+    let over = a.started_s.is_some_and(|t0| now_s - t0 >= max_driven_s);
+    over.then(|| Ending::GaveUp {
+        reason: format!("not finished after {max_driven_s:.0} s"),
+    })
+}
+
 /// [`run_decider_recorded`] from `scenario` (its routine makes contact where its landmark says):
 /// a liver plane's search starts where the scan region puts that plane's start.
 pub fn run_decider_in(
@@ -852,15 +874,11 @@ pub fn run_decider_in(
     scan.run_until(
         &limits,
         |scan| {
-            let a = scan.app.world().resource::<ActiveDecider>();
-            let now = scan.sim().state().time_s;
-            if a.finished().is_some() {
-                return Some(Ending::Completed);
-            }
-            let over = a.started_s.is_some_and(|t0| now - t0 >= max_driven_s);
-            over.then(|| Ending::GaveUp {
-                reason: format!("not finished after {max_driven_s:.0} s"),
-            })
+            policy_episode_ending(
+                scan.app.world().resource::<ActiveDecider>(),
+                scan.sim().state().time_s,
+                max_driven_s,
+            )
         },
         |_| {},
     )?;

@@ -132,8 +132,8 @@ fn a_policy_is_not_asked_once_the_safety_supervisor_has_the_arm() {
     scan.app
         .world_mut()
         .write_message(sono_control::plugin::SafetyRequest::EStop);
-    // A second more (the e-stop fails the run, so the updates go straight to the app).
-    for _ in 0..100 {
+    // 1.2 s more (the e-stop fails the run, so the updates go straight to the app).
+    for _ in 0..120 {
         scan.app.update();
     }
     assert_ne!(scan.safety().supervisor.state().name(), "normal");
@@ -141,7 +141,19 @@ fn a_policy_is_not_asked_once_the_safety_supervisor_has_the_arm() {
     // At most the decision of the step the stop came in.
     assert!(
         after <= asked + 1,
-        "asked {asked} times before the stop, {after} by 1 s after"
+        "asked {asked} times before the stop, {after} by 1.2 s after"
+    );
+    // A headless episode ends once the supervisor has had the arm for a second (it used to drive on
+    // to its time limit, nobody asking the policy).
+    let now = scan.sim().state().time_s;
+    let a = scan.app.world().resource::<ActiveDecider>();
+    assert_eq!(
+        sono_scan::decide::policy_episode_ending(a, now, 40.0),
+        Some(sono_scan::status::Ending::SafetyStop)
+    );
+    assert_eq!(
+        sono_scan::decide::policy_episode_ending(a, now - 0.5, 40.0),
+        None
     );
 }
 
