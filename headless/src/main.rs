@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 
 mod eval;
 mod image;
+mod reconstruct;
 mod region;
 mod train;
 use sono_scan::scan::{RunLimits, ScanOptions, run_scan};
@@ -174,6 +175,28 @@ enum Command {
     /// Re-drive the simulation open loop with an episode's recorded operator input and compare the
     /// probe trajectory with the recorded one.
     Replay { episode: PathBuf },
+    /// Reconstruct an episode in 3-D: its frames through the tracked probe pose into a voxel grid; the
+    /// liver (or the common carotid) with its cavities filled and its surface smoothed; its coverage of
+    /// the subject's true structure. Writes intensity.nrrd and structure.nrrd (they open in 3D Slicer),
+    /// surface.ply, metrics.json and slices.png (three orthogonal slices and the surface from above).
+    Reconstruct {
+        episode: PathBuf,
+        #[arg(long, default_value = "out/reconstruct")]
+        out: PathBuf,
+        /// Voxel size (mm).
+        #[arg(long, default_value_t = 3.0, value_parser = bounded(0.5, 20.0, "mm"))]
+        voxel_mm: f64,
+        /// A pixel to its voxel (`nearest`) or shared among the eight around it (`trilinear`).
+        #[arg(long, default_value = "nearest")]
+        compounding: sono_imaging::reconstruct::Compounding,
+        /// The structure's labels: the subject's true anatomy (`truth`), or the shipped liver
+        /// segmentation model's reading of each recorded frame (`model`, liver episodes).
+        #[arg(long, default_value = "truth")]
+        labels: sono_scan::reconstruct::LabelSource,
+        /// Taubin smoothing pairs on the surface.
+        #[arg(long, default_value_t = 10)]
+        smoothing: usize,
+    },
     /// Rewrite an episode cut short (recorder killed) as a valid, indexed MCAP with all it holds.
     Recover { input: PathBuf, output: PathBuf },
     /// Demonstrate with a gamepad, SpaceMouse or haptic device in real time; the device's buttons start,
@@ -498,6 +521,23 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             }
             let outcome = run_decider(task, subject, seed, active, max_s)?;
             out(&serde_json::to_string_pretty(&outcome)?);
+            Ok(())
+        }
+        Command::Reconstruct {
+            episode,
+            out,
+            voxel_mm,
+            compounding,
+            labels,
+            smoothing,
+        } => {
+            let options = sono_scan::reconstruct::ReconstructOptions {
+                voxel_m: voxel_mm * 1e-3,
+                compounding,
+                labels,
+                smoothing_iterations: smoothing,
+            };
+            outln!("{}", reconstruct::run(&episode, &options, &out)?);
             Ok(())
         }
         Command::Replay { episode } => {

@@ -26,6 +26,8 @@ pub const PLANE_CLASSES: usize = 9;
 /// Segmentation classes (the paper segments 16 organs; these are the ones our anatomy has). Which
 /// tissue labels fall in each is the data's business (`sono_scan::liver_frames::seg_class`).
 pub const SEG_CLASSES: usize = 12;
+/// The liver's segmentation class.
+pub const LIVER_CLASS: u8 = 1;
 pub const SEG_NAMES: [&str; SEG_CLASSES] = [
     "background",
     "liver",
@@ -352,6 +354,16 @@ impl LiverReading {
 
     pub fn intercostal(&self) -> bool {
         self.intercostal_probability > 0.5
+    }
+
+    /// The segmentation class at pixel `k` of the `width x height` frame that was read (the map's cell
+    /// over it).
+    pub fn class_at(&self, k: usize, width: usize, height: usize) -> u8 {
+        let side = self.seg_side;
+        let (u, v) = (k % width.max(1), k / width.max(1));
+        let cell = (v * side / height.max(1)).min(side - 1) * side
+            + (u * side / width.max(1)).min(side - 1);
+        self.seg[cell]
     }
 
     /// The share of the map in each segmentation class.

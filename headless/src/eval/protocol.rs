@@ -5,15 +5,18 @@
 //! the protocol). Reported overall, per plane and per BMI bin with Wilson 95 % intervals: the
 //! acquisition rate, the scan duration (simulated, from the hand-over in contact to the end), and the
 //! intercostal recognition accuracy (the classifier's verdict on each candidate pose against the
-//! truth); PNG plots of acquisition and duration against BMI.
+//! truth), and the coverage of the true liver by the frames the protocol read (3-D reconstruction
+//! with its own segmentation: the share imaged and the volume ratio); PNG plots against BMI.
 
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result};
 use serde::Serialize;
+use sono_imaging::reconstruct::Coverage;
 use sono_scan::liver_protocol::{ControlSwitches, ProtocolRun, run_protocol};
 use sono_scan::metrics::wilson_95;
+use sono_scan::reconstruct::liver_coverage;
 use sono_sim::subject::{Split, Subject};
 
 use super::{BMI_EDGES, EvalArgs, bmi_label};
@@ -81,6 +84,9 @@ struct Trial {
     /// Intercostal candidates read, and those the classifier judged as the truth says.
     intercostal_frames: u64,
     intercostal_correct: u64,
+    /// How much of the true liver the frames the protocol read cover, compounded with its own
+    /// segmentation (3 mm voxels); `None` for a run that did not start.
+    coverage: Option<Coverage>,
 }
 
 impl Trial {
@@ -95,6 +101,7 @@ impl Trial {
             duration_s: 0.0,
             intercostal_frames: 0,
             intercostal_correct: 0,
+            coverage: None,
         };
         let run = match run {
             Ok(run) => run,
@@ -109,6 +116,7 @@ impl Trial {
             t.failure = run.outcome.status.failure.clone();
         }
         t.duration_s = run.outcome.driven_s;
+        t.coverage = Some(liver_coverage(subject, &run.reconstruction));
         t.stage_starts = run
             .log
             .stage_starts
@@ -141,6 +149,16 @@ impl Trial {
         }
         t
     }
+}
+
+/// The mean of `f` over the trials with a coverage (0 if none has).
+fn mean_coverage(trials: &[&Trial], f: fn(&Coverage) -> f64) -> f64 {
+    let values: Vec<f64> = trials
+        .iter()
+        .filter_map(|t| t.coverage.as_ref())
+        .map(f)
+        .collect();
+    values.iter().sum::<f64>() / values.len().max(1) as f64
 }
 
 /// A plane the run never reached.
@@ -198,6 +216,10 @@ struct Group {
     found_rate: Rate,
     duration_mean_s: f64,
     intercostal_accuracy: Rate,
+    /// Means over the trials that ran: the share of the true liver imaged, and the volume ratio
+    /// (reconstructed over true, the paper's) with the protocol's own segmentation.
+    liver_imaged_mean: f64,
+    volume_ratio_mean: f64,
 }
 
 impl Group {
@@ -226,6 +248,8 @@ impl Group {
                 trials.iter().map(|t| t.intercostal_correct).sum(),
                 trials.iter().map(|t| t.intercostal_frames).sum(),
             ),
+            liver_imaged_mean: mean_coverage(trials, |c| c.imaged_share),
+            volume_ratio_mean: mean_coverage(trials, |c| c.volume_ratio),
         }
     }
 }
@@ -378,14 +402,14 @@ pub fn evaluate(
 
 fn table(reports: &[ConditionReport]) -> String {
     let mut t = String::from(
-        "| condition | BMI | subjects | acquisition rate | planes found (classifier) | duration mean (s) | intercostal accuracy | failed runs |\n|---|---|---|---|---|---|---|---|\n",
+        "| condition | BMI | subjects | acquisition rate | planes found (classifier) | duration mean (s) | intercostal accuracy | liver imaged (mean) | volume ratio (mean) | failed runs |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in reports {
         let rows = std::iter::once(("all".to_string(), &r.all))
             .chain(r.by_bmi.iter().map(|b| (b.bmi.clone(), &b.group)));
         for (bmi, g) in rows {
             t += &format!(
-                "| {} | {} | {} | {} | {} | {:.1} | {} | {} |\n",
+                "| {} | {} | {} | {} | {} | {:.1} | {} | {:.3} | {:.3} | {} |\n",
                 r.condition,
                 bmi,
                 g.trials,
@@ -393,6 +417,8 @@ fn table(reports: &[ConditionReport]) -> String {
                 g.found_rate.cell(),
                 g.duration_mean_s,
                 g.intercostal_accuracy.cell(),
+                g.liver_imaged_mean,
+                g.volume_ratio_mean,
                 g.failed
             );
         }
@@ -449,6 +475,11 @@ fn plot(out: &Path, reports: &[ConditionReport]) -> Result<()> {
             panel("intercostal recognition", "accuracy", |g| {
                 g.intercostal_accuracy.rate
             }),
+            panel(
+                "liver imaged (3-D reconstruction)",
+                "share of the true liver",
+                |g| g.liver_imaged_mean,
+            ),
         ],
     )
     .with_context(|| format!("cannot plot {}", path.display()))

@@ -11,7 +11,7 @@ use crate::tissue::{Label, Tissue};
 use crate::torso::{TorsoAnatomy, TorsoCache, TorsoFrame};
 
 /// The state the anatomy depends on at one instant.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct AnatomyState {
     pub time_s: f64,
     /// Pressing force of the probe (N): the jugular vein flattens with it.

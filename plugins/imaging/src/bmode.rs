@@ -234,6 +234,15 @@ impl ImagingConfig {
         (0.0..=1.0).contains(&f) && (0.0..=self.depth_m).contains(&depth)
     }
 
+    /// The slice's thickness across the image plane (m): the elevation beam's full width at half
+    /// maximum at half the imaging depth (what a frame's pixel stands for in 3-D reconstruction).
+    pub fn slice_thickness_m(&self) -> f64 {
+        crate::psf::FWHM_PER_SIGMA
+            * self
+                .beam
+                .elevation_sigma_m(self.frequency_hz, 0.5 * self.depth_m)
+    }
+
     /// Pixels per mm along u and v.
     pub fn px_per_mm(&self) -> [f64; 2] {
         let (_, sx, sz) = self.grid();

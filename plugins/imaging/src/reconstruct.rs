@@ -9,6 +9,16 @@
 //! segmentation model's reading. Coverage compares with the truth on the same grid: the structure's
 //! reconstructed volume over its true volume (the paper's ratio, 1 when complete; it can exceed 1
 //! where the segmentation over-reports), and the share of the true volume imaged at least once.
+//!
+//! A pixel goes to the voxel it falls in (nearest) or is shared among the eight voxels around it by
+//! trilinear weights ([`Compounding`]). The structure's cavities (vessels inside the liver, a gap a
+//! sweep left inside it) are filled ([`fill_holes`]) before its surface is extracted by marching
+//! cubes and smoothed ([`surface`]); [`export`] writes the volumes as NRRD and the surface as PLY.
+
+pub mod export;
+pub mod surface;
+
+use std::sync::Arc;
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde::Serialize;
@@ -81,37 +91,156 @@ impl VoxelGrid {
     }
 }
 
+/// How a pixel's sample reaches the grid.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Compounding {
+    /// All of it to the voxel it falls in.
+    #[default]
+    Nearest,
+    /// Shared among the eight voxel centres around it by trilinear weights (smoother, and a voxel
+    /// is imaged when a sample falls within one voxel of its centre).
+    Trilinear,
+}
+
+impl std::str::FromStr for Compounding {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "nearest" => Ok(Self::Nearest),
+            "trilinear" => Ok(Self::Trilinear),
+            _ => Err(format!("unknown compounding `{s}` (nearest or trilinear)")),
+        }
+    }
+}
+
+/// The pixels a frame contributes (their index in the image) with their probe-frame points.
+type PixelSamples = Arc<[(usize, Point3<f64>)]>;
+
 /// Frames compounded into a grid.
 #[derive(Clone, Debug)]
 pub struct Reconstruction {
     pub grid: VoxelGrid,
     /// The image slice's thickness across the image plane (m): the beam's elevation width.
     pub slice_thickness_m: f64,
-    /// Pixels that fell in each voxel, the ones of them that showed the structure, and the sum of
-    /// their grey levels.
-    hits: Vec<u32>,
-    structure_hits: Vec<u32>,
-    grey_sum: Vec<u64>,
+    pub compounding: Compounding,
+    /// The weight of the samples that reached each voxel (their count with nearest compounding),
+    /// of those that showed the structure, and their weighted sum of grey levels.
+    weight: Vec<f32>,
+    structure_weight: Vec<f32>,
+    grey_sum: Vec<f32>,
     pub frames: usize,
+    /// The pixels a frame of the last image configuration contributes, with their probe-frame points.
+    samples: Option<(ImagingConfig, PixelSamples)>,
 }
 
 impl Reconstruction {
+    /// An empty reconstruction with nearest-voxel compounding.
     pub fn new(grid: VoxelGrid, slice_thickness_m: f64) -> Self {
+        Self::with_compounding(grid, slice_thickness_m, Compounding::Nearest)
+    }
+
+    pub fn with_compounding(
+        grid: VoxelGrid,
+        slice_thickness_m: f64,
+        compounding: Compounding,
+    ) -> Self {
         let n = grid.len();
         Self {
             grid,
             slice_thickness_m,
-            hits: vec![0; n],
-            structure_hits: vec![0; n],
-            grey_sum: vec![0; n],
+            compounding,
+            weight: vec![0.0; n],
+            structure_weight: vec![0.0; n],
+            grey_sum: vec![0.0; n],
             frames: 0,
+            samples: None,
+        }
+    }
+
+    /// Every how many pixels along each image axis a frame is sampled: pixels finer than half a voxel
+    /// are thinned to about half a voxel apart (the convex probe's 0.78 mm pixels into 3 mm voxels:
+    /// every second), which still gives each voxel the slice crosses several samples.
+    pub fn pixel_stride(&self, image: &ImagingConfig) -> usize {
+        let [u, v] = image.px_per_mm();
+        let pixel_m = (1e-3 / u).max(1e-3 / v);
+        ((0.5 * self.grid.voxel_m / pixel_m).round() as usize).max(1)
+    }
+
+    /// The sampled pixels of `image` in the scanned region, with their probe-frame points (made once
+    /// for an image configuration).
+    fn samples_of(&mut self, image: &ImagingConfig) -> PixelSamples {
+        if let Some((config, samples)) = &self.samples
+            && config == image
+        {
+            return Arc::clone(samples);
+        }
+        let stride = self.pixel_stride(image);
+        let (w, h) = (image.width_px, image.height_px);
+        let mut samples = Vec::new();
+        for v in (stride / 2..h).step_by(stride) {
+            for u in (stride / 2..w).step_by(stride) {
+                let p = image.pixel_point(u, v);
+                if image.in_scan(&p) {
+                    samples.push((v * w + u, p));
+                }
+            }
+        }
+        let samples: PixelSamples = samples.into();
+        self.samples = Some((image.clone(), Arc::clone(&samples)));
+        samples
+    }
+
+    /// Adds one sample of weight `w` to voxel `i`.
+    #[inline]
+    fn add(&mut self, i: usize, w: f32, grey: u8, structure: bool) {
+        self.weight[i] += w;
+        if structure {
+            self.structure_weight[i] += w;
+        }
+        self.grey_sum[i] += w * f32::from(grey);
+    }
+
+    /// Adds a sample at world point `p` as the compounding says.
+    #[inline]
+    fn splat(&mut self, p: &Point3<f64>, grey: u8, structure: bool) {
+        match self.compounding {
+            Compounding::Nearest => {
+                if let Some(i) = self.grid.index_of(p) {
+                    self.add(i, 1.0, grey, structure);
+                }
+            }
+            Compounding::Trilinear => {
+                // In voxel-centre coordinates: centre (i, j, k) at (i, j, k).
+                let q = (p - self.grid.origin_m) / self.grid.voxel_m - Vector3::repeat(0.5);
+                let base = q.map(f64::floor);
+                let f = q - base;
+                let [nx, ny, nz] = self.grid.dims;
+                for corner in 0..8usize {
+                    let d = [corner & 1, (corner >> 1) & 1, (corner >> 2) & 1];
+                    let mut w = 1.0;
+                    let mut idx = [0usize; 3];
+                    let mut inside = true;
+                    for a in 0..3 {
+                        let c = base[a] + d[a] as f64;
+                        w *= if d[a] == 1 { f[a] } else { 1.0 - f[a] };
+                        let n = [nx, ny, nz][a];
+                        inside &= c >= 0.0 && c < n as f64;
+                        idx[a] = c.max(0.0) as usize;
+                    }
+                    if inside && w > 0.0 {
+                        let i = (idx[2] * ny + idx[1]) * nx + idx[0];
+                        self.add(i, w as f32, grey, structure);
+                    }
+                }
+            }
         }
     }
 
     /// Adds one frame imaged with `image` from `world_from_probe`: `pixels` its grey levels
-    /// (row-major), `shows_structure(k)` whether pixel `k` shows the structure followed. Pixels
-    /// outside the scanned region are left out; the slice is sampled across its thickness every half
-    /// voxel.
+    /// (row-major), `shows_structure(k)` whether pixel `k` shows the structure followed (asked only of
+    /// the pixels sampled: [`Reconstruction::pixel_stride`]). Pixels outside the scanned region are
+    /// left out; the slice is sampled across its thickness every half voxel.
     pub fn insert(
         &mut self,
         image: &ImagingConfig,
@@ -121,28 +250,17 @@ impl Reconstruction {
     ) {
         let layers = ((self.slice_thickness_m / (self.grid.voxel_m / 2.0)).ceil() as usize).max(1);
         let elevation = world_from_probe.rotation * Vector3::y();
-        let (w, h) = (image.width_px, image.height_px);
-        for v in 0..h {
-            for u in 0..w {
-                let p = image.pixel_point(u, v);
-                if !image.in_scan(&p) {
-                    continue;
-                }
-                let k = v * w + u;
-                let (grey, structure) = (pixels.get(k).copied().unwrap_or(0), shows_structure(k));
-                let centre = world_from_probe * p;
-                for layer in 0..layers {
-                    // Layer centres spread evenly across the thickness.
-                    let y = ((layer as f64 + 0.5) / layers as f64 - 0.5) * self.slice_thickness_m;
-                    let Some(i) = self.grid.index_of(&(centre + elevation * y)) else {
-                        continue;
-                    };
-                    // Counts saturate (a probe held still for hours); the mean stays exact below.
-                    self.hits[i] = self.hits[i].saturating_add(1);
-                    self.structure_hits[i] =
-                        self.structure_hits[i].saturating_add(u32::from(structure));
-                    self.grey_sum[i] += u64::from(grey);
-                }
+        let offsets: Vec<Vector3<f64>> = (0..layers)
+            .map(|layer| {
+                // Layer centres spread evenly across the thickness.
+                elevation * (((layer as f64 + 0.5) / layers as f64 - 0.5) * self.slice_thickness_m)
+            })
+            .collect();
+        for &(k, p) in self.samples_of(image).iter() {
+            let (grey, structure) = (pixels.get(k).copied().unwrap_or(0), shows_structure(k));
+            let centre = world_from_probe * p;
+            for offset in &offsets {
+                self.splat(&(centre + offset), grey, structure);
             }
         }
         self.frames += 1;
@@ -150,26 +268,84 @@ impl Reconstruction {
 
     /// Whether each voxel was imaged.
     pub fn imaged(&self) -> Vec<bool> {
-        self.hits.iter().map(|&n| n > 0).collect()
+        self.weight.iter().map(|&w| w > 0.0).collect()
     }
 
-    /// Whether each voxel belongs to the structure: more than half its pixels showed it.
+    /// Whether each voxel belongs to the structure: more than half its samples' weight showed it.
     pub fn structure(&self) -> Vec<bool> {
-        self.hits
+        self.weight
             .iter()
-            .zip(&self.structure_hits)
-            .map(|(&n, &s)| 2 * s > n)
+            .zip(&self.structure_weight)
+            .map(|(&w, &s)| w > 0.0 && 2.0 * s > w)
             .collect()
+    }
+
+    /// [`Reconstruction::structure`] with its cavities filled ([`fill_holes`]).
+    pub fn structure_filled(&self) -> Vec<bool> {
+        fill_holes(&self.structure(), self.grid.dims)
     }
 
     /// The compounded intensity volume: each imaged voxel's mean grey level, `None` where not imaged.
     pub fn intensity(&self) -> Vec<Option<f32>> {
-        self.hits
+        self.weight
             .iter()
             .zip(&self.grey_sum)
-            .map(|(&n, &g)| (n > 0).then(|| (g as f64 / f64::from(n)) as f32))
+            .map(|(&w, &g)| (w > 0.0).then(|| g / w))
             .collect()
     }
+}
+
+/// `mask` with its cavities filled: every voxel that cannot reach the grid's border through voxels
+/// outside the mask (6-connected) joins it. A structure's enclosed vessels and the gaps a sweep left
+/// inside it are filled; a notch open to the outside stays.
+pub fn fill_holes(mask: &[bool], dims: [usize; 3]) -> Vec<bool> {
+    let [nx, ny, nz] = dims;
+    assert_eq!(mask.len(), nx * ny * nz, "the mask has the grid's voxels");
+    let index = |i: usize, j: usize, k: usize| (k * ny + j) * nx + i;
+    // Outside: reached from the border through non-mask voxels.
+    let mut outside = vec![false; mask.len()];
+    let mut stack = Vec::new();
+    for k in 0..nz {
+        for j in 0..ny {
+            for i in 0..nx {
+                let border =
+                    i == 0 || j == 0 || k == 0 || i + 1 == nx || j + 1 == ny || k + 1 == nz;
+                let v = index(i, j, k);
+                if border && !mask[v] && !outside[v] {
+                    outside[v] = true;
+                    stack.push((i, j, k));
+                }
+            }
+        }
+    }
+    while let Some((i, j, k)) = stack.pop() {
+        let mut visit = |i: usize, j: usize, k: usize| {
+            let v = index(i, j, k);
+            if !mask[v] && !outside[v] {
+                outside[v] = true;
+                stack.push((i, j, k));
+            }
+        };
+        if i > 0 {
+            visit(i - 1, j, k);
+        }
+        if i + 1 < nx {
+            visit(i + 1, j, k);
+        }
+        if j > 0 {
+            visit(i, j - 1, k);
+        }
+        if j + 1 < ny {
+            visit(i, j + 1, k);
+        }
+        if k > 0 {
+            visit(i, j, k - 1);
+        }
+        if k + 1 < nz {
+            visit(i, j, k + 1);
+        }
+    }
+    outside.iter().map(|o| !o).collect()
 }
 
 /// How much of a structure a reconstruction holds.
@@ -181,6 +357,9 @@ pub struct Coverage {
     pub reconstructed_volume_m3: f64,
     /// Reconstructed over true (the paper's liver volume ratio).
     pub volume_ratio: f64,
+    /// The same with the reconstruction's cavities filled ([`fill_holes`]), as the paper fills its
+    /// mesh's holes.
+    pub filled_volume_ratio: f64,
     /// The share of the true volume imaged at least once.
     pub imaged_share: f64,
     /// The share of the reconstructed structure that lies in the true one.
@@ -190,6 +369,7 @@ pub struct Coverage {
 /// The coverage of the structure whose true extent `inside` gives (a world point in it or not).
 pub fn coverage(r: &Reconstruction, inside: impl Fn(&Point3<f64>) -> bool) -> Coverage {
     let (imaged, structure) = (r.imaged(), r.structure());
+    let filled = fill_holes(&structure, r.grid.dims);
     let (mut truth, mut truth_imaged, mut recon, mut recon_true) = (0usize, 0usize, 0usize, 0usize);
     for i in 0..r.grid.len() {
         let t = inside(&r.grid.centre(i));
@@ -198,12 +378,14 @@ pub fn coverage(r: &Reconstruction, inside: impl Fn(&Point3<f64>) -> bool) -> Co
         recon += usize::from(structure[i]);
         recon_true += usize::from(t && structure[i]);
     }
+    let filled_count = filled.iter().filter(|&&f| f).count();
     let share = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
     let v = r.grid.voxel_volume_m3();
     Coverage {
         true_volume_m3: truth as f64 * v,
         reconstructed_volume_m3: recon as f64 * v,
         volume_ratio: share(recon, truth),
+        filled_volume_ratio: share(filled_count, truth),
         imaged_share: share(truth_imaged, truth),
         precision: share(recon_true, recon),
     }
@@ -392,6 +574,65 @@ mod tests {
         // the voxels on the liver's surface and around its vessels (labelled vessels, not liver).
         assert!((0.9..1.02).contains(&cov.volume_ratio), "{cov:?}");
         assert!(cov.precision > 0.95, "{cov:?}");
+        // Filling the cavities the vessels left brings the volume closer to the truth.
+        assert!(
+            cov.filled_volume_ratio > cov.volume_ratio && cov.filled_volume_ratio < 1.05,
+            "{cov:?}"
+        );
+    }
+
+    #[test]
+    fn holes_inside_a_structure_are_filled_and_a_notch_open_to_the_outside_is_not() {
+        let dims = [7, 7, 7];
+        let index = |i: usize, j: usize, k: usize| (k * 7 + j) * 7 + i;
+        // A hollow 5-voxel cube (its shell one voxel thick) away from the border.
+        let mut mask = vec![false; 343];
+        for k in 1..6 {
+            for j in 1..6 {
+                for i in 1..6 {
+                    let inner = (2..5).contains(&i) && (2..5).contains(&j) && (2..5).contains(&k);
+                    mask[index(i, j, k)] = !inner;
+                }
+            }
+        }
+        let filled = fill_holes(&mask, dims);
+        assert_eq!(filled.iter().filter(|&&f| f).count(), 125);
+        // Open the cavity to the outside through one face: it is a notch now, and stays empty.
+        mask[index(3, 3, 5)] = false;
+        let notch = fill_holes(&mask, dims);
+        assert_eq!(notch, mask);
+    }
+
+    #[test]
+    fn trilinear_compounding_reconstructs_the_sphere_too() {
+        let grid = VoxelGrid::covering(
+            Point3::new(-0.02, -0.02, -0.04),
+            Point3::new(0.02, 0.02, 0.0),
+            0.0005,
+        );
+        let mut r = Reconstruction::with_compounding(grid, 0.001, Compounding::Trilinear);
+        let c = image();
+        for s in 0..=64 {
+            let pose = probe_at(-0.016 + f64::from(s) * 0.0005);
+            let shows =
+                |k: usize| in_sphere(&(pose * c.pixel_point(k % c.width_px, k / c.width_px)));
+            r.insert(&c, &vec![90u8; c.width_px * c.height_px], shows, &pose);
+        }
+        let cov = coverage(&r, in_sphere);
+        assert!((cov.volume_ratio - 1.0).abs() < 0.03, "{cov:?}");
+        assert!(cov.precision > 0.97, "{cov:?}");
+        // Every imaged voxel holds the grey level the pixels had, whatever their weights.
+        assert!(
+            r.intensity()
+                .iter()
+                .flatten()
+                .all(|g| (g - 90.0).abs() < 1e-3)
+        );
+        assert_eq!(
+            "trilinear".parse::<Compounding>(),
+            Ok(Compounding::Trilinear)
+        );
+        assert!("cubic".parse::<Compounding>().is_err());
     }
 
     #[test]

@@ -93,8 +93,25 @@ impl Episode {
         Self::from_raw(path, RawEpisode::read(path)?)
     }
 
+    /// [`Episode::open`] decoding only the messages on `topics` (the others are skipped, not counted
+    /// as undecoded): a reader that needs the ultrasound and the poses does not decode the wrist
+    /// camera's images.
+    pub fn open_topics(path: &Path, topics: &[&str]) -> Result<Self, RecordError> {
+        Self::decode(path, RawEpisode::read(path)?, |topic| {
+            topics.contains(&topic)
+        })
+    }
+
     /// Decodes what was read from `path`; refuses a corrupt file.
     pub fn from_raw(path: &Path, raw: RawEpisode) -> Result<Self, RecordError> {
+        Self::decode(path, raw, |_| true)
+    }
+
+    fn decode(
+        path: &Path,
+        raw: RawEpisode,
+        wanted: impl Fn(&str) -> bool,
+    ) -> Result<Self, RecordError> {
         if let ReadStatus::Corrupt(corruption) = &raw.status {
             return Err(RecordError::Corrupt {
                 path: path.to_path_buf(),
@@ -111,9 +128,11 @@ impl Episode {
         let mut undecoded = 0;
         // Each message's bytes are freed as it is decoded.
         for m in raw.messages {
-            let decoded = raw
-                .channels
-                .get(&m.channel_id)
+            let channel = raw.channels.get(&m.channel_id);
+            if channel.is_some_and(|c| !wanted(&c.topic)) {
+                continue;
+            }
+            let decoded = channel
                 .filter(|c| TOPICS.iter().any(|t| t.topic == c.topic))
                 .and_then(|c| Sample::decode(&c.topic, &m.data));
             match decoded {

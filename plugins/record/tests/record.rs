@@ -216,6 +216,21 @@ fn recorded_values_read_back_equal() {
         assert_eq!(ta, tb);
         assert!(same(a, b), "{a:?}\n!=\n{b:?}");
     }
+    // Only the ultrasound and the pose decoded: those samples, in the same order, and no others.
+    let topics = [
+        sono_record::schema::ULTRASOUND.topic,
+        sono_record::schema::PROBE_POSE.topic,
+    ];
+    let some = Episode::open_topics(&path, &topics).unwrap();
+    let wanted: Vec<&(u64, Sample)> = written
+        .iter()
+        .filter(|(_, s)| topics.contains(&s.topic().topic))
+        .collect();
+    assert!(!wanted.is_empty());
+    assert_eq!((some.samples.len(), some.undecoded), (wanted.len(), 0));
+    for ((ta, a), (tb, b)) in some.samples.iter().zip(wanted) {
+        assert!(ta == tb && same(a, b), "{a:?}\n!=\n{b:?}");
+    }
     // Record twice, same stream: the files are identical byte for byte.
     let again = dir.path().join("again.mcap");
     write_episode(&again, 25);

@@ -95,7 +95,7 @@ pub fn landmark_frames(
             let Some(spec) = ViewSpec::on_skin(&body, &pose) else {
                 continue;
             };
-            let frame = imager.render(&anatomy, &body, &spec, time_s, scatter_seed);
+            let (frame, _) = imager.render(&anatomy, &body, &spec, time_s, scatter_seed);
             set.push(
                 &frame.pixels,
                 frame.width,

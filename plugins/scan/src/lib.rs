@@ -37,6 +37,7 @@ pub mod metrics;
 pub mod plane_search;
 pub mod plot;
 pub mod policies;
+pub mod reconstruct;
 pub mod region;
 pub mod replay;
 pub mod scan;

@@ -155,7 +155,9 @@ pub fn for_each_liver_frame(
             let Some(spec) = random_liver_view(&subject, &body, &planes, &mut rng) else {
                 continue;
             };
-            f(&imager.render(&anatomy, &body, &spec, time_s, scatter_seed));
+            f(&imager
+                .render(&anatomy, &body, &spec, time_s, scatter_seed)
+                .0);
             made += 1;
         }
         progress(done + 1);

@@ -336,6 +336,8 @@ pub struct LiverProtocol {
     now_s: f64,
     /// An operator moved the probe: the target is taken from the next observation.
     resync: bool,
+    /// Where the frames read are compounded, if anywhere.
+    reconstruction: Option<crate::reconstruct::LiveReconstruction>,
 }
 
 /// Largest side of a kept frame's thumbnail (px).
@@ -392,7 +394,13 @@ impl LiverProtocol {
             total_moves: 0,
             now_s: 0.0,
             resync: false,
+            reconstruction: None,
         }
+    }
+
+    /// Compounds every frame it reads into `reconstruction`, labelled by its own segmentation.
+    pub fn compound_into(&mut self, reconstruction: crate::reconstruct::LiveReconstruction) {
+        self.reconstruction = Some(reconstruction);
     }
 
     fn log(&self) -> std::sync::MutexGuard<'_, ProtocolLog> {
@@ -781,6 +789,15 @@ impl Policy for LiverProtocol {
         let reading = self
             .perception
             .read(&frame.pixels, frame.width, frame.height);
+        if let Some(r) = &self.reconstruction {
+            r.insert(
+                &frame.pixels,
+                frame.width,
+                frame.height,
+                &reading,
+                &observation.sensed.world_from_probe,
+            );
+        }
         let (index, time_s) = (frame.index, frame.time_s);
         self.newest_frame = observation.ultrasound.clone();
         self.on_frame(&reading, index, time_s)
@@ -858,6 +875,8 @@ pub struct ProtocolRun {
     pub outcome: crate::decide::PolicyOutcome,
     pub log: ProtocolLog,
     pub region: ScanRegion,
+    /// The frames the protocol read, compounded with its own segmentation of the liver.
+    pub reconstruction: sono_imaging::reconstruct::Reconstruction,
 }
 
 /// The protocol ready to run on a subject: the region planned for it, the protocol and its log, and
@@ -868,6 +887,8 @@ pub struct ProtocolSetup {
     pub scenario: crate::scenario::Scenario,
     pub region: ScanRegion,
     pub log: Arc<Mutex<ProtocolLog>>,
+    /// Every frame the protocol reads, compounded ([`LiverProtocol::compound_into`]).
+    pub reconstruction: crate::reconstruct::LiveReconstruction,
 }
 
 /// Sets the protocol up on `subject` (episode `seed`): the region planned from the overhead camera
@@ -895,18 +916,22 @@ pub fn prepare_protocol(
         scenario.breathing.force_boost_n = 0.0;
     }
     let log = Arc::new(Mutex::new(ProtocolLog::default()));
-    let protocol = LiverProtocol::new(
+    let reconstruction =
+        crate::reconstruct::LiveReconstruction::over_abdomen(subject, &scenario.probe)?;
+    let mut protocol = LiverProtocol::new(
         region.clone(),
         perception,
         PlanePolicies::shipped()?,
         ProtocolConfig::default(),
         Arc::clone(&log),
     );
+    protocol.compound_into(reconstruction.clone());
     Ok(ProtocolSetup {
         protocol,
         scenario,
         region,
         log,
+        reconstruction,
     })
 }
 
@@ -934,10 +959,12 @@ pub fn run_protocol(
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner)
         .clone();
+    let reconstruction = setup.reconstruction.lock().clone();
     Ok(ProtocolRun {
         outcome,
         log,
         region: setup.region,
+        reconstruction,
     })
 }
 

@@ -52,7 +52,7 @@ impl ViewImager {
     }
 
     /// The frame of `spec` pressed onto `body`, at `time_s` of the breath, speckle from
-    /// `scatter_seed`.
+    /// `scatter_seed`, with the pose the probe took on the skin.
     pub fn render(
         &self,
         anatomy: &PatientAnatomy,
@@ -60,9 +60,9 @@ impl ViewImager {
         spec: &ViewSpec,
         time_s: f64,
         scatter_seed: u64,
-    ) -> UltrasoundFrame {
+    ) -> (UltrasoundFrame, nalgebra::Isometry3<f64>) {
         let placed = spec.place(&self.face, body);
-        self.renderer.render(
+        let frame = self.renderer.render(
             anatomy,
             &ScatterField { seed: scatter_seed },
             &ProbeView {
@@ -72,12 +72,15 @@ impl ViewImager {
                 time_s,
                 pressing_force_n: placed.pressing_force_n,
             },
-        )
+        );
+        (frame, placed.world_from_probe)
     }
 }
 
 /// Renders `spec` of `subject` with the view's probe.
 pub fn render_view(subject: &Subject, spec: &ViewSpec, seed: u64) -> Result<UltrasoundFrame> {
     let body = PatientBody::from_subject(subject);
-    Ok(ViewImager::new(spec.probe)?.render(&PatientAnatomy::new(subject), &body, spec, 0.0, seed))
+    Ok(ViewImager::new(spec.probe)?
+        .render(&PatientAnatomy::new(subject), &body, spec, 0.0, seed)
+        .0)
 }
