@@ -159,7 +159,7 @@ impl Reconstruction {
     }
 
     /// Every how many pixels along each image axis a frame is sampled: pixels finer than half a voxel
-    /// are thinned to about half a voxel apart (the convex probe's 0.78 mm pixels into 3 mm voxels:
+    /// are thinned to about half a voxel apart (the convex probe's 0.95 mm pixels into 3 mm voxels:
     /// every second), which still gives each voxel the slice crosses several samples.
     pub fn pixel_stride(&self, image: &ImagingConfig) -> usize {
         let [u, v] = image.px_per_mm();
