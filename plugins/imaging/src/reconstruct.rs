@@ -548,7 +548,17 @@ mod tests {
             depth_m: 0.45,
             ..ImagingConfig::curvilinear()
         };
-        let mut r = Reconstruction::new(grid, 0.004);
+        // The body-axis position that halves the true liver (by voxel count): a sweep that skips the
+        // cranial half should reconstruct half of it.
+        let mut liver_x: Vec<f64> = (0..grid.len())
+            .map(|i| grid.centre(i))
+            .filter(|p| liver(p))
+            .map(|p| p.x)
+            .collect();
+        liver_x.sort_by(f64::total_cmp);
+        let x_half = liver_x[liver_x.len() / 2];
+        let mut r = Reconstruction::new(grid.clone(), 0.004);
+        let mut half = Reconstruction::new(grid, 0.004);
         let steps = ((x1 - x0) / 0.004).round() as usize;
         for s in 0..=steps {
             // The array across the body (probe x along world y), the beam down.
@@ -565,8 +575,18 @@ mod tests {
                 .map(|k| liver(&(pose * c.pixel_point(k % c.width_px, k / c.width_px))))
                 .collect();
             r.insert(&c, &vec![128; labels.len()], |k| labels[k], &pose);
+            // Slices wholly below the halving plane.
+            if x + 0.002 <= x_half {
+                half.insert(&c, &vec![128; labels.len()], |k| labels[k], &pose);
+            }
         }
         let cov = coverage(&r, liver);
+        let half_cov = coverage(&half, liver);
+        assert!((half_cov.imaged_share - 0.5).abs() < 0.03, "{half_cov:?}");
+        assert!(
+            (half_cov.volume_ratio - 0.5 * cov.volume_ratio).abs() < 0.03,
+            "{half_cov:?} against {cov:?}"
+        );
         // About a litre and a half (the default subject).
         assert!((0.8e-3..2.5e-3).contains(&cov.true_volume_m3), "{:?}", cov);
         assert!(cov.imaged_share > 0.95, "{cov:?}");
