@@ -114,7 +114,7 @@ fn bench_reconstruct(c: &mut Criterion) {
             r.insert(
                 &placed.config,
                 &frame.pixels,
-                |k| frame.labels[k] == liver,
+                |k, _| frame.labels[k] == liver,
                 &placed.view.world_from_probe,
             );
             black_box(r.frames)

@@ -89,6 +89,11 @@ impl VoxelGrid {
     pub fn voxel_volume_m3(&self) -> f64 {
         self.voxel_m.powi(3)
     }
+
+    /// Whether each voxel's centre lies in the region `inside` gives.
+    pub fn mask(&self, mut inside: impl FnMut(&Point3<f64>) -> bool) -> Vec<bool> {
+        (0..self.len()).map(|i| inside(&self.centre(i))).collect()
+    }
 }
 
 /// How a pixel's sample reaches the grid.
@@ -238,14 +243,15 @@ impl Reconstruction {
     }
 
     /// Adds one frame imaged with `image` from `world_from_probe`: `pixels` its grey levels
-    /// (row-major), `shows_structure(k)` whether pixel `k` shows the structure followed (asked only of
-    /// the pixels sampled: [`Reconstruction::pixel_stride`]). Pixels outside the scanned region are
-    /// left out; the slice is sampled across its thickness every half voxel.
+    /// (row-major), `shows_structure(k, p)` whether pixel `k`, at world point `p`, shows the structure
+    /// followed (asked only of the pixels sampled: [`Reconstruction::pixel_stride`]; a label map reads
+    /// `k`, the true anatomy `p`). Pixels outside the scanned region are left out; the slice is
+    /// sampled across its thickness every half voxel.
     pub fn insert(
         &mut self,
         image: &ImagingConfig,
         pixels: &[u8],
-        shows_structure: impl Fn(usize) -> bool,
+        shows_structure: impl Fn(usize, &Point3<f64>) -> bool,
         world_from_probe: &Isometry3<f64>,
     ) {
         let layers = ((self.slice_thickness_m / (self.grid.voxel_m / 2.0)).ceil() as usize).max(1);
@@ -257,8 +263,11 @@ impl Reconstruction {
             })
             .collect();
         for &(k, p) in self.samples_of(image).iter() {
-            let (grey, structure) = (pixels.get(k).copied().unwrap_or(0), shows_structure(k));
             let centre = world_from_probe * p;
+            let (grey, structure) = (
+                pixels.get(k).copied().unwrap_or(0),
+                shows_structure(k, &centre),
+            );
             for offset in &offsets {
                 self.splat(&(centre + offset), grey, structure);
             }
@@ -366,14 +375,26 @@ pub struct Coverage {
     pub precision: f64,
 }
 
-/// The coverage of the structure whose true extent `inside` gives (a world point in it or not).
-pub fn coverage(r: &Reconstruction, inside: impl Fn(&Point3<f64>) -> bool) -> Coverage {
+/// The coverage of the structure whose true extent on `r`'s grid is `truth` (each voxel centre in it
+/// or not: [`VoxelGrid::mask`]), `filled` the reconstruction's structure with its cavities filled
+/// ([`Reconstruction::structure_filled`], which the caller keeps for the surface).
+pub fn coverage(r: &Reconstruction, truth: &[bool], filled: &[bool]) -> Coverage {
+    assert_eq!(
+        truth.len(),
+        r.grid.len(),
+        "the truth mask has the grid's voxels"
+    );
+    assert_eq!(
+        filled.len(),
+        r.grid.len(),
+        "the filled mask has the grid's voxels"
+    );
     let (imaged, structure) = (r.imaged(), r.structure());
-    let filled = fill_holes(&structure, r.grid.dims);
-    let (mut truth, mut truth_imaged, mut recon, mut recon_true) = (0usize, 0usize, 0usize, 0usize);
+    let (mut true_n, mut truth_imaged, mut recon, mut recon_true) =
+        (0usize, 0usize, 0usize, 0usize);
     for i in 0..r.grid.len() {
-        let t = inside(&r.grid.centre(i));
-        truth += usize::from(t);
+        let t = truth[i];
+        true_n += usize::from(t);
         truth_imaged += usize::from(t && imaged[i]);
         recon += usize::from(structure[i]);
         recon_true += usize::from(t && structure[i]);
@@ -382,11 +403,11 @@ pub fn coverage(r: &Reconstruction, inside: impl Fn(&Point3<f64>) -> bool) -> Co
     let share = |a: usize, b: usize| if b == 0 { 0.0 } else { a as f64 / b as f64 };
     let v = r.grid.voxel_volume_m3();
     Coverage {
-        true_volume_m3: truth as f64 * v,
+        true_volume_m3: true_n as f64 * v,
         reconstructed_volume_m3: recon as f64 * v,
-        volume_ratio: share(recon, truth),
-        filled_volume_ratio: share(filled_count, truth),
-        imaged_share: share(truth_imaged, truth),
+        volume_ratio: share(recon, true_n),
+        filled_volume_ratio: share(filled_count, true_n),
+        imaged_share: share(truth_imaged, true_n),
         precision: share(recon_true, recon),
     }
 }
@@ -431,18 +452,19 @@ mod tests {
         let n = ((to_m - from_m) / step_m).round() as usize;
         for s in 0..=n {
             let pose = probe_at(from_m + s as f64 * step_m);
-            let shows = |k: usize| {
-                let p = pose * c.pixel_point(k % c.width_px, k / c.width_px);
-                (p - centre()).norm() < R_M
-            };
             let pixels = vec![200u8; c.width_px * c.height_px];
-            r.insert(&c, &pixels, shows, &pose);
+            r.insert(&c, &pixels, |_, p| in_sphere(p), &pose);
         }
         r
     }
 
     fn in_sphere(p: &Point3<f64>) -> bool {
         (p - centre()).norm() < R_M
+    }
+
+    /// The coverage of the sphere by `r`.
+    fn sphere_coverage(r: &Reconstruction) -> Coverage {
+        coverage(r, &r.grid.mask(in_sphere), &r.structure_filled())
     }
 
     #[test]
@@ -473,7 +495,7 @@ mod tests {
     fn a_sweep_over_a_sphere_reconstructs_its_volume_and_half_a_sweep_half() {
         let true_m3 = 4.0 / 3.0 * std::f64::consts::PI * R_M.powi(3);
         // Frames 0.5 mm apart, each a 1 mm slice: every voxel of the sphere is imaged.
-        let full = coverage(&sweep(-0.016, 0.016, 0.0005, 0.001), in_sphere);
+        let full = sphere_coverage(&sweep(-0.016, 0.016, 0.0005, 0.001));
         assert!(
             (full.true_volume_m3 / true_m3 - 1.0).abs() < 0.02,
             "{:?}",
@@ -484,11 +506,11 @@ mod tests {
         assert!(full.imaged_share > 0.999, "{full:?}");
         assert!(full.precision > 0.98, "{full:?}");
         // Up to the sphere's centre (the last slice ends at y = 0): half of it.
-        let half = coverage(&sweep(-0.016, -0.0005, 0.0005, 0.001), in_sphere);
+        let half = sphere_coverage(&sweep(-0.016, -0.0005, 0.0005, 0.001));
         assert!((half.volume_ratio - 0.5).abs() < 0.02, "{half:?}");
         assert!((half.imaged_share - 0.5).abs() < 0.02, "{half:?}");
         // Frames 3 mm apart with 1 mm slices image about a third of it, and the ratio says so.
-        let sparse = coverage(&sweep(-0.015, 0.015, 0.003, 0.001), in_sphere);
+        let sparse = sphere_coverage(&sweep(-0.015, 0.015, 0.003, 0.001));
         assert!((sparse.imaged_share - 1.0 / 3.0).abs() < 0.05, "{sparse:?}");
         assert!(
             (sparse.volume_ratio - sparse.imaged_share).abs() < 0.03,
@@ -506,8 +528,13 @@ mod tests {
         let mut r = Reconstruction::new(grid, 0.001);
         let c = image();
         let pose = probe_at(0.0);
-        r.insert(&c, &vec![100; c.width_px * c.height_px], |_| false, &pose);
-        r.insert(&c, &vec![200; c.width_px * c.height_px], |_| true, &pose);
+        r.insert(
+            &c,
+            &vec![100; c.width_px * c.height_px],
+            |_, _| false,
+            &pose,
+        );
+        r.insert(&c, &vec![200; c.width_px * c.height_px], |_, _| true, &pose);
         let intensity = r.intensity();
         let imaged: Vec<f32> = intensity.iter().flatten().copied().collect();
         assert!(!imaged.is_empty());
@@ -552,7 +579,7 @@ mod tests {
         // cranial half should reconstruct half of it.
         let mut liver_x: Vec<f64> = (0..grid.len())
             .map(|i| grid.centre(i))
-            .filter(|p| liver(p))
+            .filter(liver)
             .map(|p| p.x)
             .collect();
         liver_x.sort_by(f64::total_cmp);
@@ -571,17 +598,16 @@ mod tests {
                     -Vector3::z(),
                 ]),
             );
-            let labels: Vec<bool> = (0..c.width_px * c.height_px)
-                .map(|k| liver(&(pose * c.pixel_point(k % c.width_px, k / c.width_px))))
-                .collect();
-            r.insert(&c, &vec![128; labels.len()], |k| labels[k], &pose);
+            let grey = vec![128; c.width_px * c.height_px];
+            r.insert(&c, &grey, |_, p| liver(p), &pose);
             // Slices wholly below the halving plane.
             if x + 0.002 <= x_half {
-                half.insert(&c, &vec![128; labels.len()], |k| labels[k], &pose);
+                half.insert(&c, &grey, |_, p| liver(p), &pose);
             }
         }
-        let cov = coverage(&r, liver);
-        let half_cov = coverage(&half, liver);
+        let truth = r.grid.mask(liver);
+        let cov = coverage(&r, &truth, &r.structure_filled());
+        let half_cov = coverage(&half, &truth, &half.structure_filled());
         assert!((half_cov.imaged_share - 0.5).abs() < 0.03, "{half_cov:?}");
         assert!(
             (half_cov.volume_ratio - 0.5 * cov.volume_ratio).abs() < 0.03,
@@ -634,11 +660,14 @@ mod tests {
         let c = image();
         for s in 0..=64 {
             let pose = probe_at(-0.016 + f64::from(s) * 0.0005);
-            let shows =
-                |k: usize| in_sphere(&(pose * c.pixel_point(k % c.width_px, k / c.width_px)));
-            r.insert(&c, &vec![90u8; c.width_px * c.height_px], shows, &pose);
+            r.insert(
+                &c,
+                &vec![90u8; c.width_px * c.height_px],
+                |_, p| in_sphere(p),
+                &pose,
+            );
         }
-        let cov = coverage(&r, in_sphere);
+        let cov = sphere_coverage(&r);
         assert!((cov.volume_ratio - 1.0).abs() < 0.03, "{cov:?}");
         assert!(cov.precision > 0.97, "{cov:?}");
         // Every imaged voxel holds the grey level the pixels had, whatever their weights.

@@ -16,6 +16,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde::Serialize;
+use sono_decide::Task;
 use sono_imaging::anatomy::{AnatomyCache, AnatomyState, PatientAnatomy};
 use sono_imaging::bmode::ImagingConfig;
 use sono_imaging::reconstruct::export::{
@@ -189,27 +190,23 @@ impl Track {
     }
 }
 
-/// The structure an episode's task follows.
-fn structure_of(task: &str, path: &Path) -> Result<(Label, &'static str)> {
+/// The structure a task follows.
+fn structure_of(task: Task) -> (Label, &'static str) {
     match task {
-        "liver" => Ok((Label::Liver, "liver")),
-        "carotid" => Ok((Label::CommonCarotid, "common_carotid")),
-        other => bail!(
-            "{}: task `{other}` has no structure to reconstruct (liver or carotid)",
-            path.display()
-        ),
+        Task::Liver => (Label::Liver, "liver"),
+        Task::Carotid => (Label::CommonCarotid, "common_carotid"),
     }
 }
 
 /// The grid over the true structure and everything the frames image.
 fn grid_for(
-    task: &str,
+    task: Task,
     subject: &Subject,
     anatomy: &PatientAnatomy,
     corners: &[Point3<f64>],
     voxel_m: f64,
 ) -> VoxelGrid {
-    if task == "liver" {
+    if task == Task::Liver {
         return VoxelGrid::over_abdomen(subject, voxel_m);
     }
     // The carotid: the imaged region and the common carotid from the clavicle to the bifurcation.
@@ -268,7 +265,13 @@ pub fn reconstruct_episode(
         ],
     )?;
     let meta = &episode.meta;
-    let (label, structure_name) = structure_of(&meta.task, path)?;
+    let task: Task = meta.task.parse().map_err(|e| {
+        anyhow::anyhow!(
+            "{}: {e}: the episode has no structure to reconstruct",
+            path.display()
+        )
+    })?;
+    let (label, structure_name) = structure_of(task);
     let subject = resolve_subject(&meta.subject, Some(&meta.split), meta.subject_seed)
         .with_context(|| format!("{}: subject `{}`", path.display(), meta.subject))?;
     let probe = ProbeSpec::load(&sono_sim::assets::probe(&meta.probe))
@@ -276,7 +279,7 @@ pub fn reconstruct_episode(
     let config = ImagingConfig::for_probe(&probe);
     let perception = match options.labels {
         LabelSource::Truth => None,
-        LabelSource::Model if meta.task != "liver" => bail!(
+        LabelSource::Model if task != Task::Liver => bail!(
             "{}: the segmentation model reads liver frames; this is a `{}` episode (use --labels truth)",
             path.display(),
             meta.task
@@ -299,17 +302,13 @@ pub fn reconstruct_episode(
 
     let started = Instant::now();
     let anatomy = PatientAnatomy::new(&subject);
+    let image_corners = image_corners(&config);
     let corners: Vec<Point3<f64>> = frames
         .iter()
         .filter_map(|(t, _)| track.at(*t))
-        .flat_map(|pose| {
-            image_corners(&config)
-                .into_iter()
-                .map(move |p| pose * p)
-                .collect::<Vec<_>>()
-        })
+        .flat_map(|pose| image_corners.iter().map(move |p| pose * p))
         .collect();
-    let grid = grid_for(&meta.task, &subject, &anatomy, &corners, options.voxel_m);
+    let grid = grid_for(task, &subject, &anatomy, &corners, options.voxel_m);
     let mut r =
         Reconstruction::with_compounding(grid, config.slice_thickness_m(), options.compounding);
     let (mut used, mut without_pose) = (0usize, 0usize);
@@ -341,9 +340,8 @@ pub fn reconstruct_episode(
                     pressing_force_n: 0.0,
                 });
                 let cache = std::cell::RefCell::new(AnatomyCache::default());
-                let shows = |k: usize| {
-                    let p = pose * config.pixel_point(k % w, k / w);
-                    anatomy.tissue_at(&p, &frame, &mut cache.borrow_mut()).1 == label
+                let shows = |_, p: &Point3<f64>| {
+                    anatomy.tissue_at(p, &frame, &mut cache.borrow_mut()).1 == label
                 };
                 r.insert(&config, pixels, shows, &pose);
             }
@@ -352,7 +350,7 @@ pub fn reconstruct_episode(
                 r.insert(
                     &config,
                     pixels,
-                    |k| reading.class_at(k, w, h) == LIVER_CLASS,
+                    |k, _| reading.class_at(k, w, h) == LIVER_CLASS,
                     &pose,
                 );
             }
@@ -363,11 +361,11 @@ pub fn reconstruct_episode(
 
     let started = Instant::now();
     let truth = truth_mask(&anatomy, &r.grid, label);
-    let cov = coverage(&r, |p| r.grid.index_of(p).is_some_and(|i| truth[i]));
     let structure_filled = r.structure_filled();
+    let cov = coverage(&r, &truth, &structure_filled);
     let surface = SurfaceMesh::of_mask(&r.grid, &structure_filled, options.smoothing_iterations);
     let surface_volume_m3 = surface.volume_m3();
-    let carotid = (meta.task == "carotid")
+    let carotid = (task == Task::Carotid)
         .then(|| carotid_report(&r.grid, &structure_filled, &subject, &anatomy));
     let surface_s = started.elapsed().as_secs_f64();
     let span = frames.last().map_or(0.0, |f| f.0) - frames[0].0;
@@ -414,20 +412,13 @@ pub fn reconstruct_episode(
 pub fn truth_mask(anatomy: &PatientAnatomy, grid: &VoxelGrid, label: Label) -> Vec<bool> {
     let end_exhale = anatomy.frame(&AnatomyState::default());
     let mut cache = AnatomyCache::default();
-    (0..grid.len())
-        .map(|i| {
-            anatomy
-                .tissue_at(&grid.centre(i), &end_exhale, &mut cache)
-                .1
-                == label
-        })
-        .collect()
+    grid.mask(|p| anatomy.tissue_at(p, &end_exhale, &mut cache).1 == label)
 }
 
 /// The coverage of `subject`'s true liver by `r`.
 pub fn liver_coverage(subject: &Subject, r: &Reconstruction) -> Coverage {
     let truth = truth_mask(&PatientAnatomy::new(subject), &r.grid, Label::Liver);
-    coverage(r, |p| r.grid.index_of(p).is_some_and(|i| truth[i]))
+    coverage(r, &truth, &r.structure_filled())
 }
 
 /// Voxel size of a live reconstruction (m).
@@ -474,7 +465,7 @@ impl LiveReconstruction {
         self.lock().insert(
             &self.image,
             pixels,
-            |k| reading.class_at(k, width, height) == LIVER_CLASS,
+            |k, _| reading.class_at(k, width, height) == LIVER_CLASS,
             world_from_probe,
         );
     }

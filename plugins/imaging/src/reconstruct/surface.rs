@@ -72,14 +72,14 @@ impl SurfaceMesh {
             });
             corners.push(id);
         }
-        let mut triangles: Vec<[u32; 3]> = corners
+        let triangles: Vec<[u32; 3]> = corners
             .chunks_exact(3)
             .map(|t| [t[0], t[1], t[2]])
             .filter(|t| t[0] != t[1] && t[1] != t[2] && t[0] != t[2])
             .collect();
         let mut mesh = Self {
             vertices_m,
-            triangles: std::mem::take(&mut triangles),
+            triangles,
         };
         // The crate's winding for its outside faces is the table's; make the mesh face outward.
         if mesh.signed_volume_m3() < 0.0 {
