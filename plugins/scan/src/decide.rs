@@ -106,10 +106,9 @@ pub struct ActiveDecider {
     /// An operator has taken the probe from the policy (assist or teleop mode) and not yet handed
     /// it back.
     operator_has_probe: bool,
-    /// Set once the safety supervisor has taken the arm from a policy: why it is no longer asked.
-    safety_has_arm: Option<String>,
-    /// When the supervisor took the arm (simulated s).
-    safety_since_s: Option<f64>,
+    /// Set once the safety supervisor has taken the arm from a policy: when (simulated s), and why
+    /// the policy is no longer asked.
+    safety_took_arm: Option<(f64, String)>,
     queue: VecDeque<Action>,
     action_period_s: f64,
     next_action_s: f64,
@@ -195,8 +194,7 @@ impl ActiveDecider {
             target: None,
             twist_target: None,
             operator_has_probe: false,
-            safety_has_arm: None,
-            safety_since_s: None,
+            safety_took_arm: None,
             queue: VecDeque::new(),
             action_period_s: decision_period_s,
             next_action_s: f64::NEG_INFINITY,
@@ -355,7 +353,7 @@ impl ActiveDecider {
         match &self.occupant {
             Occupant::Policy(p) => p.explain().map(|mut e| {
                 if e.finished.is_none() {
-                    e.finished = self.safety_has_arm.clone();
+                    e.finished = self.safety_took_arm.as_ref().map(|(_, why)| why.clone());
                 }
                 e
             }),
@@ -657,18 +655,18 @@ fn drive_decider(
                 .filter(|s| !matches!(s, SafetyState::Normal))
             {
                 a.queue.clear();
-                a.safety_since_s.get_or_insert(now);
-                a.safety_has_arm.get_or_insert_with(|| {
-                    format!(
+                a.safety_took_arm.get_or_insert_with(|| {
+                    let why = format!(
                         "the safety supervisor {}: the policy is no longer asked",
                         state.name()
-                    )
+                    );
+                    (now, why)
                 });
             }
             if now + 1e-9 >= a.next_action_s {
                 // A finished policy is not asked again: its target is held (and kept fresh).
                 let finished =
-                    matches!(a.stage, Stage::Finished { .. }) || a.safety_has_arm.is_some();
+                    matches!(a.stage, Stage::Finished { .. }) || a.safety_took_arm.is_some();
                 if a.queue.is_empty() && !finished {
                     let obs = observe(&sensors, &sense, a.ultrasound.clone(), a.wrist.clone());
                     let Decision {
@@ -820,8 +818,9 @@ pub fn policy_episode_ending(a: &ActiveDecider, now_s: f64, max_driven_s: f64) -
     if a.finished().is_some() {
         return Some(Ending::Completed);
     }
-    if a.safety_since_s
-        .is_some_and(|t| now_s - t >= crate::scan::AFTER_SAFETY_STOP_S)
+    if a.safety_took_arm
+        .as_ref()
+        .is_some_and(|(t, _)| now_s - t >= crate::scan::AFTER_SAFETY_STOP_S)
     {
         return Some(Ending::SafetyStop);
     }
