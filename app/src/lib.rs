@@ -3,8 +3,10 @@
 //! window.
 
 pub mod clock;
+pub mod cloud;
 pub mod link;
 pub mod panels;
+pub mod reconstruction;
 pub mod replay;
 pub mod scene;
 pub mod smoke;

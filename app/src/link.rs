@@ -23,6 +23,7 @@ use sono_teleop::mapping::{DeviceAction, ForceSteps};
 use sono_teleop::plugin::{DeviceActionMessage, KeyboardKeys, Teleop};
 
 use crate::clock::{Pace, Pacer, RateMeter};
+use crate::reconstruction::ReconstructionWorker;
 use crate::view::{RgbImage, SessionView, Source, UltrasoundImage, View, WrenchSample};
 
 /// What the window asks of the simulation.
@@ -154,6 +155,8 @@ struct SimThread {
     published: u64,
     /// Plans sampled on demand, until the policy plans again.
     sampled_plans: Arc<Vec<PlannedPath>>,
+    /// The episode's structure, grown from every frame formed.
+    reconstruction: ReconstructionWorker,
 }
 
 impl SimThread {
@@ -175,6 +178,7 @@ impl SimThread {
             last_publish_s: f64::NEG_INFINITY,
             published: 0,
             sampled_plans: Arc::default(),
+            reconstruction: ReconstructionWorker::new(),
         }
     }
 
@@ -207,6 +211,8 @@ impl SimThread {
                 scan.app.edit_schedule(bevy::app::FixedUpdate, |s| {
                     s.set_executor(SingleThreadedExecutor::new());
                 });
+                self.reconstruction
+                    .start(options.task, &options.subject, scan.probe_asset());
                 Some(scan)
             }
             Err(e) => {
@@ -361,19 +367,23 @@ impl SimThread {
         {
             // Asked once per new frame (30 Hz), not on every update.
             let policy_explains = world.resource::<ActiveDecider>().explain().is_some();
-            self.ultrasound = (
-                latest.frames_rendered,
-                Some(Arc::new(UltrasoundImage {
-                    width: f.width,
-                    height: f.height,
-                    pixels: f.pixels.clone(),
-                    truth: Some(f.truth.clone()),
-                    // A policy shows its own reading (its explanation); otherwise the encoder looks.
-                    detection: (self.carotid() && !policy_explains)
-                        .then(|| detect(&f.pixels, f.width, f.height)),
-                    time_s: latest.time_s,
-                })),
+            let image = Arc::new(UltrasoundImage {
+                width: f.width,
+                height: f.height,
+                pixels: f.pixels.clone(),
+                truth: Some(f.truth.clone()),
+                // A policy shows its own reading (its explanation); otherwise the encoder looks.
+                detection: (self.carotid() && !policy_explains)
+                    .then(|| detect(&f.pixels, f.width, f.height)),
+                time_s: latest.time_s,
+            });
+            // Through the pose the frame was formed at.
+            self.reconstruction.live_frame(
+                image.clone(),
+                f.labels.as_slice().into(),
+                latest.world_from_probe,
             );
+            self.ultrasound = (latest.frames_rendered, Some(image));
         }
         let wrist = world.resource::<LatestWristCamera>();
         if wrist.frame_index != self.wrist.0
@@ -503,6 +513,7 @@ impl SimThread {
             plan_track_shares,
             guidance_shift_share,
             sampled_plans,
+            reconstruction: self.reconstruction.latest(),
         }
     }
 }

@@ -9,6 +9,7 @@ use clap::Parser;
 use sono_scan::live::Decider;
 use sono_sim::subject::Split;
 use sono_teleop::plugin::TeleopPlugin;
+use sonodojo_app::cloud::CloudPlugin;
 use sonodojo_app::link::SimLink;
 use sonodojo_app::panels::{Link, PanelsPlugin, ReplayState, UiState};
 use sonodojo_app::replay::{Playback, Replay};
@@ -69,6 +70,10 @@ struct Cli {
     /// Do not open gamepads, SpaceMice or the haptic bridge.
     #[arg(long)]
     no_devices: bool,
+    /// Start with the 3-D reconstruction hidden (the score panel's "3-D" box shows it; its coverage
+    /// figure is reported either way).
+    #[arg(long)]
+    hide_reconstruction: bool,
 }
 
 fn parse_scale(s: &str) -> Result<f32, String> {
@@ -114,6 +119,8 @@ fn main() -> Result<()> {
     // With a replay open the live episode starts paused.
     let paused = cli.paused || cli.replay.is_some();
     let link = SimLink::start(options, !paused);
+    let mut ui_state = UiState::new(Pickers::new(choice), settings, paused);
+    ui_state.show_reconstruction = !cli.hide_reconstruction;
     let mut app = App::new();
     app.add_plugins(DefaultPlugins.set(WindowPlugin {
         primary_window: Some(Window {
@@ -126,8 +133,8 @@ fn main() -> Result<()> {
     .add_plugins(EguiPlugin::default())
     .insert_resource(Link(link))
     .insert_resource(replay)
-    .insert_resource(UiState::new(Pickers::new(choice), settings, paused))
-    .add_plugins((ScenePlugin, PanelsPlugin))
+    .insert_resource(ui_state)
+    .add_plugins((ScenePlugin, CloudPlugin, PanelsPlugin))
     .insert_resource(SceneCli {
         render_scale: cli.render_scale,
         scene_rate_hz: cli.scene_rate_hz,

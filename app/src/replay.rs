@@ -11,6 +11,7 @@ use sono_imaging::raster::robot_solids_at;
 use sono_record::messages::{Pixels, Sample};
 use sono_record::prelude::Episode;
 use sono_scan::metrics::TaskScore;
+use sono_scan::reconstruct::Track;
 use sono_scan::replay::episode_scenario;
 use sono_scan::task::Task;
 use sono_sim::ft_sensor::Wrench;
@@ -21,6 +22,7 @@ use sono_sim::robot::model::JointVector;
 use sono_sim::world::SimWorld;
 
 use crate::link::HISTORY_S;
+use crate::reconstruction::{Published, ReconstructionWorker};
 use crate::view::{RgbImage, SessionView, Source, UltrasoundImage, View, WrenchSample};
 
 /// An episode ready to scrub.
@@ -44,6 +46,20 @@ pub struct Replay {
     /// The arm and the patient as recorded (geometry only).
     world: SimWorld,
     body: Arc<PatientBody>,
+    /// The task's structure grown from the frames up to the playhead (none for an unknown task).
+    reconstruction: Option<ReplayReconstruction>,
+}
+
+/// The frames sent to the reconstruction worker, in order, and the poses they were recorded at.
+#[derive(Debug)]
+struct ReplayReconstruction {
+    worker: ReconstructionWorker,
+    /// The arm's kinematic poses (as the `reconstruct` command takes them), where recorded.
+    track: Option<Track>,
+    /// Frames gone through so far: the first `sent` of [`Replay::ultrasound`]; and how many of them
+    /// had a pose and went to the worker.
+    sent: usize,
+    given: usize,
 }
 
 impl std::fmt::Debug for Replay {
@@ -99,6 +115,16 @@ impl Replay {
             log: Vec::new(),
             safety: Vec::new(),
             body: Arc::clone(&world.body),
+            reconstruction: episode.meta.task.parse::<Task>().ok().map(|task| {
+                let mut worker = ReconstructionWorker::new();
+                worker.start(task, &world.subject, &scenario.probe);
+                ReplayReconstruction {
+                    worker,
+                    track: Track::of(&episode).ok(),
+                    sent: 0,
+                    given: 0,
+                }
+            }),
             world,
         };
         let mut truths: Vec<(f64, FrameTruth)> = Vec::new();
@@ -187,6 +213,37 @@ impl Replay {
             }
         }
         s
+    }
+
+    /// The reconstruction from the frames up to `t`: the frames since the last call are sent to the
+    /// worker; a `t` before the last starts it again. What the worker has published so far (it
+    /// catches up within [`crate::reconstruction::PUBLISH_PERIOD_S`] of its work).
+    pub fn reconstruction_at(&mut self, t: f64) -> Option<Arc<Published>> {
+        let rec = self.reconstruction.as_mut()?;
+        let n = self.ultrasound.partition_point(|(ti, _)| *ti <= t);
+        if n < rec.sent {
+            rec.worker.clear();
+            rec.sent = 0;
+            rec.given = 0;
+        }
+        for (ti, image) in &self.ultrasound[rec.sent..n] {
+            let pose = rec
+                .track
+                .as_ref()
+                .and_then(|track| track.at(*ti))
+                .or_else(|| at(&self.poses, *ti).copied());
+            if let Some(pose) = pose {
+                rec.worker.recorded_frame(image.clone(), pose);
+                rec.given += 1;
+            }
+        }
+        rec.sent = n;
+        rec.worker.latest()
+    }
+
+    /// Frames given to the reconstruction since it last started (those with a recorded pose).
+    pub fn reconstruction_frames_given(&self) -> usize {
+        self.reconstruction.as_ref().map_or(0, |r| r.given)
     }
 
     /// What the panels show at `t` (s, episode time).

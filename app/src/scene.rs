@@ -193,7 +193,7 @@ struct RobotPart(usize);
 
 /// The patient's body mesh.
 #[derive(Component)]
-struct PatientSkin;
+pub(crate) struct PatientSkin;
 
 #[derive(Component)]
 struct ProbeMarker;

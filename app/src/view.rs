@@ -151,6 +151,9 @@ pub struct View {
     /// A policy drives, so the operator can take over; and whether the operator has the probe.
     pub can_take_over: bool,
     pub operator_has_probe: bool,
+    /// The task's structure reconstructed from the frames so far (live: every frame formed; replay:
+    /// the frames up to the playhead), and its coverage of the truth.
+    pub reconstruction: Option<Arc<crate::reconstruction::Published>>,
 }
 
 impl View {

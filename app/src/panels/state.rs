@@ -24,6 +24,8 @@ pub struct UiState {
     pub show_plan: bool,
     /// Draw the policy's segmentation over the ultrasound image.
     pub show_segmentation: bool,
+    /// Draw the reconstruction in the 3-D view (the skin turns translucent).
+    pub show_reconstruction: bool,
     pub fast_setup: bool,
     /// The task's score over the frames since the decision maker took the probe in contact (live) or
     /// up to the playhead (replay); none for a recording of an unknown task.
@@ -44,6 +46,7 @@ impl UiState {
             show_labels: true,
             show_plan: true,
             show_segmentation: true,
+            show_reconstruction: true,
             fast_setup: true,
             score: None,
             score_index: 0,
@@ -64,10 +67,11 @@ pub(super) fn pull_view(
     time: Res<Time>,
 ) {
     let rs = &mut *replay;
-    view.0 = match (&rs.replay, &mut rs.playback) {
+    view.0 = match (&mut rs.replay, &mut rs.playback) {
         (Some(r), Some(p)) => {
             p.advance(time.delta_secs_f64(), r.start_s, r.end_s);
             let mut v = r.view_at(p.time_s);
+            v.reconstruction = r.reconstruction_at(p.time_s);
             v.real_time_factor = if p.playing { p.speed } else { 0.0 };
             v
         }

@@ -147,7 +147,40 @@ pub(super) fn ultrasound_panel(
         Some(_) => ui.label("score: from the first contact on"),
         None => ui.label(format!("no score for the task `{}`", v.task)),
     };
+    ui.horizontal(|ui| {
+        ui.checkbox(&mut st.show_reconstruction, "3-D")
+            .on_hover_text("the reconstruction in the 3-D view (the skin turns translucent)");
+        ui.label(reconstruction_line(v.reconstruction.as_deref()));
+    });
     Some(r)
+}
+
+/// The reconstruction's coverage in a line: how much of the true structure the frames imaged, and the
+/// reconstructed over the true volume (the abdominal paper's ratio).
+pub fn reconstruction_line(p: Option<&crate::reconstruction::Published>) -> String {
+    let Some(p) = p else {
+        return "reconstruction: starting".into();
+    };
+    if let Some(e) = &p.error {
+        return e.clone();
+    }
+    let c = &p.cloud;
+    let structure = match c.task {
+        Some(sono_scan::task::Task::Carotid) => "common carotid",
+        _ => "liver",
+    };
+    format!(
+        "reconstruction: {:.0} % of the {structure} imaged, volume ratio {:.2} ({} frames, {}, {:.0} mm voxels)",
+        100.0 * c.coverage.imaged_share,
+        c.coverage.volume_ratio,
+        c.frames,
+        if p.labels.is_empty() {
+            "no labels yet"
+        } else {
+            p.labels
+        },
+        c.voxel_m * 1e3
+    )
 }
 
 /// A label's colour in the segmentation overlay (0, the background, is not drawn).

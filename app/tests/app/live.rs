@@ -10,6 +10,7 @@ use sono_scan::live::Decider;
 use sono_teleop::mapping::DeviceAction;
 use sono_teleop::plugin::TeleopPlugin;
 use sonodojo_app::link::{SimCommand, SimLink};
+use sonodojo_app::reconstruction::Published;
 use sonodojo_app::replay::Replay;
 use sonodojo_app::ui_state::{EpisodeChoice, SessionSettings, options_for};
 use sonodojo_app::view::View;
@@ -73,6 +74,21 @@ fn keys_record_pause_step_reset_and_replay() {
         })
     });
 
+    // The reconstruction grows from the frames formed: on the lower neck it holds common carotid.
+    let v = wait_for(&link, "the reconstruction", 60.0, |v| {
+        v.reconstruction
+            .as_ref()
+            .is_some_and(|r| r.cloud.coverage.imaged_share > 0.0 && !r.cloud.surface.is_empty())
+    });
+    let live = v.reconstruction.unwrap();
+    assert_eq!(live.labels, "label maps");
+    assert!(live.error.is_none() && live.cloud.frames > 0);
+    assert!(
+        live.cloud.coverage.precision > 0.5,
+        "{:?}",
+        live.cloud.coverage
+    );
+
     link.send(SimCommand::Button(DeviceAction::RecordToggle));
     let v = wait_for(&link, "recording", 60.0, |v| v.session.recording.is_some());
     let (p0, t0) = (v.world_from_probe.translation.vector, v.time_s);
@@ -127,7 +143,7 @@ fn keys_record_pause_step_reset_and_replay() {
         .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
         .collect();
     assert_eq!(files.len(), 1, "{files:?}");
-    let replay = Replay::open(&files[0]).unwrap();
+    let mut replay = Replay::open(&files[0]).unwrap();
     assert!(replay.frames() > 10, "{} frames", replay.frames());
     assert!(replay.duration_s() > 0.9, "{} s", replay.duration_s());
     let mid = replay.view_at(replay.start_s + replay.duration_s() / 2.0);
@@ -152,6 +168,54 @@ fn keys_record_pause_step_reset_and_replay() {
             .frames
             > 0
     );
+
+    // The replay grows the reconstruction up to its playhead, as `reconstruct` does from the file
+    // (on its own grid: the same figures within the voxelisation's differences).
+    let wait_replay = |replay: &mut Replay, t: f64, ok: &dyn Fn(&Published) -> bool| {
+        let start = Instant::now();
+        loop {
+            if let Some(p) = replay.reconstruction_at(t).filter(|p| ok(p)) {
+                return p;
+            }
+            assert!(
+                start.elapsed().as_secs() < 120,
+                "no reconstruction at {t} s"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    let end_s = replay.end_s;
+    replay.reconstruction_at(end_s);
+    let all = replay.reconstruction_frames_given();
+    assert!(
+        all + 2 >= replay.frames(),
+        "{all} of {} frames with a pose",
+        replay.frames()
+    );
+    let whole = wait_replay(&mut replay, end_s, &|p| p.frames_received == all);
+    assert_eq!(whole.labels, "anatomy");
+    let command = sono_scan::reconstruct::reconstruct_episode(
+        &files[0],
+        &sono_scan::reconstruct::ReconstructOptions::default(),
+    )
+    .unwrap()
+    .report
+    .coverage;
+    let c = whole.cloud.coverage;
+    assert!(c.imaged_share > 0.0, "{c:?}");
+    assert!(
+        (c.imaged_share - command.imaged_share).abs() < 0.05
+            && (c.volume_ratio - command.volume_ratio).abs() < 0.05,
+        "replay {c:?} against the command's {command:?}"
+    );
+    // Scrubbing back starts it again from the first frame.
+    let early = replay.start_s + replay.duration_s() / 4.0;
+    replay.reconstruction_at(early);
+    let n_early = replay.reconstruction_frames_given();
+    assert!(n_early < all);
+    let back = wait_replay(&mut replay, early, &|p| p.frames_received == n_early);
+    assert!(back.cloud.frames < whole.cloud.frames);
+    assert!(back.cloud.coverage.imaged_share <= c.imaged_share);
 
     // A file that is not an episode names itself.
     let bad = dir.path().join("bad.mcap");

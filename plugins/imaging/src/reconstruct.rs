@@ -275,6 +275,24 @@ impl Reconstruction {
         self.frames += 1;
     }
 
+    /// Empties the grid (its frames forgotten; the grid and the pixel sampling kept).
+    pub fn clear(&mut self) {
+        for v in [
+            &mut self.weight,
+            &mut self.structure_weight,
+            &mut self.grey_sum,
+        ] {
+            v.fill(0.0);
+        }
+        self.frames = 0;
+    }
+
+    /// The mean grey level of voxel `index`, `None` where not imaged.
+    pub fn grey(&self, index: usize) -> Option<f32> {
+        let w = self.weight[index];
+        (w > 0.0).then(|| self.grey_sum[index] / w)
+    }
+
     /// Whether each voxel was imaged.
     pub fn imaged(&self) -> Vec<bool> {
         self.weight.iter().map(|&w| w > 0.0).collect()
@@ -296,11 +314,7 @@ impl Reconstruction {
 
     /// The compounded intensity volume: each imaged voxel's mean grey level, `None` where not imaged.
     pub fn intensity(&self) -> Vec<Option<f32>> {
-        self.weight
-            .iter()
-            .zip(&self.grey_sum)
-            .map(|(&w, &g)| (w > 0.0).then(|| g / w))
-            .collect()
+        (0..self.grid.len()).map(|i| self.grey(i)).collect()
     }
 }
 
@@ -357,8 +371,33 @@ pub fn fill_holes(mask: &[bool], dims: [usize; 3]) -> Vec<bool> {
     outside.iter().map(|o| !o).collect()
 }
 
+/// The voxels of `mask` on its surface: in the mask with a 6-neighbour outside it or on the grid's
+/// border (what a view of the structure from outside shows).
+pub fn surface_voxels(mask: &[bool], dims: [usize; 3]) -> Vec<usize> {
+    let [nx, ny, nz] = dims;
+    assert_eq!(mask.len(), nx * ny * nz, "the mask has the grid's voxels");
+    let (sy, sz) = (nx, nx * ny);
+    (0..mask.len())
+        .filter(|&v| {
+            if !mask[v] {
+                return false;
+            }
+            let (i, j, k) = (v % nx, (v / nx) % ny, v / sz);
+            i == 0
+                || j == 0
+                || k == 0
+                || i + 1 == nx
+                || j + 1 == ny
+                || k + 1 == nz
+                || !(mask[v - 1] && mask[v + 1])
+                || !(mask[v - sy] && mask[v + sy])
+                || !(mask[v - sz] && mask[v + sz])
+        })
+        .collect()
+}
+
 /// How much of a structure a reconstruction holds.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Coverage {
     /// The structure's true volume on the grid (voxels whose centre lies in it), m^3.
     pub true_volume_m3: f64,
@@ -520,13 +559,7 @@ mod tests {
 
     #[test]
     fn the_intensity_volume_is_the_mean_of_the_pixels_in_each_voxel() {
-        let grid = VoxelGrid::covering(
-            Point3::new(-0.02, -0.002, -0.05),
-            Point3::new(0.02, 0.002, 0.0),
-            0.002,
-        );
-        let mut r = Reconstruction::new(grid, 0.001);
-        let c = image();
+        let (mut r, c) = (thin_slab(), image());
         let pose = probe_at(0.0);
         r.insert(
             &c,
@@ -627,20 +660,42 @@ mod tests {
         );
     }
 
+    /// An empty reconstruction on a 2 mm grid 4 mm thick about the image plane of [`probe_at`]`(0)`,
+    /// of 1 mm slices.
+    fn thin_slab() -> Reconstruction {
+        let grid = VoxelGrid::covering(
+            Point3::new(-0.02, -0.002, -0.05),
+            Point3::new(0.02, 0.002, 0.0),
+            0.002,
+        );
+        Reconstruction::new(grid, 0.001)
+    }
+
+    /// A mask on an `n`-cube grid: the voxels with every index in `span` for which `keep` holds.
+    fn cube_mask(
+        n: usize,
+        span: std::ops::Range<usize>,
+        keep: impl Fn(usize, usize, usize) -> bool,
+    ) -> Vec<bool> {
+        let mut mask = vec![false; n * n * n];
+        for k in span.clone() {
+            for j in span.clone() {
+                for i in span.clone() {
+                    mask[(k * n + j) * n + i] = keep(i, j, k);
+                }
+            }
+        }
+        mask
+    }
+
     #[test]
     fn holes_inside_a_structure_are_filled_and_a_notch_open_to_the_outside_is_not() {
         let dims = [7, 7, 7];
         let index = |i: usize, j: usize, k: usize| (k * 7 + j) * 7 + i;
         // A hollow 5-voxel cube (its shell one voxel thick) away from the border.
-        let mut mask = vec![false; 343];
-        for k in 1..6 {
-            for j in 1..6 {
-                for i in 1..6 {
-                    let inner = (2..5).contains(&i) && (2..5).contains(&j) && (2..5).contains(&k);
-                    mask[index(i, j, k)] = !inner;
-                }
-            }
-        }
+        let mut mask = cube_mask(7, 1..6, |i, j, k| {
+            !((2..5).contains(&i) && (2..5).contains(&j) && (2..5).contains(&k))
+        });
         let filled = fill_holes(&mask, dims);
         assert_eq!(filled.iter().filter(|&&f| f).count(), 125);
         // Open the cavity to the outside through one face: it is a notch now, and stays empty.
@@ -682,6 +737,31 @@ mod tests {
             Ok(Compounding::Trilinear)
         );
         assert!("cubic".parse::<Compounding>().is_err());
+    }
+
+    #[test]
+    fn the_surface_of_a_solid_cube_is_its_shell_and_clearing_forgets_the_frames() {
+        let dims = [6, 6, 6];
+        let index = |i: usize, j: usize, k: usize| (k * 6 + j) * 6 + i;
+        // A solid 4-voxel cube away from the border: its 64 voxels, 8 of them inside.
+        let mask = cube_mask(6, 1..5, |_, _, _| true);
+        let shell = surface_voxels(&mask, dims);
+        assert_eq!(shell.len(), 64 - 8);
+        assert!(!shell.contains(&index(2, 2, 2)) && shell.contains(&index(1, 2, 2)));
+        // At the border every voxel of the mask is on its surface.
+        assert_eq!(surface_voxels(&[true; 8], [2, 2, 2]).len(), 8);
+
+        let (mut r, c) = (thin_slab(), image());
+        r.insert(
+            &c,
+            &vec![100; c.width_px * c.height_px],
+            |_, _| true,
+            &probe_at(0.0),
+        );
+        let i = (0..r.grid.len()).find(|&i| r.grey(i).is_some()).unwrap();
+        assert_eq!(r.grey(i), Some(100.0));
+        r.clear();
+        assert!(r.imaged().iter().all(|i| !i) && r.frames == 0 && r.grey(i).is_none());
     }
 
     #[test]

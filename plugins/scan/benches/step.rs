@@ -6,6 +6,9 @@
 //!   with contact estimation, the routine, the controller and the recorder.
 //! - `control/force_impedance` and `control/force_position`: one 1 kHz controller step in contact
 //!   (Jacobian, mass matrix and null-space projector; limiter, PID and 3 IK iterations). Target: 10 us.
+//! - `reconstruct/live_insert_labelled` and `reconstruct/live_cloud`: the app's live reconstruction
+//!   of the default subject's liver at 3 mm, a curvilinear frame added by its label map, and what the
+//!   3-D view draws made from it (after 40 frames of a sweep; the worker makes it twice a second).
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -133,5 +136,31 @@ fn bench_controllers(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench, bench_controllers);
+fn bench_live_reconstruction(c: &mut Criterion) {
+    use sono_scan::reconstruct::{LIVE_VOXEL_M, StructureReconstruction};
+    use sono_scan::task::Task;
+    use sono_sim::subject::Subject;
+    const PROBE: &str = "curvilinear_c5_2";
+    let subject = Subject::load(&sono_sim::assets::subject("default")).expect("default subject");
+    // A transverse sweep down the right lobe, 2.5 mm a frame.
+    let frames: Vec<_> = sono_scan::views::right_lobe_sweep(&subject, PROBE, 40, 0.0025, 0.0)
+        .expect("sweep")
+        .into_iter()
+        .map(|(_, f, pose)| (f, pose))
+        .collect();
+    let mut r = StructureReconstruction::new(Task::Liver, &subject, PROBE, LIVE_VOXEL_M)
+        .expect("reconstruction");
+    for (f, pose) in &frames {
+        r.insert_labelled(f.width, f.height, &f.pixels, &f.labels, pose);
+    }
+    let mut group = c.benchmark_group("reconstruct");
+    group.bench_function("live_cloud", |b| b.iter(|| black_box(r.cloud())));
+    let (f, pose) = &frames[20];
+    group.bench_function("live_insert_labelled", |b| {
+        b.iter(|| r.insert_labelled(f.width, f.height, &f.pixels, &f.labels, pose))
+    });
+    group.finish();
+}
+
+criterion_group!(benches, bench, bench_controllers, bench_live_reconstruction);
 criterion_main!(benches);

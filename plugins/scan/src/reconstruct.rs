@@ -17,7 +17,7 @@ use anyhow::{Context, Result, bail};
 use nalgebra::{Isometry3, Point3, Vector3};
 use serde::Serialize;
 use sono_decide::Task;
-use sono_imaging::anatomy::{AnatomyCache, AnatomyState, PatientAnatomy};
+use sono_imaging::anatomy::{AnatomyState, PatientAnatomy};
 use sono_imaging::bmode::ImagingConfig;
 use sono_imaging::reconstruct::export::{
     Rgb, SliceAxis, slice_picture, surface_picture, write_nrrd_u8,
@@ -29,10 +29,14 @@ use sono_policies::liver::{LIVER_CLASS, LiverPerception, LiverReading};
 use sono_record::messages::{Pixels, Sample, s_from_ns};
 use sono_record::reader::Episode;
 use sono_record::schema;
-use sono_sim::probe::ProbeSpec;
 use sono_sim::subject::Subject;
 
 use crate::scenario::resolve_subject;
+
+pub mod structure;
+pub use structure::{
+    ReconstructionCloud, StructureReconstruction, probe_image, structure_of, truth_mask,
+};
 
 /// Where a pixel's structure label comes from.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
@@ -143,10 +147,11 @@ pub struct EpisodeReconstruction {
 
 /// The recorded probe poses, in time order: the arm's kinematics, or the simulation's pose where an
 /// episode has no kinematic one.
-struct Track(Vec<(f64, Isometry3<f64>)>);
+#[derive(Clone, Debug)]
+pub struct Track(Vec<(f64, Isometry3<f64>)>);
 
 impl Track {
-    fn of(episode: &Episode) -> Result<Self> {
+    pub fn of(episode: &Episode) -> Result<Self> {
         let pick = |kinematic: bool| -> Vec<(f64, Isometry3<f64>)> {
             episode
                 .samples
@@ -173,7 +178,7 @@ impl Track {
     }
 
     /// The pose at `t_s`, interpolated between the recorded ones; `None` outside their span.
-    fn at(&self, t_s: f64) -> Option<Isometry3<f64>> {
+    pub fn at(&self, t_s: f64) -> Option<Isometry3<f64>> {
         let v = &self.0;
         let i = v.partition_point(|(t, _)| *t < t_s);
         if i < v.len() && (v[i].0 - t_s).abs() < 1e-9 {
@@ -190,16 +195,8 @@ impl Track {
     }
 }
 
-/// The structure a task follows.
-fn structure_of(task: Task) -> (Label, &'static str) {
-    match task {
-        Task::Liver => (Label::Liver, "liver"),
-        Task::Carotid => (Label::CommonCarotid, "common_carotid"),
-    }
-}
-
 /// The grid over the true structure and everything the frames image.
-fn grid_for(
+pub(crate) fn grid_for(
     task: Task,
     subject: &Subject,
     anatomy: &PatientAnatomy,
@@ -271,12 +268,10 @@ pub fn reconstruct_episode(
             path.display()
         )
     })?;
-    let (label, structure_name) = structure_of(task);
+    let (_, structure_name) = structure_of(task);
     let subject = resolve_subject(&meta.subject, Some(&meta.split), meta.subject_seed)
         .with_context(|| format!("{}: subject `{}`", path.display(), meta.subject))?;
-    let probe = ProbeSpec::load(&sono_sim::assets::probe(&meta.probe))
-        .with_context(|| format!("{}: probe `{}`", path.display(), meta.probe))?;
-    let config = ImagingConfig::for_probe(&probe);
+    let config = probe_image(&meta.probe).with_context(|| path.display().to_string())?;
     let perception = match options.labels {
         LabelSource::Truth => None,
         LabelSource::Model if task != Task::Liver => bail!(
@@ -309,8 +304,10 @@ pub fn reconstruct_episode(
         .flat_map(|pose| image_corners.iter().map(move |p| pose * p))
         .collect();
     let grid = grid_for(task, &subject, &anatomy, &corners, options.voxel_m);
-    let mut r =
-        Reconstruction::with_compounding(grid, config.slice_thickness_m(), options.compounding);
+    let truth_started = Instant::now();
+    let mut s =
+        StructureReconstruction::on_grid(task, anatomy, config.clone(), grid, options.compounding);
+    let truth_s = truth_started.elapsed().as_secs_f64();
     let (mut used, mut without_pose) = (0usize, 0usize);
     for (t_s, image) in &frames {
         let Pixels::Mono8(pixels) = &image.pixels else {
@@ -320,7 +317,7 @@ pub fn reconstruct_episode(
             );
         };
         let (w, h) = (image.width as usize, image.height as usize);
-        if (w, h) != (config.width_px, config.height_px) || pixels.len() != w * h {
+        if !s.fits(w, h, pixels) {
             bail!(
                 "{}: the ultrasound frame at {t_s:.3} s is {w} x {h}; probe `{}` forms {} x {}",
                 path.display(),
@@ -334,40 +331,31 @@ pub fn reconstruct_episode(
             continue;
         };
         match &perception {
-            None => {
-                let frame = anatomy.frame(&AnatomyState {
-                    time_s: *t_s,
-                    pressing_force_n: 0.0,
-                });
-                let cache = std::cell::RefCell::new(AnatomyCache::default());
-                let shows = |_, p: &Point3<f64>| {
-                    anatomy.tissue_at(p, &frame, &mut cache.borrow_mut()).1 == label
-                };
-                r.insert(&config, pixels, shows, &pose);
-            }
+            None => s.insert_recorded(w, h, pixels, *t_s, &pose),
             Some(model) => {
                 let reading = model.read(pixels, w, h);
-                r.insert(
-                    &config,
+                s.insert_segmented(
+                    w,
+                    h,
                     pixels,
-                    |k, _| reading.class_at(k, w, h) == LIVER_CLASS,
+                    |k| reading.class_at(k, w, h) == LIVER_CLASS,
                     &pose,
-                );
+                )
             }
-        }
+        };
         used += 1;
     }
-    let compound_s = started.elapsed().as_secs_f64();
+    let compound_s = started.elapsed().as_secs_f64() - truth_s;
 
     let started = Instant::now();
-    let truth = truth_mask(&anatomy, &r.grid, label);
-    let structure_filled = r.structure_filled();
-    let cov = coverage(&r, &truth, &structure_filled);
+    let structure_filled = s.reconstruction.structure_filled();
+    let cov = s.coverage_with(&structure_filled);
+    let r = &s.reconstruction;
     let surface = SurfaceMesh::of_mask(&r.grid, &structure_filled, options.smoothing_iterations);
     let surface_volume_m3 = surface.volume_m3();
     let carotid = (task == Task::Carotid)
-        .then(|| carotid_report(&r.grid, &structure_filled, &subject, &anatomy));
-    let surface_s = started.elapsed().as_secs_f64();
+        .then(|| carotid_report(&r.grid, &structure_filled, &subject, s.anatomy()));
+    let surface_s = truth_s + started.elapsed().as_secs_f64();
     let span = frames.last().map_or(0.0, |f| f.0) - frames[0].0;
     let report = ReconstructionReport {
         episode: path.to_path_buf(),
@@ -399,20 +387,14 @@ pub fn reconstruct_episode(
         compound_s,
         surface_s,
     };
+    let (reconstruction, truth) = s.into_parts();
     Ok(EpisodeReconstruction {
-        reconstruction: r,
+        reconstruction,
         structure_filled,
         truth,
         surface,
         report,
     })
-}
-
-/// Whether each voxel centre of `grid` lies in the structure `label` marks, at end-exhale.
-pub fn truth_mask(anatomy: &PatientAnatomy, grid: &VoxelGrid, label: Label) -> Vec<bool> {
-    let end_exhale = anatomy.frame(&AnatomyState::default());
-    let mut cache = AnatomyCache::default();
-    grid.mask(|p| anatomy.tissue_at(p, &end_exhale, &mut cache).1 == label)
 }
 
 /// The coverage of `subject`'s true liver by `r`.
@@ -436,9 +418,7 @@ pub struct LiveReconstruction {
 impl LiveReconstruction {
     /// Over `subject`'s abdomen at [`LIVE_VOXEL_M`], for frames of `probe` (an asset name).
     pub fn over_abdomen(subject: &Subject, probe: &str) -> Result<Self> {
-        let spec = ProbeSpec::load(&sono_sim::assets::probe(probe))
-            .with_context(|| format!("probe `{probe}`"))?;
-        let image = ImagingConfig::for_probe(&spec);
+        let image = probe_image(probe)?;
         let r = Reconstruction::new(
             VoxelGrid::over_abdomen(subject, LIVE_VOXEL_M),
             image.slice_thickness_m(),
@@ -676,23 +656,30 @@ fn slices_png(e: &EpisodeReconstruction, intensity: &[Option<f32>]) -> image::Rg
 #[cfg(test)]
 mod tests {
     use super::*;
-    use sono_imaging::views::{LIVER_VIEW_FORCE_N, SkinPose, ViewSpec};
     use sono_record::messages::Image;
     use sono_record::writer::{EpisodeMeta, EpisodeResult, EpisodeWriter, RecorderConfig};
-    use sono_sim::patient::body::PatientBody;
 
     const PROBE: &str = "curvilinear_c5_2";
 
-    /// A recorded transverse sweep down the default subject's right lobe: `frames` frames 5 mm apart
-    /// from 1 cm below the xiphoid, 6 cm right of the midline, with the kinematic pose of each (still
-    /// views pressed onto the skin at 12 N), gated to end-exhale: one frame a breath, so that the
-    /// liver stands where the truth has it. Returns the breathing period (s).
-    fn record_sweep(path: &Path, frames: usize) -> f64 {
-        let subject = Subject::load(&sono_sim::assets::subject("default")).unwrap();
-        let period_s = 60.0 / subject.breathing.rate_per_min;
-        let body = PatientBody::from_subject(&subject);
-        let anatomy = PatientAnatomy::new(&subject);
-        let imager = crate::views::ViewImager::new(PROBE).unwrap();
+    fn default_subject() -> Subject {
+        Subject::load(&sono_sim::assets::subject("default")).unwrap()
+    }
+
+    /// One breath of `subject` (s).
+    fn breath_s(subject: &Subject) -> f64 {
+        60.0 / subject.breathing.rate_per_min
+    }
+
+    /// [`crate::views::right_lobe_sweep`] of the default subject, 5 mm a frame, one frame a breath.
+    fn sweep_frames(
+        frames: usize,
+    ) -> Vec<(f64, sono_imaging::bmode::UltrasoundFrame, Isometry3<f64>)> {
+        let subject = default_subject();
+        crate::views::right_lobe_sweep(&subject, PROBE, frames, 0.005, breath_s(&subject)).unwrap()
+    }
+
+    /// [`sweep_frames`] recorded with the kinematic pose of each frame.
+    fn record_sweep(path: &Path, frames: usize) {
         let meta = EpisodeMeta {
             task: "liver".into(),
             subject: "default".into(),
@@ -701,19 +688,8 @@ mod tests {
             ..EpisodeMeta::default()
         };
         let mut w = EpisodeWriter::create(path, &meta, RecorderConfig::default()).unwrap();
-        for i in 0..frames {
-            let pose = SkinPose {
-                x_m: subject.torso.xiphoid_x_m - 0.01 - 0.005 * i as f64,
-                y_m: 0.06,
-                heading_deg: 0.0,
-                tilt_deg: 0.0,
-                fan_deg: 0.0,
-                force_n: LIVER_VIEW_FORCE_N,
-                probe: PROBE,
-            };
-            let spec = ViewSpec::on_skin(&body, &pose).unwrap();
-            let t_s = period_s * i as f64;
-            let (frame, world_from_probe) = imager.render(&anatomy, &body, &spec, t_s, 7);
+        let mut end_s = 0.0;
+        for (t_s, frame, world_from_probe) in sweep_frames(frames) {
             let t_ns = sono_record::messages::ns_from_s(t_s);
             w.write(t_ns, &Sample::ProbePoseKinematic(world_from_probe))
                 .unwrap();
@@ -726,14 +702,14 @@ mod tests {
                 }),
             )
             .unwrap();
+            end_s = t_s;
         }
         w.finish(&EpisodeResult {
             success: true,
-            duration_s: period_s * frames as f64,
+            duration_s: end_s,
             notes: String::new(),
         })
         .unwrap();
-        period_s
     }
 
     /// The Python that reads NRRD with pynrrd: `SONODOJO_PYTHON` (the README's test command sets it
@@ -756,7 +732,8 @@ mod tests {
     fn a_recorded_sweep_is_reconstructed_and_its_volume_reads_back_in_pynrrd() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("sweep.mcap");
-        let period_s = record_sweep(&path, 24);
+        record_sweep(&path, 24);
+        let period_s = breath_s(&default_subject());
         let options = ReconstructOptions {
             voxel_m: 0.004,
             ..ReconstructOptions::default()
@@ -853,6 +830,60 @@ mod tests {
             u8::from(e.reconstruction.imaged()[v])
         };
         assert_eq!(read["value_at_1_2_3"].as_u64(), Some(u64::from(want)));
+    }
+
+    #[test]
+    fn the_structure_grows_frame_by_frame_and_its_cloud_shows_what_is_left() {
+        use sono_imaging::reconstruct::surface_voxels;
+        let subject = default_subject();
+        let mut live = StructureReconstruction::new(Task::Liver, &subject, PROBE, 0.004).unwrap();
+        let dims = live.reconstruction.grid.dims;
+        let empty = live.cloud();
+        assert!(empty.surface.is_empty() && empty.frames == 0, "{empty:?}");
+        assert!(empty.coverage.imaged_share.abs() < f64::EPSILON);
+        assert_eq!(
+            empty.unimaged.len(),
+            surface_voxels(live.truth(), dims).len()
+        );
+        // The same frames labelled by their label maps (live) and by the anatomy (recorded).
+        let mut recorded = live.clone();
+        let mut last = empty.clone();
+        for (i, (t_s, f, pose)) in sweep_frames(12).iter().enumerate() {
+            assert!(live.insert_labelled(f.width, f.height, &f.pixels, &f.labels, pose));
+            assert!(recorded.insert_recorded(f.width, f.height, &f.pixels, *t_s, pose));
+            if i % 4 == 3 {
+                // Each stretch of the sweep images more, reconstructs more and leaves less.
+                let c = live.cloud();
+                assert!(
+                    c.coverage.imaged_share > last.coverage.imaged_share,
+                    "{:?}",
+                    c.coverage
+                );
+                assert!(c.surface.len() > last.surface.len());
+                assert!(c.unimaged.len() < last.unimaged.len());
+                assert_eq!(c.frames, i + 1);
+                last = c;
+            }
+        }
+        let (l, r) = (live.coverage(), recorded.coverage());
+        assert!(l.precision > 0.9, "{l:?}");
+        // The same voxels are imaged. The label maps know the ribs' acoustic shadows (the liver
+        // behind a rib is not seen: `RibShadow`), the anatomy at a point does not: the label maps
+        // reconstruct less of the liver (measured: ratio 0.310 against 0.368).
+        assert!((l.imaged_share - r.imaged_share).abs() < 1e-12);
+        assert!(
+            l.volume_ratio < r.volume_ratio && l.volume_ratio > 0.7 * r.volume_ratio,
+            "{l:?} vs {r:?}"
+        );
+        // A frame of another probe's size adds nothing.
+        let pose = Isometry3::identity();
+        assert!(!live.insert_labelled(10, 10, &[0; 100], &[0; 100], &pose));
+        assert!(!live.insert_recorded(10, 10, &[0; 100], 0.0, &pose));
+        assert_eq!(live.reconstruction.frames, 12);
+        live.clear();
+        let cleared = live.cloud();
+        assert!(cleared.surface.is_empty() && cleared.frames == 0);
+        assert_eq!(cleared.unimaged.len(), empty.unimaged.len());
     }
 
     #[test]

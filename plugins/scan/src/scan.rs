@@ -537,6 +537,11 @@ impl ScanApp {
         &self.app.world().resource::<Sim>().0
     }
 
+    /// The probe's asset name (`assets/probes/NAME.toml`; the spec's `name` is for display).
+    pub fn probe_asset(&self) -> &str {
+        &self.scenario.probe
+    }
+
     pub fn routine(&self) -> &ContactRoutine {
         &self.app.world().resource::<ActiveRoutine>().routine
     }

@@ -84,3 +84,37 @@ pub fn render_view(subject: &Subject, spec: &ViewSpec, seed: u64) -> Result<Ultr
         .render(&PatientAnatomy::new(subject), &body, spec, 0.0, seed)
         .0)
 }
+
+/// A transverse sweep down `subject`'s right liver lobe with the convex probe `probe`: `frames` still
+/// views `step_m` apart from 1 cm below the xiphoid toward the feet, 6 cm right of the midline, pressed
+/// onto the skin at [`LIVER_VIEW_FORCE_N`](sono_imaging::views::LIVER_VIEW_FORCE_N); frame `i` at
+/// `i * period_s` of the breath (one frame a breath gates them to end-exhale). Each frame with its
+/// instant and the pose the probe took.
+pub fn right_lobe_sweep(
+    subject: &Subject,
+    probe: &'static str,
+    frames: usize,
+    step_m: f64,
+    period_s: f64,
+) -> Result<Vec<(f64, UltrasoundFrame, nalgebra::Isometry3<f64>)>> {
+    let body = PatientBody::from_subject(subject);
+    let anatomy = PatientAnatomy::new(subject);
+    let imager = ViewImager::new(probe)?;
+    (0..frames)
+        .map(|i| {
+            let pose = sono_imaging::views::SkinPose {
+                x_m: subject.torso.xiphoid_x_m - 0.01 - step_m * i as f64,
+                y_m: 0.06,
+                heading_deg: 0.0,
+                tilt_deg: 0.0,
+                fan_deg: 0.0,
+                force_n: sono_imaging::views::LIVER_VIEW_FORCE_N,
+                probe,
+            };
+            let spec = pose_spec(subject, &pose)?;
+            let t_s = period_s * i as f64;
+            let (frame, world_from_probe) = imager.render(&anatomy, &body, &spec, t_s, 7);
+            Ok((t_s, frame, world_from_probe))
+        })
+        .collect()
+}
