@@ -197,6 +197,11 @@ enum Command {
         #[arg(long, default_value_t = 10)]
         smoothing: usize,
     },
+    /// Export recorded episodes to another format.
+    Export {
+        #[command(subcommand)]
+        format: ExportFormat,
+    },
     /// Rewrite an episode cut short (recorder killed) as a valid, indexed MCAP with all it holds.
     Recover { input: PathBuf, output: PathBuf },
     /// Demonstrate with a gamepad, SpaceMouse or haptic device in real time; the device's buttons start,
@@ -231,12 +236,38 @@ enum Command {
     /// Evaluate decision makers (`--task carotid --methods vs,hold`) or the landmark encoder
     /// (`--task landmarks`) on a split's subjects; writes JSON and a markdown table to --out.
     Eval(eval::EvalArgs),
+    /// Put the shards of a sharded `eval --task carotid --shard I/N` together: each shard's output
+    /// folder's carotid.json into OUT's carotid.json and carotid.md, as one unsharded run writes them.
+    Merge {
+        /// The shards' output folders (every shard of the split once, in any order).
+        #[arg(required = true)]
+        shards: Vec<PathBuf>,
+        #[arg(long, default_value = "out/eval")]
+        out: PathBuf,
+    },
     /// Print a generated subject as a preset TOML (save it under assets/subjects/ to reuse it).
     Subject {
         #[arg(long, value_parser = ["train", "val", "unseen"], default_value = "train")]
         split: String,
         #[arg(long, default_value_t = 0)]
         seed: u64,
+    },
+}
+
+#[derive(Subcommand, Debug)]
+enum ExportFormat {
+    /// A LeRobot v3.0 data set (meta/info.json, tasks, episodes, stats, Parquet data with inline PNG
+    /// images): one row per decision, the observation a policy had (ultrasound, wrist camera, probe
+    /// pose, wrench, joints) and the action it took. LeRobot loads it with
+    /// `LeRobotDataset(repo_id, root=DATASET_DIR)`.
+    Lerobot {
+        /// A folder of episodes (`.mcap`, by name): `collect`'s or `eval --record`'s.
+        episodes: PathBuf,
+        #[arg(long, default_value = "out/lerobot")]
+        out: PathBuf,
+        /// Rows per second: the decision rate (10 Hz).
+        #[arg(long, default_value_t = 10)]
+        fps: u32,
     },
 }
 
@@ -523,6 +554,12 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out(&serde_json::to_string_pretty(&outcome)?);
             Ok(())
         }
+        Command::Export {
+            format: ExportFormat::Lerobot { episodes, out, fps },
+        } => {
+            outln!("{}", sono_scan::lerobot::export(&episodes, &out, fps)?);
+            Ok(())
+        }
         Command::Reconstruct {
             episode,
             out,
@@ -590,6 +627,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Train { model } => train::run(model, &command_line()),
         Command::Eval(args) => eval::run(&args, &command_line()),
+        Command::Merge { shards, out } => eval::merge(&out, &shards, &command_line()),
         Command::Devices => {
             use sono_teleop::plugin::{TeleopDevices, TeleopPlugin};
             let (mut devices, mut teleop) = TeleopDevices::open(&TeleopPlugin::default());

@@ -67,6 +67,10 @@ pub struct EvalArgs {
     /// a failure can be opened in the app's replay or in Foxglove.
     #[arg(long)]
     record: bool,
+    /// Run shard I of N of the trials (`--task carotid`): trial t is shard t % N's, with every
+    /// method. `merge` puts the shards' outputs together into the unsharded run's.
+    #[arg(long, default_value = "0/1")]
+    shard: sono_scan::shard::Shard,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -83,8 +87,13 @@ impl EvalArgs {
 
 pub fn run(a: &EvalArgs, command_line: &str) -> Result<()> {
     let split: Split = a.split.parse()?;
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    if !a.shard.is_whole() && a.task != "carotid" {
+        anyhow::bail!(
+            "--shard {}: sharding is built for --task carotid, not yet for --task {}",
+            a.shard,
+            a.task
+        );
+    }
     let start = std::time::Instant::now();
     let (json, table) = match a.task.as_str() {
         "carotid" => carotid(a, split)?,
@@ -93,16 +102,37 @@ pub fn run(a: &EvalArgs, command_line: &str) -> Result<()> {
         "liver" => protocol::evaluate(a, split, a.max_s.unwrap_or(600.0))?,
         _ => landmarks(a, split)?,
     };
+    write(
+        &a.out,
+        &a.task,
+        command_line,
+        start.elapsed().as_secs_f64(),
+        json,
+        &table,
+    )
+}
+
+/// Writes `OUT/TASK.json` (the command, its wall time and the result) and `OUT/TASK.md` (the table),
+/// and prints the table.
+fn write(
+    out: &std::path::Path,
+    task: &str,
+    command_line: &str,
+    wall_s: f64,
+    result: serde_json::Value,
+    table: &str,
+) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let report = Report {
         command: command_line.to_string(),
-        wall_s: start.elapsed().as_secs_f64(),
-        result: json,
+        wall_s,
+        result,
     };
-    let json_path = a.out.join(format!("{}.json", a.task));
+    let json_path = out.join(format!("{task}.json"));
     std::fs::write(&json_path, serde_json::to_string_pretty(&report)? + "\n")
         .with_context(|| format!("cannot write {}", json_path.display()))?;
-    let table_path = a.out.join(format!("{}.md", a.task));
-    std::fs::write(&table_path, &table)
+    let table_path = out.join(format!("{task}.md"));
+    std::fs::write(&table_path, table)
         .with_context(|| format!("cannot write {}", table_path.display()))?;
     println!("{table}");
     println!(
@@ -114,7 +144,39 @@ pub fn run(a: &EvalArgs, command_line: &str) -> Result<()> {
     Ok(())
 }
 
-#[derive(Serialize)]
+/// `merge OUT SHARD_DIR...`: the shards' carotid evaluations (each `SHARD_DIR/carotid.json`) into
+/// the unsharded run's JSON and table in `OUT`; its wall time is the shards' summed.
+pub fn merge(out: &std::path::Path, shards: &[PathBuf], command_line: &str) -> Result<()> {
+    let mut parts = Vec::new();
+    let mut wall_s = 0.0;
+    for dir in shards {
+        let path = dir.join("carotid.json");
+        let text = std::fs::read_to_string(&path).with_context(|| {
+            format!(
+                "cannot read {} (a shard's `eval --task carotid` output)",
+                path.display()
+            )
+        })?;
+        let report: Report = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not an evaluation's output", path.display()))?;
+        let evaluation: sono_scan::eval::Evaluation = serde_json::from_value(report.result)
+            .with_context(|| format!("{}: not a carotid evaluation", path.display()))?;
+        wall_s += report.wall_s;
+        parts.push(evaluation);
+    }
+    let merged = sono_scan::eval::Evaluation::merge(parts)?;
+    let table = merged.table();
+    write(
+        out,
+        "carotid",
+        command_line,
+        wall_s,
+        serde_json::to_value(&merged)?,
+        &table,
+    )
+}
+
+#[derive(Serialize, serde::Deserialize)]
 struct Report {
     command: String,
     wall_s: f64,
@@ -130,11 +192,13 @@ fn carotid(a: &EvalArgs, split: Split) -> Result<(serde_json::Value, String)> {
         first_subject_seed: a.first_subject_seed,
         max_driven_s: a.max_s.unwrap_or(40.0),
         record: a.record.then(|| a.out.join("episodes")),
+        shard: a.shard,
     };
     if let Some(dir) = &plan.record {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    let bar = bar(a.quiet, a.trials * a.methods.len() as u64, "trials");
+    let mine = (0..a.trials).filter(|t| a.shard.holds(*t)).count() as u64;
+    let bar = bar(a.quiet, mine * a.methods.len() as u64, "trials");
     let evaluation = evaluate_policies(&plan, &PolicyRegistry::builtin(), a.jobs, |done| {
         bar.set_position(done as u64)
     })?;

@@ -8,7 +8,7 @@ use crate::explain::{Explanation, PlannedPath};
 use crate::observation::Observation;
 
 /// The scan tasks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Task {
     /// Transverse carotid scan from the lower neck to the bifurcation (UltraDP).

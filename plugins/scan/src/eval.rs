@@ -15,8 +15,8 @@
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-use anyhow::Result;
-use serde::Serialize;
+use anyhow::{Result, bail};
+use serde::{Deserialize, Serialize};
 use sono_decide::Task;
 use sono_record::prelude::{EpisodeRecorder, EpisodeResult, RecorderConfig};
 use sono_sim::subject::{Split, Subject};
@@ -29,6 +29,7 @@ use crate::decide::{
 use crate::demo::scripted_sonographer;
 use crate::metrics::wilson_95;
 use crate::policies::PolicyRegistry;
+use crate::shard::{Shard, check_complete};
 use crate::task::demo_scenario;
 
 /// UltraDP's success threshold on the share of centred frames.
@@ -38,7 +39,7 @@ pub const CENTRED_SHARE_FOR_SUCCESS: f64 = 0.6;
 pub const STOP_AT_BIFURCATION_S: f64 = 1.0;
 
 /// What to evaluate.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EvalPlan {
     pub task: Task,
     pub methods: Vec<String>,
@@ -50,6 +51,10 @@ pub struct EvalPlan {
     /// Record every trial's episode to MCAP in this folder (`eval --record`), its verdict in the
     /// episode's result.
     pub record: Option<std::path::PathBuf>,
+    /// The trials this run takes: those whose number the shard holds (every method of a trial runs
+    /// in the same shard, so that the subject's expert scan is made once).
+    #[serde(default)]
+    pub shard: Shard,
 }
 
 impl EvalPlan {
@@ -95,7 +100,7 @@ impl EvalPlan {
 }
 
 /// One trial of one method.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Trial {
     pub method: String,
     pub trial: u64,
@@ -170,7 +175,7 @@ impl Trial {
 }
 
 /// A method's figures over its trials (means over trials).
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MethodSummary {
     pub method: String,
     pub trials: u64,
@@ -251,7 +256,7 @@ pub fn failure_kind(why: &str) -> String {
 }
 
 /// The evaluation's result: the plan, each method's summary and every trial.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Evaluation {
     pub plan: EvalPlan,
     pub methods: Vec<MethodSummary>,
@@ -259,6 +264,61 @@ pub struct Evaluation {
 }
 
 impl Evaluation {
+    /// `plan`'s evaluation from its trials: in the work's order (trial by trial, each method in
+    /// the plan's order), summarised per method.
+    fn of(plan: EvalPlan, mut trials: Vec<Trial>) -> Self {
+        let order = |t: &Trial| {
+            let m = plan.methods.iter().position(|m| *m == t.method);
+            (t.trial, m)
+        };
+        trials.sort_by_key(order);
+        let methods = plan
+            .methods
+            .iter()
+            .map(|m| {
+                let mine: Vec<Trial> = trials.iter().filter(|t| &t.method == m).cloned().collect();
+                MethodSummary::of(m, &mine)
+            })
+            .collect();
+        Self {
+            plan,
+            methods,
+            trials,
+        }
+    }
+
+    /// The shards of one sweep as the unsharded run gives it: every shard of one count once, of the
+    /// same plan otherwise (each may record its episodes elsewhere: the merged plan names the folder
+    /// only when they all used one); their trials together, summarised again.
+    pub fn merge(parts: Vec<Evaluation>) -> Result<Evaluation> {
+        let shards: Vec<Shard> = parts.iter().map(|p| p.plan.shard).collect();
+        check_complete(&shards).map_err(|e| anyhow::anyhow!("cannot merge: {e}"))?;
+        // The same evaluation but for the shard and where each recorded its episodes.
+        let bare = |p: &EvalPlan| EvalPlan {
+            shard: Shard::WHOLE,
+            record: None,
+            ..p.clone()
+        };
+        let mut plan = bare(&parts[0].plan);
+        let records: Vec<_> = parts.iter().map(|p| p.plan.record.clone()).collect();
+        if records.iter().all(|r| *r == records[0]) {
+            plan.record = records[0].clone();
+        }
+        for p in &parts {
+            let other = bare(&p.plan);
+            if other != bare(&plan) {
+                bail!(
+                    "cannot merge: shard {} ran another evaluation ({:?} against {:?})",
+                    p.plan.shard,
+                    other,
+                    plan
+                );
+            }
+        }
+        let trials: Vec<Trial> = parts.into_iter().flat_map(|p| p.trials).collect();
+        Ok(Self::of(plan, trials))
+    }
+
     /// The summary as a markdown table.
     pub fn table(&self) -> String {
         let mut t = String::from(
@@ -363,6 +423,7 @@ pub fn evaluate(
     // has been compared with them.
     let methods = plan.methods.len();
     let work: Vec<(usize, u64)> = (0..plan.trials)
+        .filter(|t| plan.shard.holds(*t))
         .flat_map(|t| (0..methods).map(move |m| (m, t)))
         .collect();
     let experts = ExpertFrames::new(plan, methods);
@@ -428,24 +489,60 @@ pub fn evaluate(
         .into_iter()
         .map(|r| r.expect("every trial ran"))
         .collect::<Result<Vec<_>>>()?;
-    let methods = plan
-        .methods
-        .iter()
-        .map(|m| {
-            let mine: Vec<Trial> = trials.iter().filter(|t| &t.method == m).cloned().collect();
-            MethodSummary::of(m, &mine)
-        })
-        .collect();
-    Ok(Evaluation {
-        plan: plan.clone(),
-        methods,
-        trials,
-    })
+    Ok(Evaluation::of(plan.clone(), trials))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Three trials of `hold` (1 s driven each) on validation subjects, split `shard`.
+    fn hold_plan(shard: Shard) -> EvalPlan {
+        EvalPlan {
+            task: Task::Carotid,
+            methods: vec!["hold".into()],
+            split: Split::Val,
+            trials: 3,
+            first_subject_seed: 11,
+            max_driven_s: 1.0,
+            record: None,
+            shard,
+        }
+    }
+
+    #[test]
+    fn shards_of_an_evaluation_merge_into_the_unsharded_run() {
+        let registry = PolicyRegistry::builtin();
+        let whole = evaluate(&hold_plan(Shard::WHOLE), &registry, 1, |_| {}).unwrap();
+        assert_eq!(whole.trials.len(), 3);
+        let parts: Vec<Evaluation> = Shard::all(2)
+            .map(|s| evaluate(&hold_plan(s), &registry, 1, |_| {}).unwrap())
+            .collect();
+        // Shard 0 of 2 takes trials 0 and 2, shard 1 trial 1.
+        let trials = |e: &Evaluation| e.trials.iter().map(|t| t.trial).collect::<Vec<_>>();
+        assert_eq!(
+            (trials(&parts[0]), trials(&parts[1])),
+            (vec![0, 2], vec![1])
+        );
+        // In either order, through JSON (as `merge` reads the shards' files).
+        let through_json = |e: &Evaluation| -> Evaluation {
+            serde_json::from_str(&serde_json::to_string(e).unwrap()).unwrap()
+        };
+        let merged =
+            Evaluation::merge(vec![through_json(&parts[1]), through_json(&parts[0])]).unwrap();
+        assert_eq!(
+            serde_json::to_value(&merged).unwrap(),
+            serde_json::to_value(&whole).unwrap()
+        );
+        assert_eq!(merged.table(), whole.table());
+        // A missing shard, or a shard of another evaluation, is refused.
+        let e = Evaluation::merge(vec![parts[0].clone()]).unwrap_err();
+        assert!(e.to_string().contains("1/2 is missing"), "{e}");
+        let mut other = parts[1].clone();
+        other.plan.max_driven_s = 2.0;
+        let e = Evaluation::merge(vec![parts[0].clone(), other]).unwrap_err();
+        assert!(e.to_string().contains("another evaluation"), "{e}");
+    }
 
     #[test]
     fn failures_of_one_kind_count_together_apart_from_other_kinds() {

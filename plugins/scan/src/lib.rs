@@ -29,6 +29,7 @@ pub mod demo_chunks;
 pub mod eval;
 pub mod hand;
 pub mod landmark_frames;
+pub mod lerobot;
 pub mod live;
 pub mod liver;
 pub mod liver_frames;
@@ -42,6 +43,7 @@ pub mod region;
 pub mod replay;
 pub mod scan;
 pub mod scenario;
+pub mod shard;
 pub mod sonographer;
 pub mod status;
 pub mod task;
@@ -52,3 +54,40 @@ pub mod views;
 #[cfg(doctest)]
 #[doc = include_str!("../../../README.md")]
 pub struct ReadmeDoctests;
+
+/// What the independent reader `tests/python/SCRIPT` prints (JSON) about `file`, run by the Python
+/// that imports `modules`: `SONODOJO_PYTHON` (the README's test command sets it to the virtual
+/// environment it installs them into), else `python3`. `packages` names them for the error.
+#[cfg(test)]
+pub(crate) fn read_with_python(
+    script: &str,
+    modules: &str,
+    packages: &str,
+    file: &std::path::Path,
+) -> serde_json::Value {
+    let python = std::env::var("SONODOJO_PYTHON").unwrap_or_else(|_| "python3".into());
+    let ok = std::process::Command::new(&python)
+        .args(["-c", &format!("import {modules}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(
+        ok,
+        "`{python}` cannot import {modules}: run the README's test command (.ci/test installs \
+         {packages}), or `pip install {packages}` and set SONODOJO_PYTHON"
+    );
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/python")
+        .join(script);
+    let run = std::process::Command::new(&python)
+        .arg(&script)
+        .arg(file)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}: {}",
+        script.display(),
+        String::from_utf8_lossy(&run.stderr)
+    );
+    serde_json::from_slice(&run.stdout).unwrap()
+}

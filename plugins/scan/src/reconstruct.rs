@@ -712,22 +712,6 @@ mod tests {
         .unwrap();
     }
 
-    /// The Python that reads NRRD with pynrrd: `SONODOJO_PYTHON` (the README's test command sets it
-    /// to the virtual environment it installs pynrrd into), else `python3`.
-    fn python_with_pynrrd() -> String {
-        let python = std::env::var("SONODOJO_PYTHON").unwrap_or_else(|_| "python3".into());
-        let ok = std::process::Command::new(&python)
-            .args(["-c", "import nrrd, numpy"])
-            .status()
-            .is_ok_and(|s| s.success());
-        assert!(
-            ok,
-            "`{python}` cannot import pynrrd: run the README's test command (.ci/test installs it), or \
-             `pip install pynrrd` and set SONODOJO_PYTHON"
-        );
-        python
-    }
-
     #[test]
     fn a_recorded_sweep_is_reconstructed_and_its_volume_reads_back_in_pynrrd() {
         let dir = tempfile::tempdir().unwrap();
@@ -778,19 +762,12 @@ mod tests {
         assert_eq!(metrics["label_source"], "truth");
 
         // The independent reader.
-        let python = python_with_pynrrd();
-        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/python/read_nrrd.py");
-        let run = std::process::Command::new(&python)
-            .arg(&script)
-            .arg(out.join("structure.nrrd"))
-            .output()
-            .unwrap();
-        assert!(
-            run.status.success(),
-            "{}",
-            String::from_utf8_lossy(&run.stderr)
+        let read = crate::read_with_python(
+            "read_nrrd.py",
+            "nrrd, numpy",
+            "pynrrd",
+            &out.join("structure.nrrd"),
         );
-        let read: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
         let grid = &e.reconstruction.grid;
         assert_eq!(read["sizes"], serde_json::json!(grid.dims));
         assert_eq!(read["shape"], serde_json::json!(grid.dims));

@@ -540,6 +540,7 @@ fn an_evaluation_records_each_trial_with_its_verdict() {
         first_subject_seed: 3,
         max_driven_s: 1.5,
         record: Some(dir.path().to_path_buf()),
+        shard: sono_scan::shard::Shard::WHOLE,
     };
     let evaluation = evaluate(&plan, &PolicyRegistry::builtin(), 1, |_| {}).unwrap();
     let trial = &evaluation.trials[0];
