@@ -470,8 +470,37 @@ fn write_parquet(path: &Path, batch: &RecordBatch) -> Result<()> {
     Ok(())
 }
 
+/// An earlier export in `out` is removed (its `data/` and `meta/`, so that no file of it is left for
+/// LeRobot to load with the new one); a folder that holds anything else is refused.
+fn clear_earlier_export(out: &Path) -> Result<()> {
+    let Ok(mut entries) = std::fs::read_dir(out) else {
+        return Ok(());
+    };
+    if entries.next().is_none() {
+        return Ok(());
+    }
+    let earlier = std::fs::read_to_string(out.join("meta/info.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+        .is_some_and(|v| v["codebase_version"].is_string());
+    if !earlier {
+        bail!(
+            "{}: the folder holds other files, not an earlier export; give an empty or new --out",
+            out.display()
+        );
+    }
+    for sub in ["data", "meta"] {
+        let p = out.join(sub);
+        if p.exists() {
+            std::fs::remove_dir_all(&p)
+                .with_context(|| format!("cannot remove the earlier export's {}", p.display()))?;
+        }
+    }
+    Ok(())
+}
+
 /// Writes the episodes of `dir` (its `.mcap` files, by name) as a LeRobot v3.0 data set into `out`
-/// (created; files of an earlier export there are replaced). `fps` must be the episodes' decision
+/// (created; an earlier export there is replaced, a folder of other files refused). `fps` must be the episodes' decision
 /// rate (10 Hz): a row is a decision.
 pub fn export(dir: &Path, out: &Path, fps: u32) -> Result<ExportReport> {
     let decision_hz = (1.0 / sono_decide::DECISION_PERIOD_S).round() as u32;
@@ -489,6 +518,7 @@ pub fn export(dir: &Path, out: &Path, fps: u32) -> Result<ExportReport> {
         out: out.to_path_buf(),
         ..ExportReport::default()
     };
+    clear_earlier_export(out)?;
     create_dir(&out.join("meta/episodes/chunk-000"))?;
     let schema = data_schema();
     let mut tasks: Vec<String> = Vec::new();
@@ -942,6 +972,21 @@ mod tests {
         let mean = stats[ULTRASOUND_KEY]["mean"][0][0][0].as_f64().unwrap();
         assert!((0.0..1.0).contains(&mean), "{mean}");
         assert_eq!(stats["index"]["max"], json!([(global - 1) as f64]));
+
+        // Exporting again into the same folder replaces the export (here with one episode: no
+        // row of the earlier one is left); a folder of other files is refused.
+        let one = dir.path().join("one");
+        std::fs::create_dir(&one).unwrap();
+        let first = &episode_files(&episodes_dir).unwrap()[0];
+        std::fs::copy(first, one.join(first.file_name().unwrap())).unwrap();
+        let again = export(&one, &out, 10).unwrap();
+        assert_eq!(again.episodes, 1);
+        let info: Value =
+            serde_json::from_str(&std::fs::read_to_string(out.join("meta/info.json")).unwrap())
+                .unwrap();
+        assert_eq!(info["total_episodes"], 1);
+        let err = export(&one, &episodes_dir, 10).unwrap_err();
+        assert!(err.to_string().contains("other files"), "{err}");
 
         // Another rate is refused with the reason; so is a folder without episodes or a bad file.
         let err = export(&episodes_dir, &dir.path().join("x"), 30).unwrap_err();
