@@ -134,6 +134,10 @@ enum Command {
         /// `full` (every sample at its own rate, as a teleoperation session records).
         #[arg(long, value_parser = ["dataset", "full"], default_value = "dataset")]
         detail: String,
+        /// Collect shard I of N of the episodes: episode k is shard k % N's. Shards may write into
+        /// one folder; `merge OUT` then writes the collect.json one unsharded run writes.
+        #[arg(long, default_value = "0/1")]
+        shard: sono_scan::shard::Shard,
     },
     /// Run one episode of a registered decision maker (see README, "The decision door"): the routine
     /// makes contact, the policy drives; prints the outcome (status, the task's score) as JSON.
@@ -236,10 +240,13 @@ enum Command {
     /// Evaluate decision makers (`--task carotid --methods vs,hold`) or the landmark encoder
     /// (`--task landmarks`) on a split's subjects; writes JSON and a markdown table to --out.
     Eval(eval::EvalArgs),
-    /// Put the shards of a sharded `eval --task carotid --shard I/N` together: each shard's output
-    /// folder's carotid.json into OUT's carotid.json and carotid.md, as one unsharded run writes them.
+    /// Put the shards of a sharded run together, as one unsharded run writes its output: of
+    /// `eval --task carotid --shard I/N`, each shard's output folder's carotid.json into OUT's
+    /// carotid.json and carotid.md; of `collect --shard I/N`, the one folder the shards collected
+    /// into, whose collect-shard-I-of-N.json become its collect.json.
     Merge {
-        /// The shards' output folders (every shard of the split once, in any order).
+        /// The shards' output folders (every shard of the split once, in any order), or a
+        /// collection's one folder.
         #[arg(required = true)]
         shards: Vec<PathBuf>,
         #[arg(long, default_value = "out/eval")]
@@ -464,6 +471,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             seed,
             out,
             detail,
+            shard,
         } => {
             let mut collection = sono_scan::collect::Collection::new(
                 task.parse()?,
@@ -475,6 +483,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             if detail == "full" {
                 collection.detail = sono_record::plugin::Detail::Full;
             }
+            collection.shard = shard;
             let outcomes = sono_scan::collect::collect(&collection, |o| {
                 if o.task == sono_scan::task::Task::Liver {
                     let found: Vec<String> = o
@@ -627,7 +636,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Train { model } => train::run(model, &command_line()),
         Command::Eval(args) => eval::run(&args, &command_line()),
-        Command::Merge { shards, out } => eval::merge(&out, &shards, &command_line()),
+        Command::Merge { shards, out } => {
+            let collection = shards.len() == 1
+                && !shards[0].join("carotid.json").exists()
+                && std::fs::read_dir(&shards[0]).is_ok_and(|d| {
+                    d.filter_map(|e| e.ok()).any(|e| {
+                        e.file_name()
+                            .to_string_lossy()
+                            .starts_with("collect-shard-")
+                    })
+                });
+            if collection {
+                let outcomes = sono_scan::collect::merge_collection(&shards[0])?;
+                outln!(
+                    "wrote {} ({} episodes)",
+                    shards[0].join("collect.json").display(),
+                    outcomes.len()
+                );
+                Ok(())
+            } else {
+                eval::merge(&out, &shards, &command_line())
+            }
+        }
         Command::Devices => {
             use sono_teleop::plugin::{TeleopDevices, TeleopPlugin};
             let (mut devices, mut teleop) = TeleopDevices::open(&TeleopPlugin::default());

@@ -5,9 +5,9 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use bevy::app::App;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sono_imaging::plugin::ImagingPlugin;
 use sono_record::plugin::{Detail, RecordPlugin, Recording, Sink};
 use sono_record::prelude::*;
@@ -19,12 +19,13 @@ use crate::liver::{LiverConfig, PlaneVisit};
 use crate::metrics::TaskScore;
 use crate::scan::{RunLimits, ScanApp};
 use crate::scenario::{Landmark, Scenario};
+use crate::shard::{Shard, check_complete};
 use crate::sonographer::SonographerConfig;
 use crate::status::Ending;
 use crate::task::{Task, demo_scenario};
 
 /// The outcome of one demonstration.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct EpisodeOutcome {
     pub task: Task,
     pub path: PathBuf,
@@ -217,6 +218,10 @@ pub struct Collection {
     pub out: PathBuf,
     /// What the episodes keep ([`Detail::Dataset`] unless told).
     pub detail: Detail,
+    /// The episodes this run takes: episode k (subject `first_subject_seed + k`) is shard
+    /// `k % N`'s. Shards can share one folder: the episodes' names differ, and each shard writes its
+    /// own summary ([`summary_name`]) for [`merge_collection`].
+    pub shard: Shard,
 }
 
 impl Collection {
@@ -230,6 +235,7 @@ impl Collection {
             seed: 0,
             out: out.to_path_buf(),
             detail: Detail::Dataset,
+            shard: Shard::WHOLE,
         }
     }
 
@@ -251,7 +257,7 @@ pub fn collect(
     let out = &c.out;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut outcomes = Vec::with_capacity(c.episodes);
-    for k in 0..c.episodes as u64 {
+    for k in (0..c.episodes as u64).filter(|k| c.shard.holds(*k)) {
         let subject_seed = c.first_subject_seed + k;
         let subject = Subject::generate(c.split, subject_seed);
         let seed = c.seed + k;
@@ -264,8 +270,102 @@ pub fn collect(
         on_episode(&outcome);
         outcomes.push(outcome);
     }
-    let summary = out.join("collect.json");
-    std::fs::write(&summary, serde_json::to_string_pretty(&outcomes)? + "\n")
-        .with_context(|| format!("cannot write {}", summary.display()))?;
+    write_summary(&out.join(summary_name(c.shard)), &outcomes)?;
     Ok(outcomes)
+}
+
+/// The summary a collection writes: `collect.json`, or `collect-shard-I-of-N.json` for shard I/N.
+pub fn summary_name(shard: Shard) -> String {
+    if shard.is_whole() {
+        "collect.json".into()
+    } else {
+        format!("collect-shard-{}-of-{}.json", shard.index, shard.count)
+    }
+}
+
+fn write_summary(path: &Path, outcomes: &[EpisodeOutcome]) -> Result<()> {
+    std::fs::write(path, serde_json::to_string_pretty(outcomes)? + "\n")
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// The shards' summaries in `dir` (`collect-shard-I-of-N.json`, every shard once) into the
+/// `collect.json` one unsharded collection writes there, in episode order.
+pub fn merge_collection(dir: &Path) -> Result<Vec<EpisodeOutcome>> {
+    let mut shards = Vec::new();
+    let mut outcomes: Vec<EpisodeOutcome> = Vec::new();
+    let entries =
+        std::fs::read_dir(dir).with_context(|| format!("cannot read {}", dir.display()))?;
+    for entry in entries.filter_map(|e| e.ok()) {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let Some(rest) = name
+            .strip_prefix("collect-shard-")
+            .and_then(|r| r.strip_suffix(".json"))
+        else {
+            continue;
+        };
+        let shard: Shard = rest
+            .replacen("-of-", "/", 1)
+            .parse()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", entry.path().display()))?;
+        let text = std::fs::read_to_string(entry.path())
+            .with_context(|| format!("cannot read {}", entry.path().display()))?;
+        let mine: Vec<EpisodeOutcome> = serde_json::from_str(&text)
+            .with_context(|| format!("{}: not a collection's summary", entry.path().display()))?;
+        shards.push(shard);
+        outcomes.extend(mine);
+    }
+    if shards.is_empty() {
+        bail!("{}: no collect-shard-I-of-N.json to merge", dir.display());
+    }
+    check_complete(&shards).map_err(|e| anyhow::anyhow!("{}: cannot merge: {e}", dir.display()))?;
+    outcomes.sort_by_key(|o| (o.subject_seed, o.seed));
+    write_summary(&dir.join("collect.json"), &outcomes)?;
+    Ok(outcomes)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shards_of_a_collection_share_a_folder_and_merge_into_the_unsharded_summary() {
+        let dir = tempfile::tempdir().unwrap();
+        let (whole_dir, shard_dir) = (dir.path().join("whole"), dir.path().join("shards"));
+        let collection = |out: &Path, shard: Shard| Collection {
+            shard,
+            ..Collection::new(Task::Carotid, Split::Val, 2, out).seeds(30, 0)
+        };
+        let whole = collect(&collection(&whole_dir, Shard::WHOLE), |_| {}).unwrap();
+        for s in Shard::all(2) {
+            let mine = collect(&collection(&shard_dir, s), |_| {}).unwrap();
+            assert_eq!(mine.len(), 1);
+            assert!(shard_dir.join(summary_name(s)).is_file());
+        }
+        assert!(!shard_dir.join("collect.json").exists());
+        let merged = merge_collection(&shard_dir).unwrap();
+        // The same episodes, file for file (only their folder differs).
+        let as_json = |o: &[EpisodeOutcome], folder: &Path| {
+            let mut v = serde_json::to_value(o).unwrap();
+            for e in v.as_array_mut().unwrap() {
+                let p = e["path"]
+                    .as_str()
+                    .unwrap()
+                    .replace(&*folder.to_string_lossy(), "");
+                e["path"] = p.into();
+            }
+            v
+        };
+        assert_eq!(as_json(&merged, &shard_dir), as_json(&whole, &whole_dir));
+        let file: Vec<EpisodeOutcome> =
+            serde_json::from_str(&std::fs::read_to_string(shard_dir.join("collect.json")).unwrap())
+                .unwrap();
+        assert_eq!(as_json(&file, &shard_dir), as_json(&whole, &whole_dir));
+        for o in &merged {
+            assert!(o.path.is_file(), "{}", o.path.display());
+        }
+        // A missing shard is named.
+        std::fs::remove_file(shard_dir.join(summary_name(Shard::new(1, 2).unwrap()))).unwrap();
+        let e = merge_collection(&shard_dir).unwrap_err();
+        assert!(e.to_string().contains("1/2 is missing"), "{e}");
+    }
 }

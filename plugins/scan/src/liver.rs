@@ -66,7 +66,7 @@ impl Default for LiverConfig {
 }
 
 /// How a plane went.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
 pub struct PlaneVisit {
     pub plane: u8,
     pub found: bool,
