@@ -383,18 +383,7 @@ impl DataLoader {
     /// episodes whose observations cannot be rebuilt ([`episode_steps`]) are errors naming them (and
     /// the corrupt chunk, or what is missing); an episode cut short is used as far as it goes.
     pub fn open(dir: &Path, config: LoaderConfig) -> Result<Self, RecordError> {
-        let entries = std::fs::read_dir(dir).map_err(|e| RecordError::io(dir, e))?;
-        let mut paths: Vec<PathBuf> = entries
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
-            .collect();
-        paths.sort();
-        if paths.is_empty() {
-            return Err(RecordError::invalid(
-                dir,
-                "no .mcap episodes in this folder",
-            ));
-        }
+        let paths = crate::reader::episode_paths(dir)?;
         // The episodes with the lowest hashes of their names go to validation: round(fraction x n) of
         // them, at least one when there are two or more and the fraction is above zero.
         let n = paths.len();

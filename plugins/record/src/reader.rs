@@ -86,6 +86,24 @@ pub struct Episode {
     pub undecoded: usize,
 }
 
+/// The episodes of a folder: every `*.mcap` in `dir`, sorted by name; an unreadable folder, or one
+/// without any, is an error naming it.
+pub fn episode_paths(dir: &Path) -> Result<Vec<PathBuf>, RecordError> {
+    let entries = std::fs::read_dir(dir).map_err(|e| RecordError::io(dir, e))?;
+    let mut paths: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+        .collect();
+    paths.sort();
+    if paths.is_empty() {
+        return Err(RecordError::invalid(
+            dir,
+            "no .mcap episodes in this folder",
+        ));
+    }
+    Ok(paths)
+}
+
 impl Episode {
     /// Opens and decodes `path`, cut short or not; a corrupt file is an error naming the file and
     /// its first corrupt record.

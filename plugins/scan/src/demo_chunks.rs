@@ -7,7 +7,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use sono_policies::encoder::Detector;
 use sono_policies::ultradp::data::{ChunkSet, EpisodeChunks};
 use sono_policies::ultradp::features::{action_vector, step_features};
@@ -26,16 +26,7 @@ pub struct ChunkSummary {
 pub fn episode_files(dirs: &[PathBuf]) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for dir in dirs {
-        let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-            .with_context(|| format!("cannot read the episode folder {}", dir.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| p.extension().is_some_and(|e| e == "mcap"))
-            .collect();
-        files.sort();
-        if files.is_empty() {
-            bail!("{}: no .mcap episodes", dir.display());
-        }
-        out.extend(files);
+        out.extend(sono_record::reader::episode_paths(dir)?);
     }
     Ok(out)
 }
