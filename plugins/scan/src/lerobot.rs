@@ -30,7 +30,7 @@ use arrow_array::{
 use arrow_schema::{DataType, Field, Fields, Schema};
 use parquet::arrow::ArrowWriter;
 use serde_json::{Value, json};
-use sono_decide::Task;
+use sono_decide::{RgbdImage, Task, UltrasoundImage};
 use sono_record::loader::{Step, episode_steps};
 use sono_record::messages::{Image, Pixels};
 use sono_record::png_codec::{PngEffort, encode};
@@ -170,26 +170,23 @@ impl std::fmt::Display for ExportReport {
     }
 }
 
-/// One episode's exportable rows.
+/// A decision with both its frames.
+struct Row {
+    step: Step,
+    ultrasound: Arc<UltrasoundImage>,
+    wrist: Arc<RgbdImage>,
+}
+
+/// One episode's exportable rows, and the decisions left out for want of a frame.
 struct EpisodeRows {
     path: PathBuf,
     task: Task,
-    steps: Vec<Step>,
+    rows: Vec<Row>,
+    without_frames: usize,
 }
 
-/// The `.mcap` files of `dir`, sorted by name.
-pub fn episode_files(dir: &Path) -> Result<Vec<PathBuf>> {
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
-        .with_context(|| format!("cannot read the episodes folder {}", dir.display()))?
-        .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
-        .collect();
-    files.sort();
-    Ok(files)
-}
-
-/// The decisions of the episode at `path` that have both frames, with the count of those without.
-fn rows_of(path: &Path) -> Result<(Option<EpisodeRows>, usize, Option<String>)> {
+/// The decisions of the episode at `path` that have both frames (none: nothing to export).
+fn rows_of(path: &Path) -> Result<EpisodeRows> {
     let episode = Episode::open(path)?;
     let task: Task = episode
         .meta
@@ -197,27 +194,25 @@ fn rows_of(path: &Path) -> Result<(Option<EpisodeRows>, usize, Option<String>)> 
         .parse()
         .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
     let steps = episode_steps(&episode)?.steps;
-    if steps.is_empty() {
-        return Ok((None, 0, Some("no decision recorded".into())));
-    }
     let total = steps.len();
-    let steps: Vec<Step> = steps
+    let rows: Vec<Row> = steps
         .into_iter()
-        .filter(|s| s.observation.ultrasound.is_some() && s.observation.wrist.is_some())
+        .filter_map(|step| {
+            let ultrasound = step.observation.ultrasound.clone()?;
+            let wrist = step.observation.wrist.clone()?;
+            Some(Row {
+                step,
+                ultrasound,
+                wrist,
+            })
+        })
         .collect();
-    let without = total - steps.len();
-    if steps.is_empty() {
-        return Ok((None, without, Some("no decision with frames".into())));
-    }
-    Ok((
-        Some(EpisodeRows {
-            path: path.to_path_buf(),
-            task,
-            steps,
-        }),
-        without,
-        None,
-    ))
+    Ok(EpisodeRows {
+        path: path.to_path_buf(),
+        task,
+        without_frames: total - rows.len(),
+        rows,
+    })
 }
 
 /// The image column's type: the HF `datasets` Image (PNG bytes; no path).
@@ -510,10 +505,7 @@ pub fn export(dir: &Path, out: &Path, fps: u32) -> Result<ExportReport> {
              to another rate is not built (use --fps {decision_hz})"
         );
     }
-    let files = episode_files(dir)?;
-    if files.is_empty() {
-        bail!("{}: no .mcap episodes", dir.display());
-    }
+    let files = sono_record::reader::episode_paths(dir)?;
     let mut report = ExportReport {
         out: out.to_path_buf(),
         ..ExportReport::default()
@@ -529,12 +521,17 @@ pub fn export(dir: &Path, out: &Path, fps: u32) -> Result<ExportReport> {
     let mut files_written = 0usize;
     let mut index = 0usize;
     for path in &files {
-        let (rows, without, why) = rows_of(path)?;
-        report.decisions_without_frames += without;
-        let Some(rows) = rows else {
-            report.skipped.push((path.clone(), why.unwrap_or_default()));
+        let rows = rows_of(path)?;
+        report.decisions_without_frames += rows.without_frames;
+        if rows.rows.is_empty() {
+            let why = if rows.without_frames == 0 {
+                "no decision recorded"
+            } else {
+                "no decision with frames"
+            };
+            report.skipped.push((path.clone(), why.into()));
             continue;
-        };
+        }
         let text = task_text(rows.task).to_string();
         let task_index = match tasks.iter().position(|t| *t == text) {
             Some(i) => i,
@@ -544,15 +541,13 @@ pub fn export(dir: &Path, out: &Path, fps: u32) -> Result<ExportReport> {
             }
         };
         let episode_index = episodes.len();
-        let n = rows.steps.len();
-        let t0 = rows.steps[0].observation.sensed.time_s;
+        let n = rows.rows.len();
+        let t0 = rows.rows[0].step.observation.sensed.time_s;
         let (mut us, mut wrist) = (Vec::with_capacity(n), Vec::with_capacity(n));
         let (mut state, mut action) = (Vec::with_capacity(n), Vec::with_capacity(n));
         let mut timestamp = Vec::with_capacity(n);
-        for (frame_index, step) in rows.steps.iter().enumerate() {
-            let (Some(u), Some(w)) = (&step.observation.ultrasound, &step.observation.wrist) else {
-                continue;
-            };
+        for (frame_index, row) in rows.rows.iter().enumerate() {
+            let (step, u, w) = (&row.step, &row.ultrasound, &row.wrist);
             let these = ([u.height, u.width, 1], [w.height, w.width, 3]);
             match &shapes {
                 None => shapes = Some((these.0, these.1, rows.path.clone())),
@@ -890,11 +885,13 @@ mod tests {
         let rows = read["rows"].as_array().unwrap();
         let episode_rows = read["episodes"]["rows"].as_array().unwrap();
         let mut global = 0usize;
-        for (e, path) in episode_files(&episodes_dir).unwrap().iter().enumerate() {
-            let (Some(exported), _, _) = rows_of(path).unwrap() else {
-                panic!("{} has decisions", path.display());
-            };
-            let n = exported.steps.len();
+        for (e, path) in sono_record::reader::episode_paths(&episodes_dir)
+            .unwrap()
+            .iter()
+            .enumerate()
+        {
+            let exported = rows_of(path).unwrap();
+            let n = exported.rows.len();
             assert!(n >= 5, "{n} decisions with frames");
             let meta = &episode_rows[e];
             assert_eq!(meta["episode_index"], e);
@@ -903,8 +900,16 @@ mod tests {
             assert_eq!(meta["dataset_from_index"], global);
             assert_eq!(meta["dataset_to_index"], global + n);
             assert_eq!(read["rows_per_episode"][e.to_string()], n);
-            let t0 = exported.steps[0].observation.sensed.time_s;
-            for (k, step) in exported.steps.iter().enumerate() {
+            let t0 = exported.rows[0].step.observation.sensed.time_s;
+            for (
+                k,
+                Row {
+                    step,
+                    ultrasound: u,
+                    wrist: w,
+                },
+            ) in exported.rows.iter().enumerate()
+            {
                 let row = &rows[global + k];
                 assert_eq!(row["episode_index"], e);
                 assert_eq!(row["frame_index"], k);
@@ -928,10 +933,6 @@ mod tests {
                 assert_eq!(
                     f32_of(&row["timestamp"]).to_bits(),
                     ((step.observation.sensed.time_s - t0) as f32).to_bits()
-                );
-                let (u, w) = (
-                    step.observation.ultrasound.as_ref().unwrap(),
-                    step.observation.wrist.as_ref().unwrap(),
                 );
                 let sum = |p: &[u8]| p.iter().map(|&v| u64::from(v)).sum::<u64>();
                 let us = &row[ULTRASOUND_KEY];
@@ -977,7 +978,7 @@ mod tests {
         // row of the earlier one is left); a folder of other files is refused.
         let one = dir.path().join("one");
         std::fs::create_dir(&one).unwrap();
-        let first = &episode_files(&episodes_dir).unwrap()[0];
+        let first = &sono_record::reader::episode_paths(&episodes_dir).unwrap()[0];
         std::fs::copy(first, one.join(first.file_name().unwrap())).unwrap();
         let again = export(&one, &out, 10).unwrap();
         assert_eq!(again.episodes, 1);
