@@ -28,7 +28,7 @@ use sono_sim::ft_sensor::Wrench;
 use sono_sim::robot::model::{JointVector, NDOF};
 
 use crate::error::RecordError;
-use crate::messages::{Image, Pixels, Sample, TimeNs, s_from_ns};
+use crate::messages::{Image, Pixels, Sample, TimeNs, ns_from_s, s_from_ns};
 use crate::reader::{Episode, ReadStatus};
 use crate::schema::{self, TopicSpec};
 
@@ -247,6 +247,71 @@ impl Latest {
         Ok(())
     }
 
+    /// Takes in one sample of the episode at `path` (in time order); an action is handed back.
+    fn apply<'s>(
+        &mut self,
+        path: &Path,
+        t: TimeNs,
+        s: &'s Sample,
+    ) -> Result<Option<&'s Action>, RecordError> {
+        match s {
+            Sample::Joints(j) => {
+                if j.position_rad.len() != NDOF {
+                    return Err(RecordError::invalid(
+                        path,
+                        format!(
+                            "{} at {:.3} s has {} joint positions, the arm has {NDOF}",
+                            schema::JOINTS.topic,
+                            s_from_ns(t),
+                            j.position_rad.len()
+                        ),
+                    ));
+                }
+                self.q_rad = Some(JointVector::from_column_slice(&j.position_rad));
+            }
+            Sample::ProbePoseKinematic(p) => self.world_from_probe = Some(*p),
+            Sample::FtRaw(w) => self.ft_raw_sensor = Some(*w),
+            Sample::Wrench(w) => self.wrench_probe = Some(*w),
+            Sample::Contact(c) => self.contact = Some(*c),
+            Sample::Breathing(b) => self.inspiration = Some(*b),
+            Sample::Ultrasound(im) => {
+                let Pixels::Mono8(pixels) = &im.pixels else {
+                    return Err(RecordError::invalid(
+                        path,
+                        format!(
+                            "{} at {:.3} s is not mono8",
+                            schema::ULTRASOUND.topic,
+                            s_from_ns(t)
+                        ),
+                    ));
+                };
+                self.frames += 1;
+                self.ultrasound = Some((
+                    t,
+                    Arc::new(UltrasoundImage {
+                        time_s: s_from_ns(t),
+                        index: self.frames,
+                        width: im.width as usize,
+                        height: im.height as usize,
+                        pixels: pixels.clone(),
+                    }),
+                ));
+            }
+            Sample::UltrasoundTruth(v) => self.truth = Some((t, Arc::new(v.clone()))),
+            Sample::WristColour(im) => {
+                self.colour = Some((t, im.clone()));
+                self.pair_wrist(path)?;
+            }
+            Sample::WristDepth(im) => {
+                self.depth = Some((t, im.clone()));
+                self.pair_wrist(path)?;
+            }
+            Sample::Action(a) => return Ok(Some(a)),
+            _ => {}
+        }
+        Ok(None)
+    }
+
     /// The observation at `t_ns`: the newest frame, with the wrist frame and the truth of its instant.
     fn step(&self, t_ns: TimeNs, action: Action) -> Option<Step> {
         let sensed = self.sensed(t_ns)?;
@@ -298,67 +363,88 @@ pub fn episode_steps(episode: &Episode) -> Result<Steps, RecordError> {
     let mut steps = Vec::new();
     let mut skipped = 0;
     for (t, s) in episode.in_time_order() {
-        let t = *t;
-        match s {
-            Sample::Joints(j) => {
-                if j.position_rad.len() != NDOF {
-                    return Err(RecordError::invalid(
-                        path,
-                        format!(
-                            "{} at {:.3} s has {} joint positions, the arm has {NDOF}",
-                            schema::JOINTS.topic,
-                            s_from_ns(t),
-                            j.position_rad.len()
-                        ),
-                    ));
-                }
-                latest.q_rad = Some(JointVector::from_column_slice(&j.position_rad));
-            }
-            Sample::ProbePoseKinematic(p) => latest.world_from_probe = Some(*p),
-            Sample::FtRaw(w) => latest.ft_raw_sensor = Some(*w),
-            Sample::Wrench(w) => latest.wrench_probe = Some(*w),
-            Sample::Contact(c) => latest.contact = Some(*c),
-            Sample::Breathing(b) => latest.inspiration = Some(*b),
-            Sample::Ultrasound(im) => {
-                let Pixels::Mono8(pixels) = &im.pixels else {
-                    return Err(RecordError::invalid(
-                        path,
-                        format!(
-                            "{} at {:.3} s is not mono8",
-                            schema::ULTRASOUND.topic,
-                            s_from_ns(t)
-                        ),
-                    ));
-                };
-                latest.frames += 1;
-                latest.ultrasound = Some((
-                    t,
-                    Arc::new(UltrasoundImage {
-                        time_s: s_from_ns(t),
-                        index: latest.frames,
-                        width: im.width as usize,
-                        height: im.height as usize,
-                        pixels: pixels.clone(),
-                    }),
-                ));
-            }
-            Sample::UltrasoundTruth(v) => latest.truth = Some((t, Arc::new(v.clone()))),
-            Sample::WristColour(im) => {
-                latest.colour = Some((t, im.clone()));
-                latest.pair_wrist(path)?;
-            }
-            Sample::WristDepth(im) => {
-                latest.depth = Some((t, im.clone()));
-                latest.pair_wrist(path)?;
-            }
-            Sample::Action(a) => match latest.step(t, *a) {
+        if let Some(a) = latest.apply(path, *t, s)? {
+            match latest.step(*t, *a) {
                 Some(step) => steps.push(step),
                 None => skipped += 1,
-            },
-            _ => {}
+            }
         }
     }
     Ok(Steps { steps, skipped })
+}
+
+/// The episode resampled on a clock of `hz` from its first decision on: at each instant `t0 + i / hz`,
+/// the latest sample of each kind at or before it (the newest frame, with its wrist frame and truth)
+/// and the decision in effect (the latest action, begun less than one decision period before; its
+/// `time_s` is the instant, the action as taken). Instants after the last action's period end it;
+/// those before the first sample of a needed topic are left out and counted. At the decision rate this
+/// is [`episode_steps`] when the decisions fall on the clock; at a frame rate it gives a row per
+/// frame, which is how a 30 fps data set is cut from a full recording.
+pub fn episode_on_clock(episode: &Episode, hz: f64) -> Result<Steps, RecordError> {
+    let path = episode.path.as_path();
+    if !(hz.is_finite() && hz > 0.0) {
+        return Err(RecordError::invalid(
+            path,
+            format!("a clock of {hz} Hz: the rate must be positive"),
+        ));
+    }
+    let mut r = Resampler {
+        hz,
+        period_ns: ns_from_s(sono_decide::DECISION_PERIOD_S),
+        latest: Latest::default(),
+        action: None,
+        clock: None,
+        steps: Steps {
+            steps: Vec::new(),
+            skipped: 0,
+        },
+    };
+    for (t, s) in episode.in_time_order() {
+        // Every instant before this sample sees the samples so far.
+        r.emit(Some(*t));
+        if let Some(a) = r.latest.apply(path, *t, s)? {
+            r.action = Some((*t, *a));
+            r.clock.get_or_insert((*t, 0));
+        }
+    }
+    r.emit(None);
+    Ok(r.steps)
+}
+
+/// [`episode_on_clock`]'s state: the samples so far, the decision in effect, the clock's start and
+/// next instant.
+struct Resampler {
+    hz: f64,
+    period_ns: TimeNs,
+    latest: Latest,
+    action: Option<(TimeNs, Action)>,
+    clock: Option<(TimeNs, u64)>,
+    steps: Steps,
+}
+
+impl Resampler {
+    /// The steps of the instants before `before` (all that are left: `None`) while a decision is
+    /// in effect.
+    fn emit(&mut self, before: Option<TimeNs>) {
+        let (Some((t0, i)), Some((ta, a))) = (self.clock.as_mut(), &self.action) else {
+            return;
+        };
+        loop {
+            let g = *t0 + ns_from_s(*i as f64 / self.hz);
+            if before.is_some_and(|t| g >= t) || g >= ta + self.period_ns {
+                return;
+            }
+            *i += 1;
+            if g < *ta {
+                // A gap between decisions: no action in effect.
+                continue;
+            }
+            match self.latest.step(g, *a) {
+                Some(step) => self.steps.steps.push(step),
+                None => self.steps.skipped += 1,
+            }
+        }
+    }
 }
 
 /// FNV-1a of the file name and the seed: a split that does not depend on folder order or machine.

@@ -1157,6 +1157,37 @@ fn a_data_set_episode_rebuilds_the_decisions_of_the_full_one_from_a_fraction_of_
             "{name}"
         );
         assert_eq!(count(&d, "/probe/pose"), count(&f, "/probe/pose"));
+
+        // On a clock: at the decision rate, the hand's decisions (which fall on it); at 30 Hz, three
+        // instants a decision, each with the decision in effect and the newest frame then.
+        if name == "hand" {
+            use sono_record::loader::episode_on_clock;
+            let at_10 = episode_on_clock(&f, 10.0).unwrap();
+            assert_eq!(at_10.first_difference(&full_steps), None);
+            let at_30 = episode_on_clock(&f, 30.0).unwrap();
+            assert_eq!(at_30.steps.len() + at_30.skipped, 3 * decisions_expected);
+            let t0 = full_steps.steps[0].observation.sensed.time_s;
+            for (i, s) in at_30.steps.iter().enumerate() {
+                let t = s.observation.sensed.time_s;
+                let k = i + at_30.skipped;
+                assert!(
+                    (t - t0 - k as f64 / 30.0).abs() < 1e-9,
+                    "instant {k} at {t}"
+                );
+                let in_effect = full_steps
+                    .steps
+                    .iter()
+                    .rfind(|d| d.observation.sensed.time_s <= t + 1e-12)
+                    .unwrap();
+                assert_eq!(s.action, in_effect.action, "instant {k}");
+                let u = s.observation.ultrasound.as_ref().unwrap();
+                assert!(u.time_s <= t + 1e-12, "instant {k}: a frame from after it");
+            }
+            assert!(
+                frames(&at_30) > frames(&full_steps),
+                "30 Hz sees more frames"
+            );
+        }
     }
 }
 
