@@ -7,6 +7,8 @@ use clap::{Parser, Subcommand};
 
 mod eval;
 mod image;
+mod jobs;
+mod merge;
 mod reconstruct;
 mod region;
 mod train;
@@ -138,6 +140,10 @@ enum Command {
         /// one folder; `merge OUT` then writes the collect.json one unsharded run writes.
         #[arg(long, default_value = "0/1")]
         shard: sono_scan::shard::Shard,
+        /// Episodes collected at once: N processes, each collecting shard j/N into --out, then
+        /// their collect.json as one run's.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
+        jobs: u64,
     },
     /// Run one episode of a registered decision maker (see README, "The decision door"): the routine
     /// makes contact, the policy drives; prints the outcome (status, the task's score) as JSON.
@@ -241,16 +247,19 @@ enum Command {
     /// (`--task landmarks`) on a split's subjects; writes JSON and a markdown table to --out.
     Eval(eval::EvalArgs),
     /// Put the shards of a sharded run together, as one unsharded run writes its output: of
-    /// `eval --task carotid --shard I/N`, each shard's output folder's carotid.json into OUT's
-    /// carotid.json and carotid.md; of `collect --shard I/N`, the one folder the shards collected
+    /// `eval --task carotid|liver --shard I/N`, each shard's output folder's carotid.json or
+    /// liver.json into OUT's JSON, table (and plot); of `export lerobot --shard I/N`, the shards' data
+    /// sets into the data set OUT; of `collect --shard I/N`, the one folder the shards collected
     /// into, whose collect-shard-I-of-N.json become its collect.json.
     Merge {
         /// The shards' output folders (every shard of the split once, in any order), or a
         /// collection's one folder.
         #[arg(required = true)]
         shards: Vec<PathBuf>,
-        #[arg(long, default_value = "out/eval")]
-        out: PathBuf,
+        /// Where the merged output goes (default out/eval for evaluations, out/lerobot for data
+        /// sets; a collection's is its folder).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Print a generated subject as a preset TOML (save it under assets/subjects/ to reuse it).
     Subject {
@@ -272,9 +281,19 @@ enum ExportFormat {
         episodes: PathBuf,
         #[arg(long, default_value = "out/lerobot")]
         out: PathBuf,
-        /// Rows per second: the decision rate (10 Hz).
-        #[arg(long, default_value_t = 10)]
+        /// Rows per second: a row per decision (10), or per ultrasound frame (30: episodes
+        /// recorded with every frame, `collect --detail full`; each row's action is the decision in
+        /// effect, its move a third of the decision's).
+        #[arg(long, default_value_t = 10, value_parser = parse_fps)]
         fps: u32,
+        /// Export shard I of N of the folder's episodes (by name: episode k is shard k % N's);
+        /// `merge` puts the shards' data sets together into the unsharded export.
+        #[arg(long, default_value = "0/1")]
+        shard: sono_scan::shard::Shard,
+        /// Episodes exported at once: N processes, each exporting shard j/N beside --out, then
+        /// merged into it.
+        #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(1..=64))]
+        jobs: u64,
     },
 }
 
@@ -323,6 +342,21 @@ fn bounded(lo: f64, hi: f64, unit: &'static str) -> impl Fn(&str) -> Result<f64,
         Ok(v) => Err(format!("{v} is outside [{lo}, {hi}] {unit}")),
         Err(_) => Err(format!("`{text}` is not a number ({unit})")),
     }
+}
+
+/// `--fps`: one of the rates an export writes.
+fn parse_fps(text: &str) -> Result<u32, String> {
+    let rates = sono_scan::lerobot::EXPORT_FPS;
+    text.trim()
+        .parse::<u32>()
+        .ok()
+        .filter(|f| rates.contains(f))
+        .ok_or_else(|| {
+            format!(
+                "`{text}`: an export writes {} rows a second",
+                rates.map(|r| r.to_string()).join(" or ")
+            )
+        })
 }
 
 /// `X,Y` in metres, both finite.
@@ -472,7 +506,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             out,
             detail,
             shard,
+            jobs,
         } => {
+            jobs::check_whole(jobs, shard)?;
             let mut collection = sono_scan::collect::Collection::new(
                 task.parse()?,
                 split.parse()?,
@@ -484,40 +520,54 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 collection.detail = sono_record::plugin::Detail::Full;
             }
             collection.shard = shard;
-            let outcomes = sono_scan::collect::collect(&collection, |o| {
-                if o.task == sono_scan::task::Task::Liver {
-                    let found: Vec<String> = o
-                        .planes
-                        .iter()
-                        .map(|p| format!("{}{}", p.plane, if p.found { "" } else { "?" }))
-                        .collect();
+            let outcomes = if jobs > 1 {
+                // A shard whose demonstrations failed still wrote its summary; one that did not
+                // finish did not, and the merge names it.
+                let ran = jobs::run_children(jobs, "episodes", true, true, |s| {
+                    let mut args = jobs::own_args_without(&["--jobs", "--shard"]);
+                    args.extend(["--shard".into(), s.to_string().into()]);
+                    args
+                });
+                match sono_scan::collect::merge_collection(&out) {
+                    Ok(outcomes) => outcomes,
+                    Err(e) => return Err(ran.err().unwrap_or(e)),
+                }
+            } else {
+                sono_scan::collect::collect(&collection, |o| {
+                    if o.task == sono_scan::task::Task::Liver {
+                        let found: Vec<String> = o
+                            .planes
+                            .iter()
+                            .map(|p| format!("{}{}", p.plane, if p.found { "" } else { "?" }))
+                            .collect();
+                        outln!(
+                            "{}: {} ({}), planes {} in {:.1} s",
+                            o.path.display(),
+                            if o.success { "success" } else { "failure" },
+                            o.reason,
+                            found.join(" "),
+                            o.scan_duration_s
+                        );
+                        return;
+                    }
                     outln!(
-                        "{}: {} ({}), planes {} in {:.1} s",
+                        "{}: {} ({}), artery centred {:.1} % of {} frames (mean offset {:.2} mm), {:.1} s, {:.0} mm scanned",
                         o.path.display(),
                         if o.success { "success" } else { "failure" },
                         o.reason,
-                        found.join(" "),
-                        o.scan_duration_s
+                        100.0 * o.centred_share,
+                        o.frames,
+                        o.mean_offset_mm,
+                        o.scan_duration_s,
+                        o.scanned_mm
                     );
-                    return;
-                }
-                outln!(
-                    "{}: {} ({}), artery centred {:.1} % of {} frames (mean offset {:.2} mm), {:.1} s, {:.0} mm scanned",
-                    o.path.display(),
-                    if o.success { "success" } else { "failure" },
-                    o.reason,
-                    100.0 * o.centred_share,
-                    o.frames,
-                    o.mean_offset_mm,
-                    o.scan_duration_s,
-                    o.scanned_mm
-                );
-            })?;
+                })?
+            };
             let ok = outcomes.iter().filter(|o| o.success).count();
             outln!(
                 "{ok}/{} demonstrations succeeded; summary in {}",
                 outcomes.len(),
-                out.join("collect.json").display()
+                out.join(sono_scan::collect::summary_name(shard)).display()
             );
             if let Some(failed) = outcomes.iter().find(|o| !o.success) {
                 anyhow::bail!(
@@ -564,9 +614,39 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             Ok(())
         }
         Command::Export {
-            format: ExportFormat::Lerobot { episodes, out, fps },
+            format:
+                ExportFormat::Lerobot {
+                    episodes,
+                    out,
+                    fps,
+                    shard,
+                    jobs,
+                },
         } => {
-            outln!("{}", sono_scan::lerobot::export(&episodes, &out, fps)?);
+            jobs::check_whole(jobs, shard)?;
+            if jobs > 1 {
+                let parts = jobs::parts_dir(&out);
+                let dirs: Vec<PathBuf> = sono_scan::shard::Shard::all(jobs)
+                    .map(|s| parts.join(format!("shard-{}-of-{jobs}", s.index)))
+                    .collect();
+                jobs::run_children(jobs, "episodes", false, false, |s| {
+                    let mut args = jobs::own_args_without(&["--jobs", "--shard", "--out"]);
+                    args.extend([
+                        "--shard".into(),
+                        s.to_string().into(),
+                        "--out".into(),
+                        dirs[s.index as usize].clone().into(),
+                    ]);
+                    args
+                })?;
+                outln!("{}", sono_scan::lerobot::merge(&dirs, &out)?);
+                jobs::remove_parts(&parts)?;
+            } else {
+                outln!(
+                    "{}",
+                    sono_scan::lerobot::export(&episodes, &out, fps, shard)?
+                );
+            }
             Ok(())
         }
         Command::Reconstruct {
@@ -636,28 +716,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         }
         Command::Train { model } => train::run(model, &command_line()),
         Command::Eval(args) => eval::run(&args, &command_line()),
-        Command::Merge { shards, out } => {
-            let collection = shards.len() == 1
-                && !shards[0].join("carotid.json").exists()
-                && std::fs::read_dir(&shards[0]).is_ok_and(|d| {
-                    d.filter_map(|e| e.ok()).any(|e| {
-                        e.file_name()
-                            .to_string_lossy()
-                            .starts_with("collect-shard-")
-                    })
-                });
-            if collection {
-                let outcomes = sono_scan::collect::merge_collection(&shards[0])?;
-                outln!(
-                    "wrote {} ({} episodes)",
-                    shards[0].join("collect.json").display(),
-                    outcomes.len()
-                );
-                Ok(())
-            } else {
-                eval::merge(&out, &shards, &command_line())
-            }
-        }
+        Command::Merge { shards, out } => merge::run(&shards, out, &command_line()),
         Command::Devices => {
             use sono_teleop::plugin::{TeleopDevices, TeleopPlugin};
             let (mut devices, mut teleop) = TeleopDevices::open(&TeleopPlugin::default());

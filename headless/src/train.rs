@@ -18,7 +18,9 @@ use sono_policies::ultradp::features::Inputs;
 use sono_policies::ultradp::model::{ChunkModelConfig, Method};
 use sono_policies::ultradp::train::{ChunkTrainSettings, train_chunk_model};
 use sono_scan::body_frames::body_frames;
-use sono_scan::demo_chunks::{demo_chunks, episode_files};
+use sono_scan::demo_chunks::{
+    ChunkSummary, PreparedShard, assemble, demo_chunks_shard, episode_files,
+};
 use sono_scan::landmark_frames::landmark_frames;
 use sono_scan::liver_frames::liver_frames;
 use sono_sim::subject::Split;
@@ -81,6 +83,11 @@ pub struct ChunkArgs {
     /// Default `out/train/NAME`.
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Only prepare shard I of N of the data (the encoder's features of demonstration k % N == I)
+    /// into the run folder, and stop; the run without --shard (the same arguments) assembles the
+    /// shards' data and trains.
+    #[arg(long, default_value = "0/1")]
+    shard: sono_scan::shard::Shard,
     #[arg(long)]
     quiet: bool,
 }
@@ -846,29 +853,59 @@ fn chunk_model(method: Method, a: &ChunkArgs, command_line: &str) -> Result<()> 
         let files = episode_files(dirs)?;
         let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
         let key = sono_policies::manifest::fingerprint(&[names.join("\n").as_bytes()]);
-        let cache = out.join(format!("features-{what}-{key:016x}.bin"));
-        if let Ok(set) = ChunkSet::load(&cache) {
-            return Ok((set, files.len(), Vec::new()));
+        let stem = format!("features-{what}-{key:016x}");
+        let cache = out.join(format!("{stem}.bin"));
+        if a.shard.is_whole() {
+            if let Ok(set) = ChunkSet::load(&cache) {
+                return Ok((set, files.len(), Vec::new()));
+            }
+            if let Some(summary) = assemble_shards(&out, &stem)? {
+                summary.set.save(&cache)?;
+                return Ok((summary.set, files.len(), skipped_lines(&summary.skipped)));
+            }
         }
         let bar = bar(
             a.quiet,
-            files.len() as u64,
+            files
+                .iter()
+                .enumerate()
+                .filter(|(k, _)| a.shard.holds(*k as u64))
+                .count() as u64,
             &format!("{what} demonstrations"),
         );
-        let summary = demo_chunks(&files, &detector, |_| bar.inc(1))?;
+        let (set, prepared) = demo_chunks_shard(&files, a.shard, &detector, |_| bar.inc(1))?;
         bar.finish_and_clear();
-        summary.set.save(&cache)?;
-        let skipped = summary
+        let skipped: Vec<(PathBuf, String)> = prepared
             .skipped
             .iter()
-            .map(|(p, why)| format!("{}: {why}", p.display()))
+            .map(|(_, p, why)| (p.clone(), why.clone()))
             .collect();
-        Ok((summary.set, files.len(), skipped))
+        if a.shard.is_whole() {
+            set.save(&cache)?;
+        } else {
+            let part = format!("{stem}.shard-{}-of-{}", a.shard.index, a.shard.count);
+            set.save(&out.join(format!("{part}.bin")))?;
+            let sidecar = out.join(format!("{part}.json"));
+            std::fs::write(&sidecar, serde_json::to_string_pretty(&prepared)? + "\n")
+                .with_context(|| format!("cannot write {}", sidecar.display()))?;
+        }
+        Ok((set, files.len(), skipped_lines(&skipped)))
     };
     let (train, train_files, skipped_train) = data(&a.demos, "train")?;
     let (val, val_files, skipped_val) = data(std::slice::from_ref(&a.val_demos), "val")?;
     for s in skipped_train.iter().chain(&skipped_val) {
         println!("skipped {s}");
+    }
+    if !a.shard.is_whole() {
+        println!(
+            "prepared shard {} of the data in {} ({} training and {} validation episodes); once every \
+             shard is, the same command without --shard assembles them and trains",
+            a.shard,
+            out.display(),
+            train.episodes.len(),
+            val.episodes.len()
+        );
+        return Ok(());
     }
     println!(
         "{} training episodes ({} decisions) of {train_files} files, {} validation episodes ({} decisions) of {val_files}",
@@ -974,7 +1011,53 @@ fn chunk_model(method: Method, a: &ChunkArgs, command_line: &str) -> Result<()> 
     Ok(())
 }
 
+/// `skipped FILE: why` lines.
+fn skipped_lines(skipped: &[(PathBuf, String)]) -> Vec<String> {
+    skipped
+        .iter()
+        .map(|(p, why)| format!("{}: {why}", p.display()))
+        .collect()
+}
+
+/// The shards of the data preparation `stem` in `out` (`STEM.shard-I-of-N.bin` and `.json`, from
+/// `--shard I/N` runs) assembled, if there are any; an incomplete set is an error naming the missing.
+fn assemble_shards(out: &Path, stem: &str) -> Result<Option<ChunkSummary>> {
+    let prefix = format!("{stem}.shard-");
+    let mut parts = Vec::new();
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return Ok(None);
+    };
+    let mut sidecars: Vec<PathBuf> = entries
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension().is_some_and(|e| e == "json")
+                && p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with(&prefix))
+        })
+        .collect();
+    sidecars.sort();
+    for sidecar in sidecars {
+        let text = std::fs::read_to_string(&sidecar)
+            .with_context(|| format!("cannot read {}", sidecar.display()))?;
+        let prepared: PreparedShard = serde_json::from_str(&text).with_context(|| {
+            format!("{}: not a shard of the data preparation", sidecar.display())
+        })?;
+        let set = ChunkSet::load(&sidecar.with_extension("bin"))?;
+        parts.push((set, prepared));
+    }
+    if parts.is_empty() {
+        return Ok(None);
+    }
+    let n = parts.len();
+    let summary = assemble(parts).with_context(|| format!("{}: {stem}", out.display()))?;
+    println!("assembled the data of {n} shards ({stem})");
+    Ok(Some(summary))
+}
+
 pub(crate) fn bar(quiet: bool, len: u64, what: &str) -> ProgressBar {
+    if crate::jobs::is_child() {
+        return crate::jobs::child_bar(len);
+    }
     if quiet {
         return ProgressBar::hidden();
     }

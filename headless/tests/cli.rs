@@ -1,6 +1,7 @@
-//! The command line end to end, as a process: a carotid evaluation split into shards and merged gives
-//! the unsharded run's JSON and table; the episodes an evaluation records export to a LeRobot data set;
-//! bad input names itself.
+//! The command line end to end, as a process: a carotid evaluation split into shards and merged, or
+//! run as `--jobs 2` processes, gives the unsharded run's JSON and table; the episodes an evaluation
+//! records export to a LeRobot data set, sharded and merged or with `--jobs 2` byte for byte the
+//! same; bad input names itself.
 
 use std::path::Path;
 use std::process::{Command, Output};
@@ -32,7 +33,8 @@ fn result_of(dir: &Path) -> serde_json::Value {
 fn shards_merge_into_the_unsharded_evaluation_and_its_episodes_export_to_lerobot() {
     let dir = tempfile::tempdir().unwrap();
     let d = |name: &str| dir.path().join(name).display().to_string();
-    let eval = |out: &str, shard: &str, record: bool| {
+    // The 3-trial `hold` evaluation, recorded, with `extra` options.
+    let eval = |out: &str, extra: &[&str]| {
         let mut args = vec![
             "eval",
             "--task",
@@ -48,19 +50,16 @@ fn shards_merge_into_the_unsharded_evaluation_and_its_episodes_export_to_lerobot
             "--max-s",
             "1",
             "--quiet",
-            "--shard",
-            shard,
+            "--record",
             "--out",
             out,
         ];
-        if record {
-            args.push("--record");
-        }
+        args.extend(extra);
         ok(&args)
     };
-    eval(&d("whole"), "0/1", true);
-    eval(&d("s0"), "0/2", true);
-    eval(&d("s1"), "1/2", true);
+    eval(&d("whole"), &[]);
+    eval(&d("s0"), &["--shard", "0/2"]);
+    eval(&d("s1"), &["--shard", "1/2"]);
     ok(&["merge", &d("s1"), &d("s0"), "--out", &d("merged")]);
     let (whole, merged) = (
         result_of(&dir.path().join("whole")),
@@ -77,6 +76,65 @@ fn shards_merge_into_the_unsharded_evaluation_and_its_episodes_export_to_lerobot
     let table =
         |name: &str| std::fs::read_to_string(dir.path().join(name).join("carotid.md")).unwrap();
     assert_eq!(table("whole"), table("merged"));
+
+    // `--jobs 2`: two processes of shards, merged; the same run, its episodes in its folder.
+    let jobs_out = d("jobs");
+    eval(&jobs_out, &["--jobs", "2"]);
+    let jobs = result_of(&dir.path().join("jobs"));
+    assert_eq!(whole["trials"], jobs["trials"]);
+    let mut plan = whole["plan"].clone();
+    plan["record"] = format!("{jobs_out}/episodes").into();
+    assert_eq!(plan, jobs["plan"]);
+    assert_eq!(table("whole"), table("jobs"));
+    let names = |p: &str| {
+        let mut v: Vec<_> = std::fs::read_dir(dir.path().join(p))
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(names("jobs/episodes"), names("whole/episodes"));
+    assert!(
+        !dir.path().join("jobs.jobs").exists(),
+        "the shards' folder is left"
+    );
+
+    // The liver protocol's sweep too: two subjects, 1 s driven each, whole and in two processes.
+    let liver = |out: &str, jobs: &str| {
+        ok(&[
+            "eval",
+            "--task",
+            "liver",
+            "--split",
+            "val",
+            "--trials",
+            "2",
+            "--max-s",
+            "1",
+            "--conditions",
+            "full",
+            "--quiet",
+            "--jobs",
+            jobs,
+            "--out",
+            out,
+        ])
+    };
+    liver(&d("liver-whole"), "1");
+    liver(&d("liver-jobs"), "2");
+    let liver_result = |name: &str| {
+        let text = std::fs::read_to_string(dir.path().join(name).join("liver.json")).unwrap();
+        serde_json::from_str::<serde_json::Value>(&text).unwrap()["result"].clone()
+    };
+    assert_eq!(liver_result("liver-whole"), liver_result("liver-jobs"));
+    assert_eq!(
+        liver_result("liver-jobs")["trials"]
+            .as_array()
+            .unwrap()
+            .len(),
+        2
+    );
 
     // A shard missing, or a folder that holds no evaluation, is named.
     let out = headless(&["merge", &d("s0"), "--out", &d("bad")]);
@@ -106,6 +164,43 @@ fn shards_merge_into_the_unsharded_evaluation_and_its_episodes_export_to_lerobot
             .join("lerobot/data/chunk-000/file-000.parquet")
             .is_file()
     );
+    // Shards of the export, merged, and `--jobs 2`: the same data set, byte for byte.
+    let episodes = format!("{}/episodes", d("whole"));
+    for s in ["0/2", "1/2"] {
+        let name = d(&format!("lerobot-{}", &s[..1]));
+        ok(&["export", "lerobot", &episodes, "--shard", s, "--out", &name]);
+    }
+    ok(&[
+        "merge",
+        &d("lerobot-1"),
+        &d("lerobot-0"),
+        "--out",
+        &d("lerobot-merged"),
+    ]);
+    ok(&[
+        "export",
+        "lerobot",
+        &episodes,
+        "--jobs",
+        "2",
+        "--out",
+        &d("lerobot-jobs"),
+    ]);
+    let data = |name: &str| {
+        std::fs::read(
+            dir.path()
+                .join(name)
+                .join("data/chunk-000/file-000.parquet"),
+        )
+        .unwrap()
+    };
+    assert!(data("lerobot") == data("lerobot-merged"));
+    assert!(data("lerobot") == data("lerobot-jobs"));
+    // Shards of different runs are refused, naming both.
+    let out = headless(&["merge", &d("lerobot-0"), &d("s1")]);
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(said.contains("lerobot-0") && said.contains("s1"), "{said}");
+
     let out = headless(&["export", "lerobot", &d("nowhere"), "--out", &d("x")]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("nowhere"));
 }

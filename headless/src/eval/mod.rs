@@ -46,8 +46,9 @@ pub struct EvalArgs {
     /// Trial i uses subject S + i of the split.
     #[arg(long, default_value_t = 0)]
     first_subject_seed: u64,
-    /// Trials run at once (threads).
-    #[arg(long, default_value_t = 1)]
+    /// Work run at once: for the sweeps (`--task carotid`, `liver`), processes, each running a
+    /// shard of the trials, merged as `merge` does; for the model evaluations, threads.
+    #[arg(long, default_value_t = 1, value_parser = clap::builder::RangedU64ValueParser::<usize>::new().range(1..=64))]
     jobs: usize,
     /// Longest a method drives before its episode ends unfinished (simulated s; default 40 for the
     /// carotid, 600 for the liver protocol).
@@ -67,8 +68,13 @@ pub struct EvalArgs {
     /// a failure can be opened in the app's replay or in Foxglove.
     #[arg(long)]
     record: bool,
-    /// Run shard I of N of the trials (`--task carotid`): trial t is shard t % N's, with every
-    /// method. `merge` puts the shards' outputs together into the unsharded run's.
+    /// Where --record writes the episodes (default OUT/episodes; a `--jobs` run's shards write
+    /// into the run's).
+    #[arg(long, hide = true)]
+    episodes_dir: Option<PathBuf>,
+    /// Run shard I of N of the trials (`--task carotid` and `liver`): trial t (subject seed S + t) is
+    /// shard t % N's, with every method or condition. `merge` puts the shards' outputs together
+    /// into the unsharded run's.
     #[arg(long, default_value = "0/1")]
     shard: sono_scan::shard::Shard,
     /// No progress bar.
@@ -77,6 +83,13 @@ pub struct EvalArgs {
 }
 
 impl EvalArgs {
+    /// Where --record writes the episodes.
+    fn episodes_dir(&self) -> PathBuf {
+        self.episodes_dir
+            .clone()
+            .unwrap_or_else(|| self.out.join("episodes"))
+    }
+
     /// `--weights`, or the shipped weights of `model`.
     fn weights_or_shipped(&self, model: &str) -> PathBuf {
         self.weights
@@ -85,16 +98,24 @@ impl EvalArgs {
     }
 }
 
+/// The evaluations that are sweeps of trials, and split into shards.
+pub const SHARDED_TASKS: [&str; 2] = ["carotid", "liver"];
+
 pub fn run(a: &EvalArgs, command_line: &str) -> Result<()> {
     let split: Split = a.split.parse()?;
-    if !a.shard.is_whole() && a.task != "carotid" {
+    if !a.shard.is_whole() && !SHARDED_TASKS.contains(&a.task.as_str()) {
         anyhow::bail!(
-            "--shard {}: sharding is built for --task carotid, not yet for --task {}",
+            "--shard {}: --task {} is one model over frames (a minute's work, not a sweep) and runs \
+             whole; the sweeps --task {} shard",
             a.shard,
-            a.task
+            a.task,
+            SHARDED_TASKS.join(" and --task ")
         );
     }
     let start = std::time::Instant::now();
+    if a.jobs > 1 && SHARDED_TASKS.contains(&a.task.as_str()) {
+        return in_processes(a, command_line, start);
+    }
     let (json, table) = match a.task.as_str() {
         "carotid" => carotid(a, split)?,
         "body" => body(a, split)?,
@@ -110,6 +131,40 @@ pub fn run(a: &EvalArgs, command_line: &str) -> Result<()> {
         json,
         &table,
     )
+}
+
+/// `--jobs N` of a sweep: N processes of shards `j/N` writing beside `OUT` (their episodes into
+/// the run's), merged into `OUT` with the run's wall time.
+fn in_processes(a: &EvalArgs, command_line: &str, start: std::time::Instant) -> Result<()> {
+    let jobs = a.jobs as u64;
+    crate::jobs::check_whole(jobs, a.shard)?;
+    let parts = crate::jobs::parts_dir(&a.out);
+    let dirs: Vec<PathBuf> = sono_scan::shard::Shard::all(jobs)
+        .map(|s| parts.join(format!("shard-{}-of-{jobs}", s.index)))
+        .collect();
+    let episodes = a.episodes_dir();
+    let what = if a.task == "liver" { "runs" } else { "trials" };
+    crate::jobs::run_children(jobs, what, a.quiet, false, |s| {
+        let mut args =
+            crate::jobs::own_args_without(&["--jobs", "--shard", "--out", "--episodes-dir"]);
+        args.extend([
+            "--shard".into(),
+            s.to_string().into(),
+            "--out".into(),
+            dirs[s.index as usize].clone().into(),
+            "--episodes-dir".into(),
+            episodes.clone().into(),
+        ]);
+        args
+    })?;
+    merge(
+        &a.out,
+        &a.task,
+        &dirs,
+        command_line,
+        Some(start.elapsed().as_secs_f64()),
+    )?;
+    crate::jobs::remove_parts(&parts)
 }
 
 /// Writes `OUT/TASK.json` (the command, its wall time and the result) and `OUT/TASK.md` (the table),
@@ -144,34 +199,51 @@ fn write(
     Ok(())
 }
 
-/// `merge OUT SHARD_DIR...`: the shards' carotid evaluations (each `SHARD_DIR/carotid.json`) into
-/// the unsharded run's JSON and table in `OUT`; its wall time is the shards' summed.
-pub fn merge(out: &std::path::Path, shards: &[PathBuf], command_line: &str) -> Result<()> {
-    let mut parts = Vec::new();
-    let mut wall_s = 0.0;
+/// `merge SHARD_DIR... --out OUT`: the shards' evaluations of `task` (each `SHARD_DIR/TASK.json`)
+/// into the unsharded run's JSON and table (and the liver's plot) in `OUT`; its wall time is the
+/// shards' summed, or `wall_s` where the caller timed the whole.
+pub fn merge(
+    out: &std::path::Path,
+    task: &str,
+    shards: &[PathBuf],
+    command_line: &str,
+    wall_s: Option<f64>,
+) -> Result<()> {
+    let mut results = Vec::new();
+    let mut summed_s = 0.0;
     for dir in shards {
-        let path = dir.join("carotid.json");
+        let path = dir.join(format!("{task}.json"));
         let text = std::fs::read_to_string(&path).with_context(|| {
             format!(
-                "cannot read {} (a shard's `eval --task carotid` output)",
+                "cannot read {} (a shard's `eval --task {task}` output)",
                 path.display()
             )
         })?;
         let report: Report = serde_json::from_str(&text)
             .with_context(|| format!("{}: not an evaluation's output", path.display()))?;
-        let evaluation: sono_scan::eval::Evaluation = serde_json::from_value(report.result)
-            .with_context(|| format!("{}: not a carotid evaluation", path.display()))?;
-        wall_s += report.wall_s;
-        parts.push(evaluation);
+        summed_s += report.wall_s;
+        results.push((path, report.result));
     }
-    let merged = sono_scan::eval::Evaluation::merge(parts)?;
-    let table = merged.table();
+    let (json, table) = if task == "liver" {
+        protocol::merge(out, results.into_iter().map(|(_, r)| r).collect())?
+    } else {
+        let parts = results
+            .into_iter()
+            .map(|(path, r)| {
+                serde_json::from_value::<sono_scan::eval::Evaluation>(r)
+                    .with_context(|| format!("{}: not a carotid evaluation", path.display()))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let merged = sono_scan::eval::Evaluation::merge(parts)?;
+        let table = merged.table();
+        (serde_json::to_value(&merged)?, table)
+    };
     write(
         out,
-        "carotid",
+        task,
         command_line,
-        wall_s,
-        serde_json::to_value(&merged)?,
+        wall_s.unwrap_or(summed_s),
+        json,
         &table,
     )
 }
@@ -191,7 +263,7 @@ fn carotid(a: &EvalArgs, split: Split) -> Result<(serde_json::Value, String)> {
         trials: a.trials,
         first_subject_seed: a.first_subject_seed,
         max_driven_s: a.max_s.unwrap_or(40.0),
-        record: a.record.then(|| a.out.join("episodes")),
+        record: a.record.then(|| a.episodes_dir()),
         shard: a.shard,
     };
     if let Some(dir) = &plan.record {

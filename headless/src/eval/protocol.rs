@@ -12,11 +12,12 @@ use std::path::Path;
 use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use sono_imaging::reconstruct::Coverage;
 use sono_scan::liver_protocol::{ControlSwitches, ProtocolRun, run_protocol};
 use sono_scan::metrics::wilson_95;
 use sono_scan::reconstruct::liver_coverage;
+use sono_scan::shard::{Shard, check_complete};
 use sono_sim::subject::{Split, Subject};
 
 use super::{BMI_EDGES, EvalArgs, bmi_label};
@@ -56,7 +57,7 @@ pub const CONDITIONS: [(&str, ControlSwitches); 4] = [
 ];
 
 /// How one plane went in one trial.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct PlaneTrial {
     plane: u8,
     /// The classifier passed the confidence (the protocol's own verdict).
@@ -70,9 +71,11 @@ struct PlaneTrial {
 }
 
 /// One subject under one condition.
-#[derive(Clone, Debug, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 struct Trial {
-    condition: &'static str,
+    condition: String,
+    /// The subject's seed in the split.
+    seed: u64,
     subject: String,
     bmi: f64,
     /// Why the run did not complete (a safety stop, a planning failure), if it did not.
@@ -90,9 +93,10 @@ struct Trial {
 }
 
 impl Trial {
-    fn of(condition: &'static str, subject: &Subject, run: Result<ProtocolRun>) -> Self {
+    fn of(condition: &str, seed: u64, subject: &Subject, run: Result<ProtocolRun>) -> Self {
         let mut t = Trial {
-            condition,
+            condition: condition.to_string(),
+            seed,
             subject: subject.id.clone(),
             bmi: subject.bmi,
             failure: None,
@@ -277,6 +281,8 @@ struct ProtocolReport {
     split: Split,
     subjects: u64,
     first_subject_seed: u64,
+    /// The trials this run took: subject seed `S + t` is trial `t`, shard `t % N`'s.
+    shard: Shard,
     conditions: Vec<ConditionReport>,
     /// Why runs failed, with counts.
     failures: Vec<(String, usize)>,
@@ -308,7 +314,9 @@ pub fn evaluate(
     }
     // Fail early, naming the file, if a policy's weights do not load.
     sono_scan::liver_protocol::PlanePolicies::shipped()?;
-    let seeds: Vec<u64> = (a.first_subject_seed..a.first_subject_seed + a.trials).collect();
+    let seeds: Vec<u64> = (a.first_subject_seed..a.first_subject_seed + a.trials)
+        .filter(|s| a.shard.holds(s - a.first_subject_seed))
+        .collect();
     let jobs: Vec<(usize, u64)> = (0..conditions.len())
         .flat_map(|c| seeds.iter().map(move |&s| (c, s)))
         .collect();
@@ -341,7 +349,7 @@ pub fn evaluate(
                             switches,
                             max_driven_s,
                         );
-                        let trial = Trial::of(name, &subject, run);
+                        let trial = Trial::of(name, seed, &subject, run);
                         results.lock().expect("results").push((i, trial));
                         bar.inc(1);
                     }
@@ -358,15 +366,105 @@ pub fn evaluate(
     let mut results = results.into_inner().expect("results");
     results.sort_by_key(|(i, _)| *i);
     let trials: Vec<Trial> = results.into_iter().map(|(_, t)| t).collect();
+    let plan = Plan {
+        split,
+        subjects: a.trials,
+        first_subject_seed: a.first_subject_seed,
+        shard: a.shard,
+        conditions: conditions.iter().map(|(c, _)| c.to_string()).collect(),
+    };
+    summarize(&a.out, plan, trials)
+}
+
+/// What a run (or a shard of it) evaluated: `merge` checks that its shards agree on it.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+struct Plan {
+    split: Split,
+    subjects: u64,
+    first_subject_seed: u64,
+    shard: Shard,
+    /// By name, in the run's order.
+    conditions: Vec<String>,
+}
+
+/// A run's JSON as `merge` reads it back: its plan and its trials.
+#[derive(Deserialize)]
+struct Stored {
+    split: Split,
+    subjects: u64,
+    first_subject_seed: u64,
+    shard: Shard,
+    conditions: Vec<StoredCondition>,
+    trials: Vec<Trial>,
+}
+
+#[derive(Deserialize)]
+struct StoredCondition {
+    condition: String,
+}
+
+/// The shards' results (each shard's `liver.json` result) as the unsharded run's: its JSON, table and
+/// plot (in `out`).
+pub fn merge(out: &Path, results: Vec<serde_json::Value>) -> Result<(serde_json::Value, String)> {
+    let mut plans = Vec::new();
+    let mut trials = Vec::new();
+    for r in results {
+        let s: Stored = serde_json::from_value(r).context("not a liver protocol evaluation")?;
+        plans.push(Plan {
+            split: s.split,
+            subjects: s.subjects,
+            first_subject_seed: s.first_subject_seed,
+            shard: s.shard,
+            conditions: s.conditions.into_iter().map(|c| c.condition).collect(),
+        });
+        trials.extend(s.trials);
+    }
+    let shards: Vec<Shard> = plans.iter().map(|p| p.shard).collect();
+    check_complete(&shards).map_err(|e| anyhow::anyhow!("cannot merge: {e}"))?;
+    let whole = Plan {
+        shard: Shard::WHOLE,
+        ..plans[0].clone()
+    };
+    if let Some(other) = plans.iter().find(|p| {
+        Plan {
+            shard: Shard::WHOLE,
+            ..(*p).clone()
+        } != whole
+    }) {
+        anyhow::bail!(
+            "cannot merge: shard {} ran another evaluation ({other:?} against {whole:?})",
+            other.shard
+        );
+    }
+    // The unsharded run's order: by condition, then subject.
+    let position = |c: &str| whole.conditions.iter().position(|x| x == c);
+    if let Some(t) = trials.iter().find(|t| position(&t.condition).is_none()) {
+        anyhow::bail!(
+            "cannot merge: a trial of condition {:?}, which the run does not name",
+            t.condition
+        );
+    }
+    trials.sort_by_key(|t| (position(&t.condition), t.seed));
+    summarize(out, whole, trials)
+}
+
+/// The report, table and plot of `trials` (in the run's order) under `plan`.
+fn summarize(out: &Path, plan: Plan, trials: Vec<Trial>) -> Result<(serde_json::Value, String)> {
     let mut failures = std::collections::BTreeMap::<String, usize>::new();
     for t in &trials {
         if let Some(f) = &t.failure {
             *failures.entry(f.clone()).or_default() += 1;
         }
     }
-    let reports: Vec<ConditionReport> = conditions
+    let reports: Vec<ConditionReport> = plan
+        .conditions
         .iter()
-        .map(|&(condition, switches)| {
+        .map(|name| {
+            let (condition, switches) = CONDITIONS
+                .iter()
+                .find(|(c, _)| c == name)
+                .copied()
+                .ok_or_else(|| anyhow::anyhow!("{name:?} is not a condition"))?;
             let of: Vec<&Trial> = trials.iter().filter(|t| t.condition == condition).collect();
             let by_bmi = (0..BMI_EDGES.len())
                 .filter_map(|b| {
@@ -379,20 +477,22 @@ pub fn evaluate(
                     })
                 })
                 .collect();
-            ConditionReport {
+            Ok(ConditionReport {
                 condition,
                 switches,
                 all: Group::of(&of),
                 by_bmi,
-            }
+            })
         })
-        .collect();
-    plot(&a.out, &reports)?;
+        .collect::<Result<_>>()?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    plot(out, &reports)?;
     let table = table(&reports);
     let report = ProtocolReport {
-        split,
-        subjects: a.trials,
-        first_subject_seed: a.first_subject_seed,
+        split: plan.split,
+        subjects: plan.subjects,
+        first_subject_seed: plan.first_subject_seed,
+        shard: plan.shard,
         conditions: reports,
         failures: failures.into_iter().collect(),
         trials,

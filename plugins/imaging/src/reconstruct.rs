@@ -397,7 +397,7 @@ pub fn surface_voxels(mask: &[bool], dims: [usize; 3]) -> Vec<usize> {
 }
 
 /// How much of a structure a reconstruction holds.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct Coverage {
     /// The structure's true volume on the grid (voxels whose centre lies in it), m^3.
     pub true_volume_m3: f64,

@@ -83,6 +83,22 @@ fn scripted_carotid_demos_keep_the_artery_centred_and_replay_exactly() {
     );
     assert!(r.compared_poses > 500);
     assert!(r.max_position_error_m < 1e-9 && r.max_rotation_error_rad < 1e-9);
+
+    // A data set's episode keeps only the frames its decisions see: a 30 fps export, a row a frame,
+    // is refused with the reason and the file.
+    let err = sono_scan::lerobot::export(
+        dir.path(),
+        &dir.path().join("lerobot"),
+        30,
+        sono_scan::shard::Shard::WHOLE,
+    )
+    .unwrap_err()
+    .to_string();
+    let first = &sono_record::reader::episode_paths(dir.path()).unwrap()[0];
+    assert!(
+        err.contains("--detail dataset") && err.contains(&first.display().to_string()),
+        "{err}"
+    );
 }
 
 #[test]
