@@ -7,9 +7,7 @@
 //! meta/episodes/chunk-000/file-000.parquet  each episode's length, task and rows
 //! meta/stats.json                         per feature: min, max, mean, std, count, q01 ... q99
 //! data/chunk-000/file-NNN.parquet         one row per decision (a new file past 100 MB)
-//! ```
-//!
-//! meta/sonodojo.json                     where the episodes came from (LeRobot reads no such file)
+//! meta/sonodojo.json                      where the episodes came from (LeRobot reads no such file)
 //! ```
 //!
 //! A row is one decision of an episode ([`sono_record::loader::episode_steps`], `--fps 10`): the
@@ -23,7 +21,7 @@
 //! frames as recorded.
 //!
 //! `--shard I/N` exports the folder's episodes `k` with `k % N == I`; [`merge`] puts the shards' data
-//! sets together into the unsharded export, byte for byte ([`writer::DatasetWriter`] writes both).
+//! sets together into the unsharded export, byte for byte (`writer::DatasetWriter` writes both).
 
 mod merge;
 mod writer;
