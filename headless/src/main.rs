@@ -261,6 +261,42 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// Do a trainer exercise (`assets/exercises/`) without a window, with a headless trainee: the
+    /// scripted sonographer, or a deliberately bad operator (`drifting`, `pressing`). Writes the
+    /// recorded episode (attempt.mcap), its debrief (debrief.html, debrief.png, best.png, worst.png)
+    /// and assessment.json to --out, prints the verdicts, and with --trainee appends the attempt to
+    /// that trainee's history.
+    Exercise {
+        /// A shipped exercise (`exercises` lists them), or a path to an exercise file.
+        name: String,
+        /// Who does it: scripted, drifting, pressing, or policy:NAME (a registered policy, as
+        /// `policy` runs it: vs, ultradp, bc, hold).
+        #[arg(long, default_value = "scripted")]
+        decider: sono_scan::exercise::trainee::Trainee,
+        /// Append the attempt to this trainee's history.
+        #[arg(long)]
+        trainee: Option<String>,
+        /// Also run the expert on the same subject and compare (SSIM at matched positions, the
+        /// path's distance from the expert's).
+        #[arg(long)]
+        ghost: bool,
+        /// Default out/exercises/NAME/DECIDER.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The trainees' histories (TRAINEE/history.jsonl).
+        #[arg(long, default_value = "out/trainees")]
+        history: PathBuf,
+    },
+    /// List the shipped exercises, in the series' order.
+    Exercises,
+    /// A trainee's progress: their attempts per exercise, and report.png (the scores over attempts)
+    /// beside their history.
+    Report {
+        #[arg(long)]
+        trainee: String,
+        #[arg(long, default_value = "out/trainees")]
+        history: PathBuf,
+    },
     /// Print a generated subject as a preset TOML (save it under assets/subjects/ to reuse it).
     Subject {
         #[arg(long, value_parser = ["train", "val", "unseen"], default_value = "train")]
@@ -717,6 +753,81 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Train { model } => train::run(model, &command_line()),
         Command::Eval(args) => eval::run(&args, &command_line()),
         Command::Merge { shards, out } => merge::run(&shards, out, &command_line()),
+        Command::Exercise {
+            name,
+            decider,
+            trainee,
+            ghost,
+            out,
+            history,
+        } => {
+            use sono_scan::exercise::{Exercise, run};
+            let exercise = Exercise::find(&name)?;
+            let out = out.unwrap_or_else(|| {
+                PathBuf::from("out/exercises")
+                    .join(&exercise.name)
+                    .join(decider.as_str())
+            });
+            let options = run::RunOptions {
+                out,
+                ghost,
+                trainee,
+                history_dir: history,
+            };
+            let o = run::run(&exercise, &decider, &options)?;
+            let a = &o.attempt.assessment;
+            outln!(
+                "{} ({}): {}",
+                exercise.title,
+                exercise.name,
+                exercise.goal.describe()
+            );
+            outln!("the attempt ended: {}", o.ended);
+            for v in &a.verdicts {
+                outln!("  {}", v.line);
+            }
+            outln!(
+                "{}: score {:.0} / 100; debrief {}",
+                if a.passed { "PASSED" } else { "NOT PASSED" },
+                a.score,
+                o.debrief.html.display()
+            );
+            Ok(())
+        }
+        Command::Exercises => {
+            for e in sono_scan::exercise::shipped()? {
+                outln!(
+                    "{:>2} {:<28} {} ({}; {})",
+                    e.level,
+                    e.name,
+                    e.title,
+                    e.goal.describe(),
+                    e.setup.probe
+                );
+            }
+            Ok(())
+        }
+        Command::Report { trainee, history } => {
+            use sono_scan::exercise::history as h;
+            let path = h::history_path(&history, &trainee)?;
+            let read = h::read(&path)?;
+            if read.attempts.is_empty() {
+                anyhow::bail!("{}: no attempts of {trainee} yet", path.display());
+            }
+            if read.torn_bytes > 0 {
+                outln!(
+                    "({}: {} bytes of an attempt cut short by a crash are not read)",
+                    path.display(),
+                    read.torn_bytes
+                );
+            }
+            let progress = h::progress(&read.attempts);
+            out(&h::progress_table(&trainee, &progress));
+            let png = path.with_file_name("report.png");
+            h::plot_progress(&png, &trainee, &progress)?;
+            outln!("wrote {}", png.display());
+            Ok(())
+        }
         Command::Devices => {
             use sono_teleop::plugin::{TeleopDevices, TeleopPlugin};
             let (mut devices, mut teleop) = TeleopDevices::open(&TeleopPlugin::default());

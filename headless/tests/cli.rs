@@ -204,3 +204,48 @@ fn shards_merge_into_the_unsharded_evaluation_and_its_episodes_export_to_lerobot
     let out = headless(&["export", "lerobot", &d("nowhere"), "--out", &d("x")]);
     assert!(String::from_utf8_lossy(&out.stderr).contains("nowhere"));
 }
+
+#[test]
+fn an_exercise_runs_headless_into_a_history_that_report_prints() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str| dir.path().join(name).display().to_string();
+    let history = d("trainees");
+    for decider in ["pressing", "scripted"] {
+        let said = ok(&[
+            "exercise",
+            "liver-2-breathing",
+            "--decider",
+            decider,
+            "--trainee",
+            "ana",
+            "--history",
+            &history,
+            "--out",
+            &d(decider),
+        ]);
+        let verdict = if decider == "scripted" {
+            "PASSED"
+        } else {
+            "NOT PASSED"
+        };
+        assert!(said.contains(&format!("\n{verdict}: score")), "{said}");
+        assert!(dir.path().join(decider).join("debrief.html").is_file());
+    }
+    let said = ok(&["report", "--trainee", "ana", "--history", &history]);
+    assert!(said.contains("| liver-2-breathing | 2 | 1 |"), "{said}");
+    assert!(dir.path().join("trainees/ana/report.png").is_file());
+    // Bad input names itself.
+    let out = headless(&["exercise", "no-such-exercise"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("carotid-1-normal"));
+    let out = headless(&["report", "--trainee", "nobody", "--history", &history]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no attempts of nobody"));
+    let out = headless(&["exercise", "liver-2-breathing", "--decider", "sleepy"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("scripted, drifting, pressing"));
+    let out = headless(&[
+        "exercise",
+        "liver-2-breathing",
+        "--decider",
+        "policy:nobody",
+    ]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("nobody"));
+}

@@ -560,9 +560,8 @@ fn plot(out: &Path, reports: &[ConditionReport]) -> Result<()> {
         title: title.into(),
         x_label: "BMI (bin centre)".into(),
         y_label: y.into(),
-        log_y: false,
-        mark_x: None,
         series: series(f),
+        ..Panel::default()
     };
     let path = out.join("liver.png");
     write_png(

@@ -14,7 +14,7 @@ use sono_record::prelude::*;
 use sono_sim::subject::{Split, Subject};
 
 use crate::decide::{ActiveDecider, set_decider};
-use crate::demo::scripted_sonographer;
+use crate::demo::{Demonstrator, scripted_sonographer};
 use crate::liver::{LiverConfig, PlaneVisit};
 use crate::metrics::TaskScore;
 use crate::scan::{RunLimits, ScanApp};
@@ -90,20 +90,65 @@ pub fn collect_episode(
     detail: Detail,
 ) -> Result<EpisodeOutcome> {
     let scenario = demo_scenario(task, &subject, seed)?;
-    let meta = episode_meta(
-        task,
-        &subject,
-        subject_seed,
-        seed,
-        ("scripted-sonographer", "scripted"),
-        &scenario,
-    );
     let sonographer = scripted_sonographer(task, &subject, seed)?;
-    let active = ActiveDecider::demonstrator(sonographer, subject.id.clone(), seed);
     let max_demo_s = match task {
         Task::Carotid => SonographerConfig::default().max_duration_s,
         Task::Liver => 8.0 * LiverConfig::default().plane_timeout_s,
     };
+    let demo = Demonstration {
+        task,
+        scenario,
+        subject_seed,
+        seed,
+        demonstrator: sonographer,
+        who: ("scripted-sonographer", "scripted"),
+        max_demo_s,
+    };
+    record_demonstration(demo, subject, path, detail)
+}
+
+/// A demonstrator's episode to record: who (`(operator, device)`) does the task from the
+/// scenario's hand-over on, for at most `max_demo_s` simulated seconds.
+pub struct Demonstration<'a> {
+    pub task: Task,
+    pub scenario: Scenario,
+    pub subject_seed: Option<u64>,
+    pub seed: u64,
+    pub demonstrator: Box<dyn Demonstrator>,
+    pub who: (&'a str, &'a str),
+    pub max_demo_s: f64,
+}
+
+impl std::fmt::Debug for Demonstration<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Demonstration")
+            .field("task", &self.task)
+            .field("demonstrator", &self.demonstrator.name())
+            .field("who", &self.who)
+            .field("max_demo_s", &self.max_demo_s)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Records `demo` on `subject` to `path`, keeping `detail`: the scenario's calibration, approach and
+/// contact, then the demonstrator in assist mode until it finishes (or the time runs out).
+pub fn record_demonstration(
+    demo: Demonstration<'_>,
+    subject: Subject,
+    path: &Path,
+    detail: Detail,
+) -> Result<EpisodeOutcome> {
+    let Demonstration {
+        task,
+        scenario,
+        subject_seed,
+        seed,
+        demonstrator,
+        who,
+        max_demo_s,
+    } = demo;
+    let meta = episode_meta(task, &subject, subject_seed, seed, who, &scenario);
+    let active = ActiveDecider::demonstrator(demonstrator, subject.id.clone(), seed);
     let config = RecorderConfig {
         png: detail.png_effort(),
         ..RecorderConfig::default()

@@ -27,6 +27,7 @@ pub mod decide;
 pub mod demo;
 pub mod demo_chunks;
 pub mod eval;
+pub mod exercise;
 pub mod hand;
 pub mod landmark_frames;
 pub mod lerobot;

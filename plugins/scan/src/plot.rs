@@ -28,14 +28,16 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
 }
 
-/// One panel: its titles, a logarithmic y axis or not, and an x to mark (the selected step).
-#[derive(Clone, Debug)]
+/// One panel: its titles, a logarithmic y axis or not, an x to mark (the selected step), and x
+/// ranges to shade (the moments that cost points).
+#[derive(Clone, Debug, Default)]
 pub struct Panel {
     pub title: String,
     pub x_label: String,
     pub y_label: String,
     pub log_y: bool,
     pub mark_x: Option<f64>,
+    pub spans: Vec<(f64, f64)>,
     pub series: Vec<Series>,
 }
 
@@ -131,6 +133,16 @@ fn draw_panel(area: &DrawingArea<BitMapBackend<'_>, Shift>, panel: &Panel) -> Re
         })
         .draw()
         .map_err(err)?;
+    for &(a, b) in &panel.spans {
+        // A moment of no length still shows: at least a thousandth of the axis.
+        let b = b.max(a + (x1 - x0) * 1e-3);
+        chart
+            .draw_series(std::iter::once(Rectangle::new(
+                [(a, y0 - pad_y), (b, y1 + pad_y)],
+                RGBColor(214, 39, 40).mix(0.15).filled(),
+            )))
+            .map_err(err)?;
+    }
     if let Some(x) = panel.mark_x {
         chart
             .draw_series(LineSeries::new(
@@ -219,6 +231,7 @@ pub fn loss_curves(
         log_y,
         mark_x,
         series,
+        ..Panel::default()
     };
     let mut panels = Vec::new();
     if !losses.is_empty() {

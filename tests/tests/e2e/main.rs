@@ -6,6 +6,7 @@ mod collect;
 mod contact_stability;
 mod controllers;
 mod determinism;
+mod exercise;
 mod faults;
 mod force_indentation;
 mod safety;
