@@ -234,6 +234,13 @@ enum Command {
         haptic: String,
         #[arg(long, default_value = "out/teleop")]
         out: PathBuf,
+        /// Do a trainer exercise: its task, subject and seed (instead of --task, --subject and
+        /// --seed); each saved episode is judged against it, its debrief beside it, and the attempt
+        /// appended to the operator's history in --history.
+        #[arg(long)]
+        exercise: Option<String>,
+        #[arg(long, default_value = "out/trainees")]
+        history: PathBuf,
     },
     /// List the teleoperation devices: which are connected, and why the others are not usable.
     Devices,
@@ -284,6 +291,25 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
         /// The trainees' histories (TRAINEE/history.jsonl).
+        #[arg(long, default_value = "out/trainees")]
+        history: PathBuf,
+    },
+    /// Judge a recorded attempt (a `teleop --exercise` session's episode, or an `exercise` run's)
+    /// against an exercise: prints the verdicts, writes the debrief and assessment.json (default
+    /// beside the episode, in EPISODE.debrief/), and with --trainee appends it to that trainee's
+    /// history.
+    Assess {
+        episode: PathBuf,
+        /// The exercise it was an attempt at (`exercises` lists them), or a path to its file.
+        #[arg(long)]
+        exercise: String,
+        #[arg(long)]
+        trainee: Option<String>,
+        /// Also run the expert on the same subject and compare.
+        #[arg(long)]
+        ghost: bool,
+        #[arg(long)]
+        out: Option<PathBuf>,
         #[arg(long, default_value = "out/trainees")]
         history: PathBuf,
     },
@@ -378,6 +404,30 @@ fn bounded(lo: f64, hi: f64, unit: &'static str) -> impl Fn(&str) -> Result<f64,
         Ok(v) => Err(format!("{v} is outside [{lo}, {hi}] {unit}")),
         Err(_) => Err(format!("`{text}` is not a number ({unit})")),
     }
+}
+
+/// An attempt's verdicts, score and debrief, for a person.
+fn print_attempt(
+    exercise: &sono_scan::exercise::Exercise,
+    o: &sono_scan::exercise::run::AttemptOutcome,
+) {
+    let a = &o.attempt.assessment;
+    outln!(
+        "{} ({}): {}",
+        exercise.title,
+        exercise.name,
+        exercise.goal.describe()
+    );
+    outln!("the attempt ended: {}", o.ended);
+    for v in &a.verdicts {
+        outln!("  {}", v.line);
+    }
+    outln!(
+        "{}: score {:.0} / 100; debrief {}",
+        if a.passed { "PASSED" } else { "NOT PASSED" },
+        a.score,
+        o.debrief.html.display()
+    );
 }
 
 /// `--fps`: one of the rates an export writes.
@@ -730,11 +780,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             duration_s,
             haptic,
             out,
+            exercise,
+            history,
         } => {
+            let exercise = exercise
+                .map(|e| sono_scan::exercise::Exercise::find(&e))
+                .transpose()?;
+            let (task, subject, subject_seed, seed) = match &exercise {
+                Some(e) => {
+                    let (subject, subject_seed) = e.subject.resolve()?;
+                    (e.task, subject, subject_seed, e.setup.seed)
+                }
+                None => (task.parse()?, who.resolve()?, who.subject_seed, seed),
+            };
+            let trainee = operator.clone();
+            if exercise.is_some() {
+                // The history's name, checked before the session rather than after it.
+                sono_scan::exercise::history::history_path(&history, &trainee)?;
+            }
             let options = sono_scan::teleop::TeleopOptions {
-                task: task.parse()?,
-                subject: who.resolve()?,
-                subject_seed: who.subject_seed,
+                task,
+                subject,
+                subject_seed,
                 seed,
                 out,
                 operator,
@@ -748,6 +815,18 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             };
             let saved = sono_scan::teleop::run_teleop(&options, duration_s, |l| outln!("{l}"))?;
             outln!("{} episodes saved", saved.len());
+            if let Some(exercise) = &exercise {
+                for episode in &saved {
+                    let options = sono_scan::exercise::run::RunOptions {
+                        out: episode.with_extension("debrief"),
+                        ghost: false,
+                        trainee: Some(trainee.clone()),
+                        history_dir: history.clone(),
+                    };
+                    let o = sono_scan::exercise::run::judge(exercise, episode, "teleop", &options)?;
+                    print_attempt(exercise, &o);
+                }
+            }
             Ok(())
         }
         Command::Train { model } => train::run(model, &command_line()),
@@ -766,7 +845,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let out = out.unwrap_or_else(|| {
                 PathBuf::from("out/exercises")
                     .join(&exercise.name)
-                    .join(decider.as_str())
+                    .join(decider.as_str().replace(':', "-"))
             });
             let options = run::RunOptions {
                 out,
@@ -774,23 +853,28 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 trainee,
                 history_dir: history,
             };
-            let o = run::run(&exercise, &decider, &options)?;
-            let a = &o.attempt.assessment;
-            outln!(
-                "{} ({}): {}",
-                exercise.title,
-                exercise.name,
-                exercise.goal.describe()
-            );
-            outln!("the attempt ended: {}", o.ended);
-            for v in &a.verdicts {
-                outln!("  {}", v.line);
-            }
-            outln!(
-                "{}: score {:.0} / 100; debrief {}",
-                if a.passed { "PASSED" } else { "NOT PASSED" },
-                a.score,
-                o.debrief.html.display()
+            print_attempt(&exercise, &run::run(&exercise, &decider, &options)?);
+            Ok(())
+        }
+        Command::Assess {
+            episode,
+            exercise,
+            trainee,
+            ghost,
+            out,
+            history,
+        } => {
+            use sono_scan::exercise::{Exercise, run};
+            let exercise = Exercise::find(&exercise)?;
+            let options = run::RunOptions {
+                out: out.unwrap_or_else(|| episode.with_extension("debrief")),
+                ghost,
+                trainee,
+                history_dir: history,
+            };
+            print_attempt(
+                &exercise,
+                &run::judge(&exercise, &episode, "recorded", &options)?,
             );
             Ok(())
         }

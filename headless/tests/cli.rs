@@ -231,8 +231,39 @@ fn an_exercise_runs_headless_into_a_history_that_report_prints() {
         assert!(said.contains(&format!("\n{verdict}: score")), "{said}");
         assert!(dir.path().join(decider).join("debrief.html").is_file());
     }
+    // A recorded attempt judged again (as a teleoperation session's is): the same assessment.
+    let attempt = dir.path().join("scripted/attempt.mcap");
+    let said = ok(&[
+        "assess",
+        &attempt.display().to_string(),
+        "--exercise",
+        "liver-2-breathing",
+        "--trainee",
+        "ana",
+        "--history",
+        &history,
+        "--out",
+        &d("again"),
+    ]);
+    assert!(said.contains("PASSED: score"), "{said}");
+    let assessment = |name: &str| {
+        let text = std::fs::read_to_string(dir.path().join(name).join("assessment.json")).unwrap();
+        serde_json::from_str::<serde_json::Value>(&text).unwrap()["assessment"].clone()
+    };
+    assert_eq!(assessment("scripted"), assessment("again"));
+    let out = headless(&[
+        "assess",
+        &attempt.display().to_string(),
+        "--exercise",
+        "carotid-1-normal",
+    ]);
+    let said = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        said.contains("attempt.mcap") && said.contains("a liver episode"),
+        "{said}"
+    );
     let said = ok(&["report", "--trainee", "ana", "--history", &history]);
-    assert!(said.contains("| liver-2-breathing | 2 | 1 |"), "{said}");
+    assert!(said.contains("| liver-2-breathing | 3 | 2 |"), "{said}");
     assert!(dir.path().join("trainees/ana/report.png").is_file());
     // Bad input names itself.
     let out = headless(&["exercise", "no-such-exercise"]);

@@ -71,14 +71,14 @@ pub fn expert(
     Ok((scenario, expert))
 }
 
-/// Records `trainee` doing `exercise` on `subject` to `path`; how the attempt ended.
+/// Records `trainee` doing `exercise` on `subject` to `path` (how it ended is in the episode's result).
 fn record(
     exercise: &Exercise,
     trainee: &Trainee,
     subject: Subject,
     subject_seed: Option<u64>,
     path: &Path,
-) -> Result<String> {
+) -> Result<()> {
     let seed = exercise.setup.seed;
     let (scenario, expert) = expert(exercise, &subject, seed)?;
     let limit_s = exercise.setup.time_limit_s;
@@ -120,10 +120,10 @@ fn record(
             recorder.finish(EpisodeResult {
                 success: outcome.status.success,
                 duration_s: outcome.driven_s,
-                notes: reason.clone(),
+                notes: reason,
             })?;
         }
-        return Ok(reason);
+        return Ok(());
     }
     let demo = Demonstration {
         task: exercise.task,
@@ -134,10 +134,12 @@ fn record(
         who: (&operator, "scripted"),
         max_demo_s: limit_s + 1.0,
     };
-    Ok(record_demonstration(demo, subject, path, Detail::Full)?.reason)
+    record_demonstration(demo, subject, path, Detail::Full)?;
+    Ok(())
 }
 
-/// Runs `exercise` with `trainee` as `options` say.
+/// Runs `exercise` with `trainee` as `options` say: records the attempt into `OUT/attempt.mcap` and
+/// judges it ([`judge`]).
 pub fn run(exercise: &Exercise, trainee: &Trainee, options: &RunOptions) -> Result<AttemptOutcome> {
     if exercise.setup.mode == Mode::Teleop {
         bail!(
@@ -153,8 +155,40 @@ pub fn run(exercise: &Exercise, trainee: &Trainee, options: &RunOptions) -> Resu
         .resolve()
         .with_context(|| format!("exercise `{}`", exercise.name))?;
     let path = out.join("attempt.mcap");
-    let ended = record(exercise, trainee, subject.clone(), subject_seed, &path)?;
-    let trace = Trace::read(&path)?;
+    record(exercise, trainee, subject, subject_seed, &path)?;
+    judge(exercise, &path, &trainee.as_str(), options)
+}
+
+/// Judges the recorded attempt at `episode` (a headless trainee's, or a person's from `teleop` or the
+/// app) against `exercise`: assessed, debriefed into `options.out` (against the expert's ghost if
+/// asked, recorded there as `ghost.mcap`), written as `assessment.json`, and appended to the
+/// trainee's history. `decider` says who drove.
+pub fn judge(
+    exercise: &Exercise,
+    episode: &Path,
+    decider: &str,
+    options: &RunOptions,
+) -> Result<AttemptOutcome> {
+    let out = &options.out;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let (subject, subject_seed) = exercise
+        .subject
+        .resolve()
+        .with_context(|| format!("exercise `{}`", exercise.name))?;
+    let trace = Trace::read(episode)?;
+    if (trace.task.as_str(), trace.subject.as_str())
+        != (exercise.task.as_str(), subject.id.as_str())
+    {
+        bail!(
+            "{}: a {} episode on subject `{}`, and exercise `{}` is the {} task on `{}`",
+            episode.display(),
+            trace.task,
+            trace.subject,
+            exercise.name,
+            exercise.task.as_str(),
+            subject.id
+        );
+    }
     let reader = match exercise.task {
         Task::Liver => Some(sono_policies::liver::LiverPerception::shipped()?),
         Task::Carotid => None,
@@ -185,20 +219,23 @@ pub fn run(exercise: &Exercise, trainee: &Trainee, options: &RunOptions) -> Resu
     let files = debrief::write(
         out,
         exercise,
-        &trainee.as_str(),
+        decider,
         &trace,
         &assessment,
         &timelines,
         ghost_view.as_ref(),
     )?;
     let attempt = Attempt {
-        trainee: options.trainee.clone().unwrap_or_else(|| trainee.as_str()),
+        trainee: options
+            .trainee
+            .clone()
+            .unwrap_or_else(|| decider.to_string()),
         exercise: exercise.name.clone(),
         finished_at: chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Secs, true),
-        decider: trainee.as_str(),
+        decider: decider.to_string(),
         seed: exercise.setup.seed,
         assessment,
-        episode: path,
+        episode: episode.to_path_buf(),
         debrief: Some(files.html.clone()),
         ghost: ghost.map(|(_, _, comparison)| comparison),
     };
@@ -214,6 +251,9 @@ pub fn run(exercise: &Exercise, trainee: &Trainee, options: &RunOptions) -> Resu
     Ok(AttemptOutcome {
         attempt,
         debrief: files,
-        ended,
+        ended: trace
+            .ended
+            .clone()
+            .unwrap_or_else(|| "the recording ended (no result record)".into()),
     })
 }

@@ -25,6 +25,10 @@ pub struct TraceFrame {
 /// What the assessment and the debrief read of an attempt.
 #[derive(Clone, Debug, Default)]
 pub struct Trace {
+    /// The episode's task and subject (its metadata), and how it ended (its result's notes).
+    pub task: String,
+    pub subject: String,
+    pub ended: Option<String>,
     /// From the hand-over (the episode's first sample) to its end (s).
     pub start_s: f64,
     pub end_s: f64,
@@ -51,6 +55,9 @@ impl Trace {
     pub fn read(path: &Path) -> Result<Self> {
         let episode = Episode::open_topics(path, &TOPICS)?;
         let mut t = Trace {
+            task: episode.meta.task.clone(),
+            subject: episode.meta.subject.clone(),
+            ended: episode.result.as_ref().map(|r| r.notes.clone()),
             start_s: f64::INFINITY,
             end_s: f64::NEG_INFINITY,
             ..Trace::default()
