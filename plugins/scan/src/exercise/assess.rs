@@ -250,7 +250,7 @@ pub fn rms_jerk(path: &[(f64, nalgebra::Vector3<f64>)]) -> f64 {
 pub const FAILED_CREDIT: f64 = 0.5;
 
 /// A verdict on a value that must be at least `min`.
-fn at_least(key: &str, what: &str, value: f64, min: f64, unit: &str) -> Verdict {
+fn at_least(key: &str, what: &str, value: f64, min: f64, unit: Unit) -> Verdict {
     bound(
         key,
         what,
@@ -263,7 +263,7 @@ fn at_least(key: &str, what: &str, value: f64, min: f64, unit: &str) -> Verdict 
 }
 
 /// A verdict on a value that must be at most `max`.
-fn at_most(key: &str, what: &str, value: f64, max: f64, unit: &str) -> Verdict {
+fn at_most(key: &str, what: &str, value: f64, max: f64, unit: Unit) -> Verdict {
     bound(
         key,
         what,
@@ -277,6 +277,27 @@ fn at_most(key: &str, what: &str, value: f64, max: f64, unit: &str) -> Verdict {
 
 /// The verdict on `value` against `limit`: passed or not, its credit from how near it came (`ratio`,
 /// 1 at the limit), and its line.
+/// How a verdict's line writes its numbers.
+#[derive(Clone, Copy, Debug)]
+enum Unit {
+    /// A share: two decimals.
+    Share,
+    /// A count: a whole number.
+    Count,
+    /// Two decimals and the unit.
+    Of(&'static str),
+}
+
+impl Unit {
+    fn show(self, x: f64) -> String {
+        match self {
+            Unit::Share => format!("{x:.2}"),
+            Unit::Count => format!("{x:.0}"),
+            Unit::Of(unit) => format!("{x:.2}{unit}"),
+        }
+    }
+}
+
 fn bound(
     key: &str,
     what: &str,
@@ -284,7 +305,7 @@ fn bound(
     passed: bool,
     ratio: f64,
     (bound, verb): (&str, &str),
-    unit: &str,
+    unit: Unit,
 ) -> Verdict {
     Verdict {
         key: key.into(),
@@ -295,7 +316,9 @@ fn bound(
             FAILED_CREDIT * ratio.clamp(0.0, 1.0)
         },
         line: format!(
-            "{what}: {value:.2}{unit}, {bound} {limit:.2}{unit} {verb}: {}",
+            "{what}: {}, {bound} {} {verb}: {}",
+            unit.show(value),
+            unit.show(limit),
             if passed { "pass" } else { "FAIL" }
         ),
     }
@@ -309,7 +332,7 @@ fn verdicts(p: &Thresholds, m: &Metrics, goal_planes: usize) -> Vec<Verdict> {
             "artery centred",
             share,
             min,
-            "",
+            Unit::Share,
         ));
     }
     if let (Some(max), Some(mm)) = (p.mean_offset_mm_max, m.mean_offset_mm) {
@@ -318,7 +341,7 @@ fn verdicts(p: &Thresholds, m: &Metrics, goal_planes: usize) -> Vec<Verdict> {
             "mean offset of the artery",
             mm,
             max,
-            " mm",
+            Unit::Of(" mm"),
         ));
     }
     if p.bifurcation_required {
@@ -342,7 +365,7 @@ fn verdicts(p: &Thresholds, m: &Metrics, goal_planes: usize) -> Vec<Verdict> {
             &format!("force in {lo:.0}-{hi:.0} N (mean {:.1} N)", m.force_mean_n),
             share,
             min,
-            "",
+            Unit::Share,
         ));
     }
     if let Some(max) = p.force_steadiness_max_n_per_s {
@@ -351,7 +374,7 @@ fn verdicts(p: &Thresholds, m: &Metrics, goal_planes: usize) -> Vec<Verdict> {
             "force steadiness (mean |dF/dt|)",
             m.force_steadiness_n_per_s,
             max,
-            " N/s",
+            Unit::Of(" N/s"),
         ));
     }
     if let Some(max) = p.contact_losses_max {
@@ -360,7 +383,7 @@ fn verdicts(p: &Thresholds, m: &Metrics, goal_planes: usize) -> Vec<Verdict> {
             "contact losses",
             m.contact_losses as f64,
             f64::from(max),
-            "",
+            Unit::Count,
         ));
     }
     if let Some(min) = p.planes_found_min {
@@ -377,7 +400,7 @@ fn verdicts(p: &Thresholds, m: &Metrics, goal_planes: usize) -> Vec<Verdict> {
             &line,
             m.planes_found.len() as f64,
             f64::from(min),
-            "",
+            Unit::Count,
         ));
     }
     if let Some(min) = p.plane_confidence_min {
@@ -392,11 +415,11 @@ fn verdicts(p: &Thresholds, m: &Metrics, goal_planes: usize) -> Vec<Verdict> {
             "classifier confidence in the planes found (lowest)",
             worst,
             min,
-            "",
+            Unit::Share,
         ));
     }
     if let Some(max) = p.time_max_s {
-        v.push(at_most("time_max_s", "time", m.time_s, max, " s"));
+        v.push(at_most("time_max_s", "time", m.time_s, max, Unit::Of(" s")));
     }
     if let Some(max) = p.path_length_max_m {
         v.push(at_most(
@@ -404,7 +427,7 @@ fn verdicts(p: &Thresholds, m: &Metrics, goal_planes: usize) -> Vec<Verdict> {
             "path length",
             m.path_length_m,
             max,
-            " m",
+            Unit::Of(" m"),
         ));
     }
     if let Some(max) = p.path_jerk_max_m_per_s3 {
@@ -413,7 +436,7 @@ fn verdicts(p: &Thresholds, m: &Metrics, goal_planes: usize) -> Vec<Verdict> {
             "path smoothness (RMS jerk)",
             m.path_jerk_m_per_s3,
             max,
-            " m/s^3",
+            Unit::Of(" m/s^3"),
         ));
     }
     if let Some(max) = p.safety_events_max {
@@ -422,7 +445,7 @@ fn verdicts(p: &Thresholds, m: &Metrics, goal_planes: usize) -> Vec<Verdict> {
             "safety events",
             m.safety_events as f64,
             f64::from(max),
-            "",
+            Unit::Count,
         ));
     }
     v

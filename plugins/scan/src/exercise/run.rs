@@ -1,11 +1,13 @@
-//! An exercise without a window: a headless trainee does it on the exercise's subject, recorded with
-//! every sample; the recording is assessed, debriefed beside itself (against the expert's ghost, if
-//! asked), and the attempt appended to the trainee's history.
+//! An exercise without a window ([`run`]): a headless trainee does it on the exercise's subject,
+//! recorded with every sample. Any recorded attempt, a headless trainee's or a person's, is then
+//! judged ([`judge`]): assessed, debriefed beside itself (against the expert's ghost, if asked), and
+//! appended to the trainee's history.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use sono_record::plugin::Detail;
+use sono_record::prelude::{EpisodeRecorder, EpisodeResult, RecorderConfig};
 use sono_sim::subject::Subject;
 
 use super::assess::{PlaneReader, assess};
@@ -14,8 +16,6 @@ use super::history::{self, Attempt};
 use super::spec::{Exercise, Mode};
 use super::trace::Trace;
 use super::trainee::Trainee;
-use sono_record::prelude::{EpisodeRecorder, EpisodeResult, RecorderConfig};
-
 use crate::collect::{Demonstration, episode_meta, record_demonstration};
 use crate::decide::{ActiveDecider, DECISION_PERIOD_S, run_decider_in};
 use crate::demo::{Demonstrator, scripted_sonographer};
