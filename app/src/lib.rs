@@ -10,5 +10,6 @@ pub mod reconstruction;
 pub mod replay;
 pub mod scene;
 pub mod smoke;
+pub mod trainer;
 pub mod ui_state;
 pub mod view;

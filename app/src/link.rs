@@ -434,6 +434,7 @@ impl SimThread {
                 saved: session.saved.len(),
                 discarded: session.discarded,
                 log: world.resource::<SessionLog>().0.clone(),
+                last_saved: session.saved.last().cloned(),
             },
             Sink::Episode(_) => SessionView::default(),
         };

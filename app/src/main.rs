@@ -74,6 +74,10 @@ struct Cli {
     /// figure is reported either way).
     #[arg(long)]
     hide_reconstruction: bool,
+    /// Start on a shipped trainer exercise (`assets/exercises/NAME.toml`): its task, subject and seed, with
+    /// the operator driving (instead of --task, --subject, --decider and --seed).
+    #[arg(long)]
+    exercise: Option<String>,
 }
 
 fn parse_scale(s: &str) -> Result<f32, String> {
@@ -85,7 +89,12 @@ fn parse_scale(s: &str) -> Result<f32, String> {
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
-    let choice = EpisodeChoice {
+    let exercise = cli
+        .exercise
+        .as_deref()
+        .map(sono_scan::exercise::Exercise::find)
+        .transpose()?;
+    let mut choice = EpisodeChoice {
         task: cli.task,
         subject: match (cli.split, cli.subject_seed) {
             (Some(split), Some(seed)) => SubjectPick::Generated {
@@ -98,6 +107,9 @@ fn main() -> Result<()> {
         decider: cli.decider,
         seed: cli.seed,
     };
+    if let Some(e) = &exercise {
+        choice = sonodojo_app::ui_state::exercise_choice(e);
+    }
     let settings = SessionSettings {
         out: cli.out.clone(),
         operator: cli.operator.clone(),
@@ -121,6 +133,21 @@ fn main() -> Result<()> {
     let link = SimLink::start(options, !paused);
     let mut ui_state = UiState::new(Pickers::new(choice), settings, paused);
     ui_state.show_reconstruction = !cli.hide_reconstruction;
+    if let Some(e) = &exercise {
+        let i = ui_state
+            .trainer
+            .exercises
+            .as_ref()
+            .ok()
+            .and_then(|all| all.iter().position(|x| *x == *e));
+        if i.is_none() {
+            anyhow::bail!(
+                "--exercise {}: the app trains on the shipped exercises (assets/exercises/)",
+                e.name
+            );
+        }
+        ui_state.trainer.select(i);
+    }
     let mut app = App::new();
     app.add_plugins(DefaultPlugins.set(WindowPlugin {
         primary_window: Some(Window {

@@ -318,6 +318,7 @@ impl Replay {
                 saved: 0,
                 discarded: 0,
                 log,
+                last_saved: None,
             },
             devices: Vec::new(),
             real_time_factor: 0.0,

@@ -24,6 +24,8 @@ pub enum SubjectPick {
         seed: u64,
         bmi: Option<(f64, f64)>,
     },
+    /// The subject of a trainer exercise (`assets/exercises/NAME.toml`), breathing as it says.
+    Exercise(String),
 }
 
 /// How many seeds a BMI search tries before it says no subject fits.
@@ -35,6 +37,9 @@ impl SubjectPick {
         match self {
             SubjectPick::Preset(name) => {
                 Ok((Subject::load(&sono_sim::assets::subject(name))?, None))
+            }
+            SubjectPick::Exercise(name) => {
+                sono_scan::exercise::Exercise::find(name)?.subject.resolve()
             }
             SubjectPick::Generated { split, seed, bmi } => {
                 let Some((lo, hi)) = *bmi else {
@@ -99,6 +104,16 @@ impl Default for EpisodeChoice {
             decider: Decider::Routine,
             seed: 0,
         }
+    }
+}
+
+/// The episode of an attempt at `exercise`: its task, subject and seed, driven by the operator.
+pub fn exercise_choice(exercise: &sono_scan::exercise::Exercise) -> EpisodeChoice {
+    EpisodeChoice {
+        task: exercise.task,
+        subject: SubjectPick::Exercise(exercise.name.clone()),
+        decider: Decider::Operator,
+        seed: exercise.setup.seed,
     }
 }
 
@@ -344,6 +359,7 @@ mod tests {
             saved: 2,
             discarded: 1,
             log: vec![],
+            last_saved: None,
         };
         let b = record_buttons(&rec, &Decider::ScriptedSonographer, true);
         assert_eq!(

@@ -75,6 +75,8 @@ pub struct SessionView {
     pub discarded: usize,
     /// Session messages, oldest first.
     pub log: Vec<String>,
+    /// The episode saved last.
+    pub last_saved: Option<std::path::PathBuf>,
 }
 
 /// Where the view comes from.

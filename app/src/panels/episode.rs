@@ -37,6 +37,9 @@ pub(super) fn episode_panel(ui: &mut egui::Ui, st: &mut UiState, v: &View, repla
             }
         });
         match &mut p.subject {
+            SubjectPick::Exercise(name) => {
+                ui.label(format!("the subject of exercise {name}"));
+            }
             SubjectPick::Preset(name) => {
                 egui::ComboBox::from_label("preset")
                     .selected_text(name.clone())

@@ -1,4 +1,5 @@
-//! The egui panels: episode pickers, controller, policy, recording controls and log (left); ultrasound
+//! The egui panels: episode pickers, controller, policy, recording controls and log, the trainer
+//! (left); ultrasound
 //! with the trainee overlays, score, a multi-part scan's progress, wrist camera, and the pressing force
 //! and wrench plots (right); run controls, camera presets and
 //! replay (top); status bar (bottom). The 3-D viewport takes what is left.
@@ -15,6 +16,7 @@ mod recording;
 mod run_bar;
 mod state;
 mod status;
+mod trainer;
 mod ultrasound;
 mod viewport;
 mod wrist;
@@ -129,6 +131,8 @@ fn draw_panels(
                     ui.separator();
                 }
                 recording::recording_panel(ui, st, v, &link.0, replaying);
+                ui.separator();
+                trainer::trainer_panel(ui, st, v, replaying);
             });
         });
 

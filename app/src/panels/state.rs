@@ -13,6 +13,9 @@ use crate::scene::CurrentView;
 use crate::ui_state::{Pickers, RunControls, SessionSettings};
 use crate::view::Source;
 
+/// Where the trainees' histories are (as `sonodojo-headless` keeps them).
+pub const TRAINEES_DIR: &str = "out/trainees";
+
 /// The UI's own state.
 #[derive(Debug, Resource)]
 pub struct UiState {
@@ -35,10 +38,16 @@ pub struct UiState {
     pub frame_rate: RateMeter,
     pub frames: u64,
     keys: std::collections::BTreeSet<String>,
+    /// The exercise picked, the trainee, the last attempt judged.
+    pub trainer: crate::trainer::Trainer,
 }
 
 impl UiState {
     pub fn new(pickers: Pickers, settings: SessionSettings, paused: bool) -> Self {
+        let trainer = crate::trainer::Trainer::new(
+            &settings.operator,
+            std::path::PathBuf::from(TRAINEES_DIR),
+        );
         Self {
             pickers,
             settings,
@@ -54,6 +63,7 @@ impl UiState {
             frame_rate: RateMeter::new(2.0),
             frames: 0,
             keys: Default::default(),
+            trainer,
         }
     }
 }

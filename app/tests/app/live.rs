@@ -1,7 +1,7 @@
 //! The window's path to the simulation, without a window: the simulation thread runs an operator's
 //! session; keys move the probe in assist mode, the recording buttons save an episode, pause and single
-//! step hold and advance the clock, reset starts another decision maker; the saved episode opens in
-//! replay with the same view fields.
+//! step hold and advance the clock, reset starts another decision maker; the trainer judges the saved
+//! episode; the saved episode opens in replay with the same view fields.
 
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
@@ -101,6 +101,35 @@ fn keys_record_pause_step_reset_and_replay() {
     link.send(SimCommand::Button(DeviceAction::RecordToggle));
     let v = wait_for(&link, "saved", 60.0, |v| v.session.saved == 1);
     assert!(v.history.len() > 50, "{} wrench samples", v.history.len());
+
+    // The trainer judges the saved episode on its worker thread; against an exercise on another
+    // subject it says so, naming both.
+    let saved = v
+        .session
+        .last_saved
+        .clone()
+        .expect("the saved episode's path");
+    assert!(saved.is_file(), "{}", saved.display());
+    let mut trainer = sonodojo_app::trainer::Trainer::new("test", dir.path().join("trainees"));
+    let i = trainer
+        .exercises
+        .as_ref()
+        .unwrap()
+        .iter()
+        .position(|e| e.name == "carotid-1-normal");
+    trainer.select(i);
+    trainer.judge(saved.clone());
+    let asked = Instant::now();
+    while trainer.is_judging() {
+        assert!(asked.elapsed().as_secs() < 60, "no verdict");
+        std::thread::sleep(Duration::from_millis(10));
+        trainer.poll();
+    }
+    let err = trainer.last.as_ref().unwrap().as_ref().unwrap_err();
+    assert!(
+        err.contains("a carotid episode on subject") && err.contains("carotid-1-normal"),
+        "{err}"
+    );
 
     // Pause holds the clock; a step advances it by one update (10 ms).
     link.send(SimCommand::Pause);
