@@ -20,15 +20,14 @@ pub(super) fn episode_panel(ui: &mut egui::Ui, st: &mut UiState, v: &View, repla
                 ui.selectable_value(&mut p.task, Task::Carotid, "carotid (UltraDP)");
                 ui.selectable_value(&mut p.task, Task::Liver, "liver (abdominal)");
             });
-        let mut generated = matches!(p.subject, SubjectPick::Generated { .. });
         ui.horizontal(|ui| {
             ui.label("subject");
-            if ui.radio_value(&mut generated, false, "preset").clicked() {
+            let preset = matches!(p.subject, SubjectPick::Preset(_));
+            let generated = matches!(p.subject, SubjectPick::Generated { .. });
+            if ui.radio(preset, "preset").clicked() && !preset {
                 p.subject = SubjectPick::Preset("default".into());
             }
-            if ui.radio_value(&mut generated, true, "generated").clicked()
-                && !matches!(p.subject, SubjectPick::Generated { .. })
-            {
+            if ui.radio(generated, "generated").clicked() && !generated {
                 p.subject = SubjectPick::Generated {
                     split: Split::Unseen,
                     seed: 0,
