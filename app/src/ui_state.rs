@@ -48,11 +48,11 @@ impl SubjectPick {
                 if !(lo <= hi) {
                     bail!("BMI range {lo}-{hi} is empty");
                 }
-                for k in *seed..seed.saturating_add(BMI_SEARCH_SEEDS) {
-                    let s = Subject::generate(*split, k);
-                    if (lo..=hi).contains(&s.bmi) {
-                        return Ok((s, Some(k)));
-                    }
+                let seeds = *seed..seed.saturating_add(BMI_SEARCH_SEEDS);
+                if let Some((s, k)) =
+                    sono_scan::scenario::first_subject_with_bmi(*split, seeds, [lo, hi])
+                {
+                    return Ok((s, Some(k)));
                 }
                 bail!(
                     "no {} subject with BMI {lo}-{hi} among seeds {seed}..{}",

@@ -42,6 +42,18 @@ pub fn resolve_subject(preset: &str, split: Option<&str>, seed: Option<u64>) -> 
     })
 }
 
+/// The first generated subject of `split` among seeds `seeds` whose BMI lies in `[lo, hi]`, with its
+/// seed (the app's BMI picker and the trainer's exercises both search so).
+pub fn first_subject_with_bmi(
+    split: Split,
+    seeds: std::ops::Range<u64>,
+    [lo, hi]: [f64; 2],
+) -> Option<(Subject, u64)> {
+    seeds
+        .map(|k| (Subject::generate(split, k), k))
+        .find(|(s, _)| (lo..=hi).contains(&s.bmi))
+}
+
 /// Where the probe first touches the skin.
 #[derive(Clone, Copy, Debug, Deserialize, PartialEq)]
 #[serde(rename_all = "snake_case")]

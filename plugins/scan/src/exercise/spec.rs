@@ -110,15 +110,18 @@ impl SubjectSpec {
             }
             (None, Some(split), Some(seed), None) => (Subject::generate(split, seed), Some(seed)),
             (None, Some(split), None, Some([lo, hi])) => {
-                let seed = (0..BMI_SEARCH_SEEDS)
-                    .find(|s| (lo..=hi).contains(&Subject::generate(split, *s).bmi))
-                    .with_context(|| {
-                        format!(
-                            "no {} subject of the first {BMI_SEARCH_SEEDS} has a BMI in [{lo}, {hi}]",
-                            split.as_str()
-                        )
-                    })?;
-                (Subject::generate(split, seed), Some(seed))
+                let (subject, seed) = crate::scenario::first_subject_with_bmi(
+                    split,
+                    0..BMI_SEARCH_SEEDS,
+                    [lo, hi],
+                )
+                .with_context(|| {
+                    format!(
+                        "no {} subject of the first {BMI_SEARCH_SEEDS} has a BMI in [{lo}, {hi}]",
+                        split.as_str()
+                    )
+                })?;
+                (subject, Some(seed))
             }
             _ => bail!("`subject`: give `preset`, or `split` with `seed`, or `split` with `bmi`"),
         };
