@@ -280,19 +280,8 @@ enum Command {
         /// `policy` runs it: vs, ultradp, bc, hold).
         #[arg(long, default_value = "scripted")]
         decider: sono_scan::exercise::trainee::Trainee,
-        /// Append the attempt to this trainee's history.
-        #[arg(long)]
-        trainee: Option<String>,
-        /// Also run the expert on the same subject and compare (SSIM at matched positions, the
-        /// path's distance from the expert's).
-        #[arg(long)]
-        ghost: bool,
-        /// Default out/exercises/NAME/DECIDER.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// The trainees' histories (TRAINEE/history.jsonl).
-        #[arg(long, default_value = "out/trainees")]
-        history: PathBuf,
+        #[command(flatten)]
+        judge: JudgeArgs,
     },
     /// Judge a recorded attempt (a `teleop --exercise` session's episode, or an `exercise` run's)
     /// against an exercise: prints the verdicts, writes the debrief and assessment.json (default
@@ -303,15 +292,8 @@ enum Command {
         /// The exercise it was an attempt at (`exercises` lists them), or a path to its file.
         #[arg(long)]
         exercise: String,
-        #[arg(long)]
-        trainee: Option<String>,
-        /// Also run the expert on the same subject and compare.
-        #[arg(long)]
-        ghost: bool,
-        #[arg(long)]
-        out: Option<PathBuf>,
-        #[arg(long, default_value = "out/trainees")]
-        history: PathBuf,
+        #[command(flatten)]
+        judge: JudgeArgs,
     },
     /// List the shipped exercises, in the series' order.
     Exercises,
@@ -367,6 +349,40 @@ fn out(text: &str) {
 
 macro_rules! outln {
     ($($arg:tt)*) => { out(&(format!($($arg)*) + "\n")) };
+}
+
+/// Where an attempt's judgement goes (`exercise`, `assess`).
+#[derive(clap::Args, Debug)]
+struct JudgeArgs {
+    /// Append the attempt to this trainee's history.
+    #[arg(long)]
+    trainee: Option<String>,
+    /// Also run the expert on the same subject and compare (SSIM at matched positions, the
+    /// path's distance from the expert's).
+    #[arg(long)]
+    ghost: bool,
+    /// The attempt's folder (`exercise`: default out/exercises/NAME/DECIDER; `assess`: default
+    /// beside the episode, EPISODE.debrief/).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// The trainees' histories (TRAINEE/history.jsonl).
+    #[arg(long, default_value = "out/trainees")]
+    history: PathBuf,
+}
+
+impl JudgeArgs {
+    /// The run's options, the folder `default_out` unless --out says.
+    fn options(
+        self,
+        default_out: impl FnOnce() -> PathBuf,
+    ) -> sono_scan::exercise::run::RunOptions {
+        sono_scan::exercise::run::RunOptions {
+            out: self.out.unwrap_or_else(default_out),
+            ghost: self.ghost,
+            trainee: self.trainee,
+            history_dir: self.history,
+        }
+    }
 }
 
 /// Which patient: a preset, or a generated subject of a split.
@@ -835,43 +851,26 @@ fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Exercise {
             name,
             decider,
-            trainee,
-            ghost,
-            out,
-            history,
+            judge,
         } => {
             use sono_scan::exercise::{Exercise, run};
             let exercise = Exercise::find(&name)?;
-            let out = out.unwrap_or_else(|| {
+            let options = judge.options(|| {
                 PathBuf::from("out/exercises")
                     .join(&exercise.name)
                     .join(decider.as_str().replace(':', "-"))
             });
-            let options = run::RunOptions {
-                out,
-                ghost,
-                trainee,
-                history_dir: history,
-            };
             print_attempt(&exercise, &run::run(&exercise, &decider, &options)?);
             Ok(())
         }
         Command::Assess {
             episode,
             exercise,
-            trainee,
-            ghost,
-            out,
-            history,
+            judge,
         } => {
             use sono_scan::exercise::{Exercise, run};
             let exercise = Exercise::find(&exercise)?;
-            let options = run::RunOptions {
-                out: out.unwrap_or_else(|| episode.with_extension("debrief")),
-                ghost,
-                trainee,
-                history_dir: history,
-            };
+            let options = judge.options(|| episode.with_extension("debrief"));
             print_attempt(
                 &exercise,
                 &run::judge(&exercise, &episode, "recorded", &options)?,

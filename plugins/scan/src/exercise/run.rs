@@ -155,8 +155,14 @@ pub fn run(exercise: &Exercise, trainee: &Trainee, options: &RunOptions) -> Resu
         .resolve()
         .with_context(|| format!("exercise `{}`", exercise.name))?;
     let path = out.join("attempt.mcap");
-    record(exercise, trainee, subject, subject_seed, &path)?;
-    judge(exercise, &path, &trainee.as_str(), options)
+    record(exercise, trainee, subject.clone(), subject_seed, &path)?;
+    judge_on(
+        exercise,
+        (subject, subject_seed),
+        &path,
+        &trainee.as_str(),
+        options,
+    )
 }
 
 /// Judges the recorded attempt at `episode` (a headless trainee's, or a person's from `teleop` or the
@@ -169,12 +175,23 @@ pub fn judge(
     decider: &str,
     options: &RunOptions,
 ) -> Result<AttemptOutcome> {
-    let out = &options.out;
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let (subject, subject_seed) = exercise
+    let subject = exercise
         .subject
         .resolve()
         .with_context(|| format!("exercise `{}`", exercise.name))?;
+    judge_on(exercise, subject, episode, decider, options)
+}
+
+/// [`judge`] on the exercise's subject (and its seed), resolved by the caller.
+fn judge_on(
+    exercise: &Exercise,
+    (subject, subject_seed): (Subject, Option<u64>),
+    episode: &Path,
+    decider: &str,
+    options: &RunOptions,
+) -> Result<AttemptOutcome> {
+    let out = &options.out;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let trace = Trace::read(episode)?;
     if (trace.task.as_str(), trace.subject.as_str())
         != (exercise.task.as_str(), subject.id.as_str())
