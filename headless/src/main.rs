@@ -357,10 +357,11 @@ struct JudgeArgs {
     /// Append the attempt to this trainee's history.
     #[arg(long)]
     trainee: Option<String>,
-    /// Also run the expert on the same subject and compare (SSIM at matched positions, the
-    /// path's distance from the expert's).
-    #[arg(long)]
-    ghost: bool,
+    /// Also run an expert on the same subject and compare (SSIM at matched positions, the path's
+    /// distance from the expert's): the scripted sonographer (`--ghost` alone), or a policy
+    /// (`--ghost policy:NAME`).
+    #[arg(long, value_name = "EXPERT", num_args = 0..=1, default_missing_value = "scripted")]
+    ghost: Option<sono_scan::exercise::trainee::Trainee>,
     /// The attempt's folder (`exercise`: default out/exercises/NAME/DECIDER; `assess`: default
     /// beside the episode, EPISODE.debrief/).
     #[arg(long)]
@@ -835,7 +836,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 for episode in &saved {
                     let options = sono_scan::exercise::run::RunOptions {
                         out: episode.with_extension("debrief"),
-                        ghost: false,
+                        ghost: None,
                         trainee: Some(trainee.clone()),
                         history_dir: history.clone(),
                     };

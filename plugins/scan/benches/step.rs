@@ -9,6 +9,10 @@
 //! - `reconstruct/live_insert_labelled` and `reconstruct/live_cloud`: the app's live reconstruction
 //!   of the default subject's liver at 3 mm, a curvilinear frame added by its label map, and what the
 //!   3-D view draws made from it (after 40 frames of a sweep; the worker makes it twice a second).
+//! - `coach/view_after_40s` and `coach/push_frame_read`: the trainer's live verdicts on the liver
+//!   protocol exercise, what the app's coach worker publishes four times a second after 40 s of an
+//!   attempt (1 200 frames, 4 000 force and position samples), and a frame pushed with the shipped
+//!   plane classifier reading it (at most every 0.1 s of the attempt).
 
 use std::hint::black_box;
 use std::time::{Duration, Instant};
@@ -162,5 +166,60 @@ fn bench_live_reconstruction(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench, bench_controllers, bench_live_reconstruction);
+fn bench_coach(c: &mut Criterion) {
+    use sono_scan::exercise::Exercise;
+    use sono_scan::exercise::assess::PlaneReader;
+    use sono_scan::exercise::coach::Coach;
+    use sono_scan::exercise::trace::TraceFrame;
+    use sono_sim::subject::Subject;
+    let exercise = Exercise::find("liver-4-protocol").expect("the protocol exercise");
+    let subject = Subject::load(&sono_sim::assets::subject("default")).expect("default subject");
+    let frames: Vec<TraceFrame> =
+        sono_scan::views::right_lobe_sweep(&subject, "curvilinear_c5_2", 40, 0.0025, 0.0)
+            .expect("sweep")
+            .into_iter()
+            .map(|(_, f, _)| TraceFrame {
+                time_s: 0.0,
+                width: f.width,
+                height: f.height,
+                pixels: std::sync::Arc::new(f.pixels),
+                truth: f.truth,
+            })
+            .collect();
+    let perception = sono_policies::liver::LiverPerception::shipped().expect("liver perception");
+    let reader: &dyn PlaneReader = &perception;
+    // 40 s: frames at 30 Hz (the sweep's 40 in turn), force and position at 100 Hz.
+    let mut coach = Coach::new(&exercise, Some(reader));
+    for k in 0..1200 {
+        let mut f = frames[k % frames.len()].clone();
+        f.time_s = k as f64 / 30.0;
+        coach.push_frame(&f);
+    }
+    for k in 0..4000 {
+        let t = k as f64 / 100.0;
+        coach.push_force(t, 5.0 + (t * 1.3).sin());
+        coach.push_position(t, nalgebra::Vector3::new(0.001 * t, 0.0, 0.0));
+    }
+    let mut group = c.benchmark_group("coach");
+    group.bench_function("view_after_40s", |b| b.iter(|| black_box(coach.view())));
+    let mut t = 40.0;
+    group.bench_function("push_frame_read", |b| {
+        b.iter(|| {
+            // Each frame a classifier period after the last: every push reads.
+            t += 0.1;
+            let mut f = frames[20].clone();
+            f.time_s = t;
+            coach.push_frame(&f);
+        })
+    });
+    group.finish();
+}
+
+criterion_group!(
+    benches,
+    bench,
+    bench_controllers,
+    bench_live_reconstruction,
+    bench_coach
+);
 criterion_main!(benches);

@@ -1,7 +1,7 @@
 //! Trainer mode without a window: every shipped exercise is passable (the scripted sonographer passes
 //! it) and its scoring fails a bad operator for the reason expected: the pressing operator on the force
 //! range in every exercise, the drifting one on centring (the first carotid exercise, compared with the
-//! expert's ghost).
+//! expert's ghost). A policy's attempt against its own ghost matches it frame for frame.
 
 use sono_scan::exercise::run::{RunOptions, run};
 use sono_scan::exercise::trainee::Trainee;
@@ -11,7 +11,7 @@ use sono_scan::exercise::{Exercise, shipped};
 fn attempt(
     exercise: &Exercise,
     trainee: Trainee,
-    ghost: bool,
+    ghost: Option<Trainee>,
 ) -> (tempfile::TempDir, sono_scan::exercise::run::AttemptOutcome) {
     let dir = tempfile::tempdir().unwrap();
     let options = RunOptions {
@@ -63,13 +63,13 @@ fn failed(o: &sono_scan::exercise::run::AttemptOutcome) -> Vec<&str> {
 /// The expert passes `name`; the pressing operator fails it on the force.
 fn expert_passes_and_pressing_fails(name: &str) {
     let exercise = Exercise::find(name).unwrap();
-    let (_dir, expert) = attempt(&exercise, Trainee::Scripted, false);
+    let (_dir, expert) = attempt(&exercise, Trainee::Scripted, None);
     assert!(
         expert.attempt.assessment.passed,
         "{name}: the expert failed {:?}",
         failed(&expert)
     );
-    let (_dir, pressing) = attempt(&exercise, Trainee::Pressing, false);
+    let (_dir, pressing) = attempt(&exercise, Trainee::Pressing, None);
     assert!(
         !pressing.attempt.assessment.passed,
         "{name}: the pressing operator passed"
@@ -131,13 +131,14 @@ fn liver_4_protocol() {
 #[test]
 fn a_drifting_operator_fails_on_centring_and_strays_from_the_ghost() {
     let exercise = Exercise::find("carotid-1-normal").unwrap();
-    let (_dir, o) = attempt(&exercise, Trainee::Drifting, true);
+    let (_dir, o) = attempt(&exercise, Trainee::Drifting, Some(Trainee::Scripted));
     assert!(
         failed(&o).contains(&"centred_share_min"),
         "{:?}",
         failed(&o)
     );
     let ghost = o.attempt.ghost.as_ref().unwrap();
+    assert_eq!(ghost.expert, "scripted");
     eprintln!(
         "ghost: {} frames, SSIM {:.3}, {:.1} mm from the expert's path",
         ghost.matched_frames, ghost.ssim_mean, ghost.path_distance_mean_mm
@@ -151,13 +152,20 @@ fn a_drifting_operator_fails_on_centring_and_strays_from_the_ghost() {
 }
 
 #[test]
-fn a_registered_policy_does_an_exercise_through_the_door() {
+fn a_registered_policy_does_an_exercise_through_the_door_and_matches_its_own_ghost() {
     let exercise = Exercise::find("carotid-1-normal").unwrap();
-    let (_dir, o) = attempt(&exercise, Trainee::Policy("vs".into()), false);
+    let vs = Trainee::Policy("vs".into());
+    let (_dir, o) = attempt(&exercise, vs.clone(), Some(vs));
     assert_eq!(o.attempt.decider, "policy:vs");
     let a = &o.attempt.assessment;
     assert!(a.metrics.frames > 100, "{} frames", a.metrics.frames);
     // Every threshold of the file is judged, whatever the policy did.
     assert_eq!(a.verdicts.len(), 8, "{:?}", a.verdicts);
     assert!(a.metrics.force_mean_n > 1.0, "{:?}", a.metrics);
+    // The same policy on the same subject and seed as the ghost: the same path and images.
+    let ghost = o.attempt.ghost.as_ref().unwrap();
+    assert_eq!(ghost.expert, "policy:vs");
+    assert!(ghost.matched_frames >= 10, "{ghost:?}");
+    assert!(ghost.path_distance_mean_mm < 1e-6, "{ghost:?}");
+    assert!(ghost.ssim_mean > 0.9999, "{ghost:?}");
 }

@@ -6,7 +6,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::spec::{Exercise, Thresholds};
-use super::trace::Trace;
+use super::trace::{Trace, TraceFrame};
 use crate::metrics::{CENTRED_TOLERANCE_M, MIN_COUPLED_FRACTION, SmoothnessMeter, TaskScore};
 use crate::task::Task;
 
@@ -107,14 +107,100 @@ pub fn assess(
     trace: &Trace,
     reader: Option<&dyn PlaneReader>,
 ) -> (Assessment, Timelines) {
-    let task = exercise.task;
-    let goal_planes = exercise.goal.planes();
-    let mut score = TaskScore::new(task);
-    let mut lines = Vec::with_capacity(trace.frames.len());
-    let mut confidence: Vec<(u8, f64)> = goal_planes.iter().map(|p| (*p, 0.0)).collect();
-    let mut last_read = f64::NEG_INFINITY;
+    let mut a = Assessor::new(exercise, reader);
+    // The episode's span, from every sample it holds (frames without their truth too).
+    a.cover(trace.start_s);
+    a.cover(trace.end_s);
     for f in &trace.frames {
-        score.push(&f.truth, f.width, f.time_s);
+        a.push_frame(f);
+    }
+    for &(t, f) in &trace.force_n {
+        a.push_force(t, f);
+    }
+    for &(t, p) in &trace.world_from_probe {
+        a.push_position(t, p.translation.vector);
+    }
+    for (t, what) in &trace.safety {
+        a.push_safety(*t, what);
+    }
+    a.finish()
+}
+
+/// An attempt assessed as its samples come in (the app's live verdicts); [`assess`] feeds it a whole
+/// trace. Each kind of sample comes in time order; the kinds may interleave.
+pub struct Assessor<'a> {
+    exercise: &'a Exercise,
+    reader: Option<&'a dyn PlaneReader>,
+    goal_planes: Vec<u8>,
+    score: TaskScore,
+    lines: Vec<FrameLine>,
+    /// Per goal plane, the classifier's best confidence while that plane showed in contact.
+    confidence: Vec<(u8, f64)>,
+    last_read_s: f64,
+    steadiness: SmoothnessMeter,
+    previous_force_s: Option<f64>,
+    force_sum_n: f64,
+    force_n: Vec<(f64, f64)>,
+    path_m: Vec<(f64, nalgebra::Vector3<f64>)>,
+    safety: Vec<(f64, String)>,
+    start_s: f64,
+    end_s: f64,
+}
+
+impl std::fmt::Debug for Assessor<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Assessor")
+            .field("exercise", &self.exercise.name)
+            .field("frames", &self.lines.len())
+            .field("force_samples", &self.force_n.len())
+            .field("span_s", &(self.start_s, self.end_s))
+            .finish_non_exhaustive()
+    }
+}
+
+impl<'a> Assessor<'a> {
+    /// `reader` reads liver frames (none: no confidence).
+    pub fn new(exercise: &'a Exercise, reader: Option<&'a dyn PlaneReader>) -> Self {
+        let goal_planes = exercise.goal.planes();
+        Self {
+            exercise,
+            reader: reader.filter(|_| exercise.task == Task::Liver),
+            confidence: goal_planes.iter().map(|p| (*p, 0.0)).collect(),
+            goal_planes,
+            score: TaskScore::new(exercise.task),
+            lines: Vec::new(),
+            last_read_s: f64::NEG_INFINITY,
+            steadiness: SmoothnessMeter::default(),
+            previous_force_s: None,
+            force_sum_n: 0.0,
+            force_n: Vec::new(),
+            path_m: Vec::new(),
+            safety: Vec::new(),
+            start_s: f64::INFINITY,
+            end_s: f64::NEG_INFINITY,
+        }
+    }
+
+    /// Widens the attempt's span to `t`.
+    pub fn cover(&mut self, t: f64) {
+        self.start_s = self.start_s.min(t);
+        self.end_s = self.end_s.max(t);
+    }
+
+    /// From the first sample to the newest (s).
+    pub fn duration_s(&self) -> f64 {
+        (self.end_s - self.start_s).max(0.0)
+    }
+
+    /// The attempt's first sample (s of the episode's clock), if any came.
+    pub fn start_s(&self) -> Option<f64> {
+        self.start_s.is_finite().then_some(self.start_s)
+    }
+
+    pub fn push_frame(&mut self, f: &TraceFrame) {
+        self.cover(f.time_s);
+        let task = self.exercise.task;
+        self.score.push(&f.truth, f.width, f.time_s);
         let coupled = f.truth.coupled_fraction >= MIN_COUPLED_FRACTION;
         let offset_mm = (task == Task::Carotid)
             .then(|| f.truth.artery_offset(f.width))
@@ -122,91 +208,137 @@ pub fn assess(
             .filter(|_| coupled)
             .map(|a| a.lateral_m * 1e3);
         let mut plane_confidence = None;
-        if let Some(reader) = reader.filter(|_| task == Task::Liver)
-            && f.time_s >= last_read + CLASSIFIER_PERIOD_S - 1e-9
+        if let Some(reader) = self.reader
+            && f.time_s >= self.last_read_s + CLASSIFIER_PERIOD_S - 1e-9
         {
-            last_read = f.time_s;
+            self.last_read_s = f.time_s;
             let p = reader.plane_probabilities(&f.pixels, f.width, f.height);
-            for (plane, best) in &mut confidence {
+            for (plane, best) in &mut self.confidence {
                 let c = p.get(usize::from(*plane)).copied().unwrap_or(0.0);
                 if coupled && f.truth.liver_plane == *plane {
                     *best = best.max(c);
                 }
             }
-            plane_confidence = goal_planes
+            plane_confidence = self
+                .goal_planes
                 .iter()
                 .map(|g| p.get(usize::from(*g)).copied().unwrap_or(0.0))
                 .reduce(f64::max);
         }
-        lines.push(FrameLine {
+        self.lines.push(FrameLine {
             time_s: f.time_s,
             offset_mm,
             coupled: f.truth.coupled_fraction,
             plane_confidence,
         });
     }
-    let mut steadiness = SmoothnessMeter::default();
-    let mut previous_t = None;
-    let mut force_sum = 0.0;
-    for &(t, f) in &trace.force_n {
-        let dt = previous_t.map_or(0.01, |p: f64| (t - p).max(1e-6));
-        previous_t = Some(t);
-        steadiness.push(f, dt);
-        force_sum += f;
+
+    /// The pressing force along the probe (N) at `t`.
+    pub fn push_force(&mut self, t: f64, force_n: f64) {
+        self.cover(t);
+        let dt = self
+            .previous_force_s
+            .map_or(0.01, |p: f64| (t - p).max(1e-6));
+        self.previous_force_s = Some(t);
+        self.steadiness.push(force_n, dt);
+        self.force_sum_n += force_n;
+        self.force_n.push((t, force_n));
     }
-    let p = &exercise.pass;
-    let force_in_range = p.force_range_n.map(|[lo, hi]| {
-        let n = trace.force_n.len().max(1) as f64;
-        trace
-            .force_n
+
+    /// The probe's position (world, m) at `t`.
+    pub fn push_position(&mut self, t: f64, position_m: nalgebra::Vector3<f64>) {
+        self.cover(t);
+        self.path_m.push((t, position_m));
+    }
+
+    pub fn push_safety(&mut self, t: f64, what: &str) {
+        self.cover(t);
+        self.safety.push((t, what.to_string()));
+    }
+
+    /// The frames' lines so far.
+    pub fn lines(&self) -> &[FrameLine] {
+        &self.lines
+    }
+
+    /// The force samples so far: time, N.
+    pub fn force_n(&self) -> &[(f64, f64)] {
+        &self.force_n
+    }
+
+    /// The safety events so far: time, what.
+    pub fn safety(&self) -> &[(f64, String)] {
+        &self.safety
+    }
+
+    /// The liver planes seen in contact so far.
+    pub fn planes_seen(&self) -> &std::collections::BTreeSet<u8> {
+        &self.score.planes_seen
+    }
+
+    /// The attempt judged on what came so far.
+    pub fn assessment(&self) -> Assessment {
+        let p = &self.exercise.pass;
+        let force_in_range = p.force_range_n.map(|[lo, hi]| {
+            let n = self.force_n.len().max(1) as f64;
+            self.force_n
+                .iter()
+                .filter(|(_, f)| (lo..=hi).contains(f))
+                .count() as f64
+                / n
+        });
+        let task = self.exercise.task;
+        let score = &self.score;
+        let planes_found: Vec<u8> = self
+            .goal_planes
             .iter()
-            .filter(|(_, f)| (lo..=hi).contains(f))
-            .count() as f64
-            / n
-    });
-    let planes_found: Vec<u8> = goal_planes
-        .iter()
-        .copied()
-        .filter(|g| score.planes_seen.contains(g))
-        .collect();
-    let metrics = Metrics {
-        time_s: trace.duration_s(),
-        frames: score.frames,
-        centred_share: (task == Task::Carotid).then(|| score.centring.centred_share()),
-        mean_offset_mm: (task == Task::Carotid).then(|| score.centring.mean_offset_mm()),
-        bifurcation_reached: (task == Task::Carotid).then_some(score.bifurcation_at_s.is_some()),
-        force_mean_n: force_sum / trace.force_n.len().max(1) as f64,
-        force_in_range,
-        force_steadiness_n_per_s: steadiness.mean_abs_dfdt_n_per_s(),
-        contact_losses: score.contact_losses,
-        plane_confidence: if reader.is_some() {
-            confidence
-                .into_iter()
-                .filter(|(g, _)| planes_found.contains(g))
-                .collect()
-        } else {
-            Vec::new()
-        },
-        planes_found,
-        path_length_m: path_length_m(&trace.path_m),
-        path_jerk_m_per_s3: rms_jerk(&trace.path_m),
-        safety_events: trace.safety.len() as u64,
-    };
-    let verdicts = verdicts(p, &metrics, exercise.goal.planes().len());
-    let moments = moments(p, trace, &lines);
-    let score =
-        100.0 * verdicts.iter().map(|v| v.credit).sum::<f64>() / verdicts.len().max(1) as f64;
-    let passed = verdicts.iter().all(|v| v.passed);
-    (
+            .copied()
+            .filter(|g| score.planes_seen.contains(g))
+            .collect();
+        let metrics = Metrics {
+            time_s: self.duration_s(),
+            frames: score.frames,
+            centred_share: (task == Task::Carotid).then(|| score.centring.centred_share()),
+            mean_offset_mm: (task == Task::Carotid).then(|| score.centring.mean_offset_mm()),
+            bifurcation_reached: (task == Task::Carotid)
+                .then_some(score.bifurcation_at_s.is_some()),
+            force_mean_n: self.force_sum_n / self.force_n.len().max(1) as f64,
+            force_in_range,
+            force_steadiness_n_per_s: self.steadiness.mean_abs_dfdt_n_per_s(),
+            contact_losses: score.contact_losses,
+            plane_confidence: if self.reader.is_some() {
+                self.confidence
+                    .iter()
+                    .copied()
+                    .filter(|(g, _)| planes_found.contains(g))
+                    .collect()
+            } else {
+                Vec::new()
+            },
+            planes_found,
+            path_length_m: path_length_m(&self.path_m),
+            path_jerk_m_per_s3: rms_jerk(&self.path_m),
+            safety_events: self.safety.len() as u64,
+        };
+        let verdicts = verdicts(p, &metrics, self.goal_planes.len());
+        let moments = moments(p, &self.force_n, &self.safety, &self.lines);
+        let score =
+            100.0 * verdicts.iter().map(|v| v.credit).sum::<f64>() / verdicts.len().max(1) as f64;
+        let passed = verdicts.iter().all(|v| v.passed);
         Assessment {
             metrics,
             verdicts,
             score,
             passed,
             moments,
-        },
-        Timelines { frames: lines },
-    )
+        }
+    }
+
+    /// The attempt judged, with its timelines.
+    pub fn finish(self) -> (Assessment, Timelines) {
+        let assessment = self.assessment();
+        (assessment, Timelines { frames: self.lines })
+    }
 }
 
 /// The probe's path length (m).
@@ -481,7 +613,12 @@ fn runs<T>(
     out
 }
 
-fn moments(p: &Thresholds, trace: &Trace, lines: &[FrameLine]) -> Vec<Moment> {
+fn moments(
+    p: &Thresholds,
+    force_n: &[(f64, f64)],
+    safety: &[(f64, String)],
+    lines: &[FrameLine],
+) -> Vec<Moment> {
     let mut out = Vec::new();
     if p.centred_share_min.is_some() || p.mean_offset_mm_max.is_some() {
         let tolerance_mm = CENTRED_TOLERANCE_M * 1e3;
@@ -500,12 +637,7 @@ fn moments(p: &Thresholds, trace: &Trace, lines: &[FrameLine]) -> Vec<Moment> {
         }
     }
     if let Some([lo, hi]) = p.force_range_n {
-        for (a, b) in runs(
-            &trace.force_n,
-            |(t, _)| *t,
-            |(_, f)| !(lo..=hi).contains(f),
-            0.2,
-        ) {
+        for (a, b) in runs(force_n, |(t, _)| *t, |(_, f)| !(lo..=hi).contains(f), 0.2) {
             out.push(Moment {
                 from_s: a,
                 to_s: b,
@@ -524,7 +656,7 @@ fn moments(p: &Thresholds, trace: &Trace, lines: &[FrameLine]) -> Vec<Moment> {
             });
         }
     }
-    for (t, what) in &trace.safety {
+    for (t, what) in safety {
         out.push(Moment {
             from_s: *t,
             to_s: *t,

@@ -8,10 +8,10 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 use super::assess::{Assessment, Timelines};
+use super::ghost::GhostTrack;
 use super::spec::Exercise;
 use super::trace::{Trace, TraceFrame};
 use crate::plot::{Panel, Series, write_png};
@@ -26,6 +26,9 @@ pub const GHOST_PERIOD_S: f64 = 0.5;
 /// The trainee's attempt against the expert's on the same subject.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct GhostComparison {
+    /// Who the expert was (`scripted`, `policy:NAME`; histories written before it was kept: empty).
+    #[serde(default)]
+    pub expert: String,
     /// Trainee frames matched with the expert frame taken nearest to where the trainee's probe was.
     pub matched_frames: usize,
     /// Mean SSIM of the matched frames.
@@ -37,44 +40,27 @@ pub struct GhostComparison {
     pub distance_over_time: Vec<(f64, f64)>,
 }
 
-/// Where the probe was at `t` (the nearest sample of the path).
-fn position_at(path: &[(f64, Vector3<f64>)], t: f64) -> Option<Vector3<f64>> {
-    let i = path.partition_point(|(ti, _)| *ti < t);
-    [i.checked_sub(1), Some(i)]
-        .into_iter()
-        .flatten()
-        .filter_map(|k| path.get(k))
-        .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
-        .map(|(_, p)| *p)
-}
-
-/// Compares `trainee` with `expert`: every [`GHOST_PERIOD_S`], the trainee's frame with the expert's
-/// frame taken nearest to the same probe position.
-pub fn compare(trainee: &Trace, expert: &Trace) -> GhostComparison {
-    let expert_frames: Vec<(Vector3<f64>, &TraceFrame)> = expert
-        .frames
-        .iter()
-        .filter_map(|f| position_at(&expert.path_m, f.time_s).map(|p| (p, f)))
-        .collect();
-    let mut c = GhostComparison::default();
+/// Compares `trainee` with the `expert`'s ghost: every [`GHOST_PERIOD_S`], the trainee's frame with
+/// the expert's frame taken nearest to the same probe position.
+pub fn compare(trainee: &Trace, expert: &GhostTrack) -> GhostComparison {
+    let mut c = GhostComparison {
+        expert: expert.expert.clone(),
+        ..GhostComparison::default()
+    };
     let mut next_s = f64::NEG_INFINITY;
     for f in &trainee.frames {
         if f.time_s < next_s {
             continue;
         }
         next_s = f.time_s + GHOST_PERIOD_S;
-        let Some(p) = position_at(&trainee.path_m, f.time_s) else {
+        let Some(p) = trainee.position_at(f.time_s) else {
             continue;
         };
-        let Some((q, g)) = expert_frames
-            .iter()
-            .min_by(|a, b| (a.0 - p).norm().total_cmp(&(b.0 - p).norm()))
-        else {
+        let Some((g, distance_m)) = expert.nearest_frame(&p) else {
             continue;
         };
         let t = f.time_s - trainee.start_s;
-        let distance_mm = (q - p).norm() * 1e3;
-        c.distance_over_time.push((t, distance_mm));
+        c.distance_over_time.push((t, distance_m * 1e3));
         if (g.width, g.height) == (f.width, f.height)
             && let Some(s) = sono_imaging::ssim::ssim(&f.pixels, &g.pixels, f.width, f.height)
         {
@@ -91,6 +77,8 @@ pub fn compare(trainee: &Trace, expert: &Trace) -> GhostComparison {
 /// The ghost's side of a debrief: its trace and timelines, and the comparison.
 #[derive(Debug)]
 pub struct Ghost<'a> {
+    /// Who the expert was (`scripted`, `policy:NAME`).
+    pub expert: &'a str,
     pub trace: &'a Trace,
     pub timelines: &'a Timelines,
     pub comparison: &'a GhostComparison,
@@ -174,6 +162,7 @@ pub fn write(
         series,
         ..Panel::default()
     };
+    let ghost_label = ghost.map_or(String::new(), |g| format!("expert (ghost: {})", g.expert));
     let with_ghost = |mine: Vec<(f64, f64)>, theirs: Option<Vec<(f64, f64)>>| {
         let mut v = vec![Series {
             label: who.to_string(),
@@ -181,7 +170,7 @@ pub fn write(
         }];
         if let Some(points) = theirs {
             v.push(Series {
-                label: "expert (ghost)".into(),
+                label: ghost_label.clone(),
                 points,
             });
         }
@@ -295,8 +284,11 @@ pub fn write(
     if let Some(g) = ghost {
         let _ = writeln!(
             h,
-            "<h2>Against the expert (ghost)</h2>\n<p>{} frames matched by position: mean SSIM {:.3}; the probe {:.1} mm from the expert's path on average.</p>",
-            g.comparison.matched_frames, g.comparison.ssim_mean, g.comparison.path_distance_mean_mm
+            "<h2>Against the expert (ghost)</h2>\n<p>The expert: {}. {} frames matched by position: mean SSIM {:.3}; the probe {:.1} mm from the expert's path on average.</p>",
+            escape(g.expert),
+            g.comparison.matched_frames,
+            g.comparison.ssim_mean,
+            g.comparison.path_distance_mean_mm
         );
     }
     if !assessment.moments.is_empty() {

@@ -12,6 +12,7 @@ use sono_sim::subject::Subject;
 
 use super::assess::{PlaneReader, assess};
 use super::debrief::{self, DebriefFiles, Ghost};
+use super::ghost::GhostTrack;
 use super::history::{self, Attempt};
 use super::spec::{Exercise, Mode};
 use super::trace::Trace;
@@ -29,8 +30,8 @@ use crate::task::{Task, demo_scenario, liver_goals};
 pub struct RunOptions {
     /// The attempt's folder: `attempt.mcap`, the debrief, `assessment.json` (and `ghost.mcap`).
     pub out: PathBuf,
-    /// Also run the expert on the same subject, and compare.
-    pub ghost: bool,
+    /// Also run this expert on the same subject (the scripted sonographer, or a policy), and compare.
+    pub ghost: Option<Trainee>,
     /// Append the attempt to this trainee's history in `history_dir`.
     pub trainee: Option<String>,
     pub history_dir: PathBuf,
@@ -138,6 +139,18 @@ fn record(
     Ok(())
 }
 
+/// The `expert`'s ghost for `exercise` on `subject` (the scripted sonographer, or a policy: anyone a
+/// trainee can be): its attempt recorded to `path` and read back as a track.
+pub fn ghost(
+    exercise: &Exercise,
+    (subject, subject_seed): (Subject, Option<u64>),
+    expert: &Trainee,
+    path: &Path,
+) -> Result<GhostTrack> {
+    record(exercise, expert, subject, subject_seed, path)?;
+    Ok(GhostTrack::new(Trace::read(path)?, &expert.as_str()))
+}
+
 /// Runs `exercise` with `trainee` as `options` say: records the attempt into `OUT/attempt.mcap` and
 /// judges it ([`judge`]).
 pub fn run(exercise: &Exercise, trainee: &Trainee, options: &RunOptions) -> Result<AttemptOutcome> {
@@ -212,27 +225,28 @@ fn judge_on(
     };
     let reader = reader.as_ref().map(|r| r as &dyn PlaneReader);
     let (assessment, timelines) = assess(exercise, &trace, reader);
-    let ghost = if options.ghost {
-        let ghost_path = out.join("ghost.mcap");
-        record(
-            exercise,
-            &Trainee::Scripted,
-            subject,
-            subject_seed,
-            &ghost_path,
-        )?;
-        let ghost_trace = Trace::read(&ghost_path)?;
-        let (_, ghost_lines) = assess(exercise, &ghost_trace, reader);
-        let comparison = debrief::compare(&trace, &ghost_trace);
-        Some((ghost_trace, ghost_lines, comparison))
-    } else {
-        None
+    let ghosted = match &options.ghost {
+        Some(expert) => {
+            let track = ghost(
+                exercise,
+                (subject, subject_seed),
+                expert,
+                &out.join("ghost.mcap"),
+            )?;
+            let (_, ghost_lines) = assess(exercise, &track.trace, reader);
+            let comparison = debrief::compare(&trace, &track);
+            Some((track, ghost_lines, comparison))
+        }
+        None => None,
     };
-    let ghost_view = ghost.as_ref().map(|(trace, timelines, comparison)| Ghost {
-        trace,
-        timelines,
-        comparison,
-    });
+    let ghost_view = ghosted
+        .as_ref()
+        .map(|(track, timelines, comparison)| Ghost {
+            expert: &track.expert,
+            trace: &track.trace,
+            timelines,
+            comparison,
+        });
     let files = debrief::write(
         out,
         exercise,
@@ -254,7 +268,7 @@ fn judge_on(
         assessment,
         episode: episode.to_path_buf(),
         debrief: Some(files.html.clone()),
-        ghost: ghost.map(|(_, _, comparison)| comparison),
+        ghost: ghosted.map(|(_, _, comparison)| comparison),
     };
     let json = out.join("assessment.json");
     std::fs::write(&json, serde_json::to_string_pretty(&attempt)? + "\n")

@@ -6,7 +6,7 @@ use std::path::Path;
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
-use nalgebra::Vector3;
+use nalgebra::{Isometry3, Vector3};
 use sono_imaging::truth::FrameTruth;
 use sono_record::messages::{Pixels, Sample, s_from_ns};
 use sono_record::reader::Episode;
@@ -35,8 +35,8 @@ pub struct Trace {
     pub frames: Vec<TraceFrame>,
     /// The pressing force along the probe (N), at the recorded rate.
     pub force_n: Vec<(f64, f64)>,
-    /// The probe's position (world, m), at 100 Hz.
-    pub path_m: Vec<(f64, Vector3<f64>)>,
+    /// The probe's pose (`world_from_probe`, m), at 100 Hz.
+    pub world_from_probe: Vec<(f64, Isometry3<f64>)>,
     /// Safety events: time, what.
     pub safety: Vec<(f64, String)>,
 }
@@ -84,7 +84,7 @@ impl Trace {
                 Sample::Wrench(w) => t
                     .force_n
                     .push((time_s, sono_control::wrench::pressing_force_n(w))),
-                Sample::ProbePose(p) => t.path_m.push((time_s, p.translation.vector)),
+                Sample::ProbePose(p) => t.world_from_probe.push((time_s, *p)),
                 Sample::Safety(l) => t
                     .safety
                     .push((time_s, format!("{}: {}", l.name, l.message))),
@@ -115,5 +115,17 @@ impl Trace {
 
     pub fn duration_s(&self) -> f64 {
         (self.end_s - self.start_s).max(0.0)
+    }
+
+    /// Where the probe was at `t` (the pose sample nearest in time).
+    pub fn position_at(&self, t: f64) -> Option<Vector3<f64>> {
+        let poses = &self.world_from_probe;
+        let i = poses.partition_point(|(ti, _)| *ti < t);
+        [i.checked_sub(1), Some(i)]
+            .into_iter()
+            .flatten()
+            .filter_map(|k| poses.get(k))
+            .min_by(|a, b| (a.0 - t).abs().total_cmp(&(b.0 - t).abs()))
+            .map(|(_, p)| p.translation.vector)
     }
 }
