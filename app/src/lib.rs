@@ -4,6 +4,7 @@
 
 pub mod clock;
 pub mod cloud;
+pub mod coach;
 pub mod link;
 pub mod panels;
 pub mod reconstruction;

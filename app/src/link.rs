@@ -23,6 +23,7 @@ use sono_teleop::mapping::{DeviceAction, ForceSteps};
 use sono_teleop::plugin::{DeviceActionMessage, KeyboardKeys, Teleop};
 
 use crate::clock::{Pace, Pacer, RateMeter};
+use crate::coach::{CoachSample, CoachWorker};
 use crate::reconstruction::ReconstructionWorker;
 use crate::view::{RgbImage, SessionView, Source, UltrasoundImage, View, WrenchSample};
 
@@ -46,6 +47,8 @@ pub enum SimCommand {
     TakeOver(bool),
     /// Draw this many other plans from the policy's last observation (the trainee's spread view).
     SamplePlans(usize),
+    /// Coach the operator's attempts at this trainer exercise (none: no coaching).
+    Coach(Option<Box<sono_scan::exercise::Exercise>>),
     Quit,
 }
 
@@ -157,6 +160,14 @@ struct SimThread {
     sampled_plans: Arc<Vec<PlannedPath>>,
     /// The episode's structure, grown from every frame formed.
     reconstruction: ReconstructionWorker,
+    /// The trainer's live verdicts on the operator's attempt.
+    coach: CoachWorker,
+    /// When the decider took the probe in contact (s), this episode.
+    handover_s: Option<f64>,
+    /// The recording the coach is following; it stops with it.
+    coached_recording: Option<String>,
+    coach_feeding: bool,
+    safety_fed: usize,
 }
 
 impl SimThread {
@@ -179,7 +190,84 @@ impl SimThread {
             published: 0,
             sampled_plans: Arc::default(),
             reconstruction: ReconstructionWorker::new(),
+            coach: CoachWorker::new(),
+            handover_s: None,
+            coached_recording: None,
+            coach_feeding: false,
+            safety_fed: 0,
         }
+    }
+
+    /// A new attempt for the coach, fed from now on.
+    fn restart_coach(&mut self, scan: &ScanApp) {
+        self.coach.restart();
+        self.coach_feeding = true;
+        self.safety_fed = scan.safety().log.len();
+    }
+
+    /// After an update: the coach follows the operator's attempt from the hand-over, and a recording
+    /// from its start to its stop (the attempt that will be judged).
+    fn feed_coach(&mut self, scan: &ScanApp, new_frame: bool) {
+        if !self.coach.coaching() || self.handover_s.is_none() {
+            return;
+        }
+        let recording = match &scan.app.world().resource::<Recording>().sink {
+            Sink::Session(session) => session.current_path().map(|p| p.display().to_string()),
+            Sink::Episode(_) => None,
+        };
+        if recording != self.coached_recording {
+            match &recording {
+                Some(_) => self.restart_coach(scan),
+                None => self.coach_feeding = false,
+            }
+            self.coached_recording = recording;
+        }
+        if !self.coach_feeding {
+            return;
+        }
+        let world = scan.app.world();
+        let s = scan.sim().state();
+        let t = s.time_s;
+        if let Some(w) = world
+            .resource::<sono_sim::plugin::Sensors>()
+            .contact_wrench_probe
+        {
+            self.coach.push(CoachSample::Force(
+                t,
+                sono_control::wrench::pressing_force_n(&w),
+            ));
+        }
+        self.coach.push(CoachSample::Position(
+            t,
+            s.world_from_probe.translation.vector,
+        ));
+        if new_frame {
+            let latest = world.resource::<LatestUltrasound>();
+            if let Some(f) = &latest.frame {
+                // The liver's classifier reads the pixels; the carotid's verdicts need the truth only.
+                let pixels = match self.coach.task() {
+                    Some(sono_scan::task::Task::Liver) => Arc::new(f.pixels.clone()),
+                    _ => Arc::default(),
+                };
+                self.coach.push(CoachSample::Frame(Box::new(
+                    sono_scan::exercise::trace::TraceFrame {
+                        time_s: latest.time_s,
+                        width: f.width,
+                        height: f.height,
+                        pixels,
+                        truth: f.truth.clone(),
+                    },
+                )));
+            }
+        }
+        let log = &scan.safety().log;
+        for e in &log[self.safety_fed.min(log.len())..] {
+            self.coach.push(CoachSample::Safety(
+                e.time_s,
+                format!("safety: {:?}: {}", e.kind, e.message),
+            ));
+        }
+        self.safety_fed = log.len();
     }
 
     /// Whether the episode scans the carotid (the encoder's task: the linear probe on the neck).
@@ -204,6 +292,11 @@ impl SimThread {
         self.body = Some(Arc::new(
             sono_sim::patient::body::PatientBody::from_subject(&options.subject),
         ));
+        // The coach waits for this episode's hand-over.
+        self.handover_s = None;
+        self.coached_recording = None;
+        self.coach_feeding = false;
+        self.coach.restart();
         self.options = Some(options.clone());
         match live_app(&options) {
             Ok(mut scan) => {
@@ -333,14 +426,28 @@ impl SimThread {
                 let mut active = scan.app.world_mut().resource_mut::<ActiveDecider>();
                 self.sampled_plans = Arc::new(active.sample_plans(n));
             }
+            SimCommand::Coach(exercise) => {
+                self.coach.set_exercise(exercise.map(|e| *e));
+                self.coached_recording = None;
+                if self.handover_s.is_some() {
+                    self.restart_coach(scan);
+                } else {
+                    self.coach_feeding = false;
+                }
+            }
             SimCommand::Reset(_) | SimCommand::Quit => {}
         }
     }
 
-    /// After an update: the wrench sample and any new images.
+    /// After an update: the wrench sample, any new images, and the coach's samples.
     fn collect(&mut self, scan: &ScanApp) {
         let world = scan.app.world();
         let t = scan.sim().state().time_s;
+        if self.handover_s.is_none() && world.resource::<Started>().0 {
+            self.handover_s = Some(t);
+            self.restart_coach(scan);
+        }
+        let frames_before = self.ultrasound.0;
         if let Some(w) = world
             .resource::<sono_sim::plugin::Sensors>()
             .contact_wrench_probe
@@ -398,6 +505,8 @@ impl SimThread {
                 })),
             );
         }
+        let new_frame = self.ultrasound.0 != frames_before;
+        self.feed_coach(scan, new_frame);
     }
 
     fn publish(&mut self, scan: Option<&ScanApp>) {
@@ -455,6 +564,7 @@ impl SimThread {
         } else {
             Arc::default()
         };
+        let (coach_view, coach_error) = self.coach.latest();
         let width_m = self
             .carotid()
             .then(|| sono_scan::policies::carotid_image_width_m().ok())
@@ -515,6 +625,9 @@ impl SimThread {
             guidance_shift_share,
             sampled_plans,
             reconstruction: self.reconstruction.latest(),
+            started_at_s: self.handover_s,
+            coach: coach_view,
+            coach_error,
         }
     }
 }

@@ -78,6 +78,10 @@ struct Cli {
     /// the operator driving (instead of --task, --subject, --decider and --seed).
     #[arg(long)]
     exercise: Option<String>,
+    /// With --exercise: show the expert's ghost from the start (the scripted sonographer, or
+    /// `--ghost policy:NAME`), as the trainer panel's box does.
+    #[arg(long, value_name = "EXPERT", num_args = 0..=1, default_missing_value = "scripted", requires = "exercise")]
+    ghost: Option<sono_scan::exercise::trainee::Trainee>,
 }
 
 fn parse_scale(s: &str) -> Result<f32, String> {
@@ -147,6 +151,13 @@ fn main() -> Result<()> {
             );
         }
         ui_state.trainer.select(i);
+        if let Some(expert) = &cli.ghost {
+            ui_state.trainer.ghost.show = true;
+            ui_state.trainer.ghost.expert = expert.clone();
+        }
+        link.send(sonodojo_app::link::SimCommand::Coach(Some(Box::new(
+            e.clone(),
+        ))));
     }
     let mut app = App::new();
     app.add_plugins(DefaultPlugins.set(WindowPlugin {

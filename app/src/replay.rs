@@ -325,6 +325,8 @@ impl Replay {
             running: false,
             published: 0,
             error: None,
+            // The recording's first sample: the hand-over, or where the operator began recording.
+            started_at_s: Some(self.start_s),
             // A recording holds the decisions taken, not the policy's reasoning.
             ..View::default()
         }

@@ -1,8 +1,8 @@
 //! The 3-D scene: bed, the patient as one closed body whose skin is the contact surface and breathes
 //! with it ([`sono_sim::patient::mesh`]), the arm and probe as primitives from the URDF's kinematic
 //! chain, the probe marker, the contact force as an arrow, the driving policy's plan and what it
-//! planned on the body (the scan region's outline, its landmarks and starts), and an orbit camera with
-//! presets.
+//! planned on the body (the scan region's outline, its landmarks and starts), the trainer's ghost (the
+//! expert's probe, translucent, and its path), and an orbit camera with presets.
 //! World frame z-up (the simulation's) is drawn in Bevy's y-up by one fixed rotation.
 
 use std::sync::Arc;
@@ -198,6 +198,10 @@ pub(crate) struct PatientSkin;
 #[derive(Component)]
 struct ProbeMarker;
 
+/// The expert's probe, drawn translucent where the trainer's ghost is.
+#[derive(Component)]
+struct GhostProbe;
+
 /// What the scene built from the view, to rebuild only on change.
 #[derive(Resource, Default)]
 struct SceneState {
@@ -245,6 +249,7 @@ impl Plugin for ScenePlugin {
                     draw_plan,
                     orbit,
                     draw_body_plan,
+                    draw_ghost,
                 )
                     .chain(),
             );
@@ -322,6 +327,61 @@ fn setup(
         Transform::default(),
         ProbeMarker,
     ));
+    // A unit box, scaled to the probe's head where it is drawn.
+    commands.spawn((
+        Mesh3d(meshes.add(Cuboid::new(1.0, 1.0, 1.0))),
+        MeshMaterial3d(materials.add(StandardMaterial {
+            base_color: GHOST_COLOUR.with_alpha(0.4),
+            alpha_mode: AlphaMode::Blend,
+            ..default()
+        })),
+        Transform::default(),
+        Visibility::Hidden,
+        GhostProbe,
+    ));
+}
+
+/// The ghost's colour (the trainer panel's).
+pub const GHOST_COLOUR: Color = Color::srgb(0.43, 0.9, 0.59);
+
+/// The expert's ghost, where the trainer shows it: its probe head (translucent) at the trainee's time
+/// since the hand-over, and its whole path.
+fn draw_ghost(
+    view: Res<CurrentView>,
+    ui: Res<crate::panels::UiState>,
+    mut gizmos: Gizmos,
+    mut ghost: Query<(&mut Transform, &mut Visibility), With<GhostProbe>>,
+) {
+    let Ok((mut transform, mut visibility)) = ghost.single_mut() else {
+        return;
+    };
+    let v = &view.0;
+    let head = v.solids.iter().find_map(|s| match s {
+        Solid::Cuboid {
+            world_from_box,
+            half_m,
+        } => Some((v.world_from_probe.inverse() * world_from_box, *half_m)),
+        Solid::Capsule { .. } => None,
+    });
+    let placed = ui.trainer.ghost_track().and_then(|g| {
+        let pose = g.pose_at(v.time_s - v.started_at_s?)?;
+        let (probe_from_box, half_m) = head?;
+        Some((g, pose * probe_from_box, half_m))
+    });
+    let Some((g, world_from_box, half_m)) = placed else {
+        *visibility = Visibility::Hidden;
+        return;
+    };
+    *transform = iso_to_transform(&world_from_box).with_scale(Vec3::new(
+        2.0 * half_m.x as f32,
+        2.0 * half_m.y as f32,
+        2.0 * half_m.z as f32,
+    ));
+    *visibility = Visibility::Visible;
+    gizmos.linestrip(
+        g.path_m(0.05).iter().map(to_bevy),
+        GHOST_COLOUR.with_alpha(0.7),
+    );
 }
 
 /// The render mesh of the patient at rest, in Bevy's frame (one mesh: trunk, head and limbs).

@@ -156,6 +156,11 @@ pub struct View {
     /// The task's structure reconstructed from the frames so far (live: every frame formed; replay:
     /// the frames up to the playhead), and its coverage of the truth.
     pub reconstruction: Option<Arc<crate::reconstruction::Published>>,
+    /// When the decider took the probe in contact (s; live): the trainee's clock, and the ghost's.
+    pub started_at_s: Option<f64>,
+    /// The trainer's verdicts so far and hints now, while an exercise is coached (live).
+    pub coach: Option<Arc<sono_scan::exercise::coach::CoachView>>,
+    pub coach_error: Option<String>,
 }
 
 impl View {

@@ -64,7 +64,13 @@ pub struct PanelImages {
     ultrasound: PanelImage,
     wrist: PanelImage,
     thumbnails: Vec<PanelImage>,
+    ghost: PanelImage,
+    debrief: Vec<PanelImage>,
     pub ultrasound_id: Option<egui::TextureId>,
+    /// The expert ghost's frame beside the trainee's.
+    pub ghost_id: Option<egui::TextureId>,
+    /// The last debrief's pictures ([`crate::trainer::Trainer::debrief_images`]).
+    pub debrief_ids: Vec<Option<egui::TextureId>>,
     pub wrist_id: Option<egui::TextureId>,
     /// The scan parts' kept frames, by part ([`sono_decide::Progress::parts`]).
     pub thumbnail_ids: Vec<Option<egui::TextureId>>,
@@ -86,9 +92,36 @@ pub(super) fn update_images(
     mut images: ResMut<Assets<Image>>,
     mut panel: ResMut<PanelImages>,
     view: Res<CurrentView>,
+    ui: Res<super::UiState>,
 ) {
     let v = &view.0;
     let p = &mut *panel;
+    p.ghost_id = super::trainer::ghost_frame(&ui, v).and_then(|(f, _)| {
+        p.ghost.update(
+            &mut contexts,
+            &mut images,
+            f.time_s.to_bits(),
+            (f.width, f.height),
+            || grey_to_rgba(&f.pixels),
+        )
+    });
+    let t = &ui.trainer;
+    p.debrief
+        .resize_with(t.debrief_images.len(), PanelImage::default);
+    p.debrief_ids = t
+        .debrief_images
+        .iter()
+        .zip(&mut p.debrief)
+        .map(|(d, image)| {
+            image.update(
+                &mut contexts,
+                &mut images,
+                t.debrief_generation,
+                (d.width, d.height),
+                || d.rgba.as_ref().clone(),
+            )
+        })
+        .collect();
     if let Some(img) = &v.ultrasound {
         p.ultrasound_id = p.ultrasound.update(
             &mut contexts,

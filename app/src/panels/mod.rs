@@ -142,6 +142,7 @@ fn draw_panels(
             egui::ScrollArea::vertical().show(ui, |ui| {
                 let r = ultrasound::ultrasound_panel(ui, panel_images.ultrasound_id, st, v);
                 rects.ultrasound = r.map(|r| physical(r, scale));
+                trainer::ghost_image(ui, st, v, panel_images.ghost_id);
                 if let Some(e) = &v.explanation
                     && let Some(progress) = &e.progress
                 {
@@ -151,6 +152,8 @@ fn draw_panels(
                 plots::plots(ui, v);
             });
         });
+
+    trainer::debrief_window(&ctx, st, &panel_images.debrief_ids);
 
     // The 3-D view fills what the panels leave, at the render scale.
     let (central, hovered) = viewport::viewport(

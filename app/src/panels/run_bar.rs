@@ -59,6 +59,7 @@ fn run_controls(ui: &mut egui::Ui, st: &mut UiState, link: &SimLink) {
         && let Some(o) = st.pickers.apply(&st.settings)
     {
         link.send(SimCommand::Reset(Box::new(o)));
+        link.send(SimCommand::Coach(st.coached_exercise().map(Box::new)));
     }
     ui.label("speed");
     let mut speed = st.run.speed;

@@ -68,6 +68,19 @@ impl UiState {
     }
 }
 
+impl UiState {
+    /// The exercise whose episode runs (picked in the trainer and applied), which the simulation
+    /// coaches.
+    pub fn coached_exercise(&self) -> Option<sono_scan::exercise::Exercise> {
+        match &self.pickers.active.subject {
+            crate::ui_state::SubjectPick::Exercise(name) => {
+                self.trainer.exercise().filter(|e| e.name == *name).cloned()
+            }
+            _ => None,
+        }
+    }
+}
+
 /// The view for this frame: the replay's at its playback time, else the simulation's newest.
 pub(super) fn pull_view(
     link: Res<Link>,

@@ -1,7 +1,8 @@
 //! The window's path to the simulation, without a window: the simulation thread runs an operator's
 //! session; keys move the probe in assist mode, the recording buttons save an episode, pause and single
 //! step hold and advance the clock, reset starts another decision maker; the trainer judges the saved
-//! episode; the saved episode opens in replay with the same view fields.
+//! episode; the saved episode opens in replay with the same view fields; an exercise is coached live
+//! with the expert's ghost beside it.
 
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
@@ -31,6 +32,20 @@ fn wait_for(link: &SimLink, what: &str, limit_s: f64, ok: impl Fn(&View) -> bool
             v.session.log
         );
         std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Polls the trainer's workers while `busy` holds (a guard against a hang, not a timing expectation).
+fn poll_while(
+    trainer: &mut sonodojo_app::trainer::Trainer,
+    what: &str,
+    busy: impl Fn(&sonodojo_app::trainer::Trainer) -> bool,
+) {
+    let asked = Instant::now();
+    while busy(trainer) {
+        assert!(asked.elapsed().as_secs() < 300, "{what}: nothing came");
+        std::thread::sleep(Duration::from_millis(20));
+        trainer.poll();
     }
 }
 
@@ -119,12 +134,7 @@ fn keys_record_pause_step_reset_and_replay() {
         .position(|e| e.name == "carotid-1-normal");
     trainer.select(i);
     trainer.judge(saved.clone());
-    let asked = Instant::now();
-    while trainer.is_judging() {
-        assert!(asked.elapsed().as_secs() < 60, "no verdict");
-        std::thread::sleep(Duration::from_millis(10));
-        trainer.poll();
-    }
+    poll_while(&mut trainer, "the verdict", |t| t.is_judging());
     let err = trainer.last.as_ref().unwrap().as_ref().unwrap_err();
     assert!(
         err.contains("a carotid episode on subject") && err.contains("carotid-1-normal"),
@@ -413,5 +423,112 @@ fn the_liver_protocol_shows_its_progress_and_is_taken_over() {
     assert!(
         rises.iter().all(|r| *r > 1.0),
         "the target over the spans {spans:?} rose by {rises:?}; {trace:?}"
+    );
+}
+
+/// An exercise in the window: the simulation coaches the operator from the hand-over (verdicts so
+/// far, the bifurcation not reached yet), again from the start of a recording; the expert's ghost,
+/// recorded on the trainer's worker, starts where the operator's probe is at the hand-over; the
+/// recorded attempt is judged against the ghost, with the coach's last verdicts on the same
+/// thresholds, and its debrief's pictures are decoded for the window.
+#[test]
+fn an_exercise_is_coached_live_with_the_experts_ghost_beside_it() {
+    use sono_scan::exercise::coach::Standing;
+    let dir = tempfile::tempdir().unwrap();
+    let settings = settings(dir.path());
+    let exercise = sono_scan::exercise::Exercise::find("carotid-1-normal").unwrap();
+    let choice = sonodojo_app::ui_state::exercise_choice(&exercise);
+    let link = SimLink::start(options_for(&choice, &settings).unwrap(), true);
+    link.send(SimCommand::SetSpeed(8.0));
+    link.send(SimCommand::Coach(Some(Box::new(exercise.clone()))));
+    let mut trainer = sonodojo_app::trainer::Trainer::new("test", dir.path().join("trainees"));
+    let i = trainer
+        .exercises
+        .as_ref()
+        .unwrap()
+        .iter()
+        .position(|e| *e == exercise);
+    trainer.select(i);
+    trainer.ghost.show = true;
+    trainer.want_ghost();
+    assert!(trainer.ghost.is_running());
+
+    let v = wait_for(&link, "the coach after the hand-over", 600.0, |v| {
+        v.coach.as_ref().is_some_and(|c| c.elapsed_s > 0.3)
+    });
+    let handover_s = v.started_at_s.expect("the hand-over time");
+    let c = v.coach.as_ref().unwrap();
+    assert_eq!(c.exercise, "carotid-1-normal");
+    let bifurcation = c
+        .verdicts
+        .iter()
+        .find(|l| l.key == "bifurcation_required")
+        .unwrap();
+    assert_eq!(bifurcation.standing, Standing::NotYet);
+
+    poll_while(&mut trainer, "the ghost", |t| t.ghost.is_running());
+    assert!(trainer.ghost.error.is_none(), "{:?}", trainer.ghost.error);
+    let ghost = trainer.ghost_track().expect("the ghost").clone();
+    assert_eq!(ghost.expert, "scripted");
+    // The operator has not moved the probe: it is where the expert began, at the hand-over.
+    let here = v.world_from_probe.translation.vector;
+    let start = ghost.pose_at(0.0).unwrap().translation.vector;
+    assert!((start - here).norm() < 0.005, "{start} against {here}");
+    assert!(ghost.distance_to_path_m(&here).unwrap() < 0.005);
+    // At the operator's time the ghost has moved on up the neck.
+    let later = ghost.pose_at(v.time_s - handover_s + 5.0).unwrap();
+    assert!((later.translation.vector - start).norm() > 0.005);
+
+    // Recording starts the attempt again; the coach follows it.
+    link.send(SimCommand::Button(DeviceAction::RecordToggle));
+    let v = wait_for(&link, "recording", 60.0, |v| v.session.recording.is_some());
+    wait_for(&link, "the coach on the recording", 60.0, |v| {
+        v.coach
+            .as_ref()
+            .and_then(|c| c.start_s)
+            .is_some_and(|s| s > handover_s + 0.25)
+    });
+    let t0 = v.time_s;
+    wait_for(&link, "1.5 s recorded", 120.0, |v| {
+        v.time_s > t0 + 1.5 && v.coach.as_ref().is_some_and(|c| c.elapsed_s > 1.0)
+    });
+    link.send(SimCommand::Button(DeviceAction::RecordToggle));
+    let v = wait_for(&link, "saved", 60.0, |v| v.session.saved == 1);
+    // The coach stops with the recording: its last view is the attempt's.
+    std::thread::sleep(Duration::from_millis(600));
+    let live = link.latest().coach.unwrap();
+    assert!(live.elapsed_s >= 1.0, "{}", live.elapsed_s);
+    let saved = v.session.last_saved.clone().unwrap();
+    trainer.judge(saved);
+    poll_while(&mut trainer, "the verdict", |t| t.is_judging());
+    let judged = trainer.last.as_ref().unwrap().as_ref().unwrap();
+    let a = &judged.attempt.assessment;
+    let keys = |v: Vec<&str>| v.join(", ");
+    assert_eq!(
+        keys(live.verdicts.iter().map(|l| l.key.as_str()).collect()),
+        keys(a.verdicts.iter().map(|l| l.key.as_str()).collect())
+    );
+    assert!(
+        (live.elapsed_s - a.metrics.time_s).abs() < 0.1,
+        "live {} s, judged {} s",
+        live.elapsed_s,
+        a.metrics.time_s
+    );
+    assert!(!a.passed, "holding still does not reach the bifurcation");
+    let g = judged
+        .attempt
+        .ghost
+        .as_ref()
+        .expect("compared with the ghost");
+    assert_eq!(g.expert, "scripted");
+    assert!(g.matched_frames > 0, "{g:?}");
+    assert!(trainer.show_debrief);
+    let labels: Vec<_> = trainer.debrief_images.iter().map(|d| d.label).collect();
+    assert!(labels.contains(&"plots"), "{labels:?}");
+    assert!(
+        trainer
+            .debrief_images
+            .iter()
+            .all(|d| d.rgba.len() == 4 * d.width * d.height)
     );
 }
