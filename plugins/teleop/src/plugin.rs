@@ -24,6 +24,7 @@ use sono_control::filters::ProbeMotion;
 use sono_control::plugin::{ControlSystems, OperatorCommand, SafetyRequest};
 use sono_control::safety::SafetyKind;
 use sono_control::target::{DriveMode, OperatorInput};
+use sono_sim::ft_sensor::Wrench;
 use sono_sim::plugin::{Sim, SimSystems};
 
 #[cfg(feature = "hardware")]
@@ -232,6 +233,8 @@ pub struct Teleop {
     pub force_target_n: f64,
     /// The probe's velocity as a hand feels it, for the hand's damping.
     motion: ProbeMotion,
+    /// Where the hand came to rest on the probe (assist mode, no device pushing): it holds it there.
+    rest: Option<Isometry3<f64>>,
 }
 
 /// A device stands in for the sonographer's hand, so in assist mode it adds a hand's damping to its
@@ -239,6 +242,35 @@ pub struct Teleop {
 /// accelerating it (the robot itself has no stiffness or damping in assist mode).
 pub const HAND_DAMPING_N_S_PER_M: f64 = 100.0;
 pub const HAND_ANGULAR_DAMPING_NM_S_PER_RAD: f64 = 0.5;
+
+/// A hand at rest on the probe holds it: with no device pushing, it pulls the probe back to where it
+/// came to rest, in place and in orientation, as a sonographer's hand does when it stops moving.
+/// Without it the robot's zero stiffness in assist mode let the pressing force slide the probe down a
+/// sloped skin while the operator did nothing (11 cm in 10 s on the first carotid exercise's subject).
+/// About a human arm's endpoint stiffness at rest (a few hundred to a thousand N/m); with the hand's
+/// damping above, overdamped on the arm's effective mass.
+pub const HAND_REST_STIFFNESS_N_PER_M: f64 = 500.0;
+pub const HAND_REST_STIFFNESS_NM_PER_RAD: f64 = 2.0;
+
+/// The resting hand's pull (world frame, about the probe face centre) back to `rest`, which it sets to
+/// the probe's pose when the hand comes to rest; none, and `rest` forgotten, while a device pushes.
+pub fn resting_hand(
+    rest: &mut Option<Isometry3<f64>>,
+    world_from_probe: &Isometry3<f64>,
+    pushing: bool,
+) -> Wrench {
+    if pushing {
+        *rest = None;
+        return Wrench::ZERO;
+    }
+    let r = *rest.get_or_insert(*world_from_probe);
+    Wrench {
+        force_n: -HAND_REST_STIFFNESS_N_PER_M
+            * (world_from_probe.translation.vector - r.translation.vector),
+        torque_nm: -HAND_REST_STIFFNESS_NM_PER_RAD
+            * (world_from_probe.rotation * r.rotation.inverse()).scaled_axis(),
+    }
+}
 
 impl std::fmt::Debug for Teleop {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -331,6 +363,7 @@ impl TeleopDevices {
                 log_dropped: 0,
                 force_target_n: 5.0,
                 motion: ProbeMotion::new(0.02),
+                rest: None,
             },
         )
     }
@@ -471,7 +504,7 @@ impl TeleopDevices {
     }
 
     /// Sends the contact wrench to a connected haptic device.
-    pub fn send_feedback(&self, wrench_probe: &sono_sim::ft_sensor::Wrench, sim_time_ns: u64) {
+    pub fn send_feedback(&self, wrench_probe: &Wrench, sim_time_ns: u64) {
         for s in &self.sources {
             if let SourceKind::Haptic(h) = &s.kind {
                 h.send_feedback(wrench_probe, wrench_probe.force_n.norm() > 0.2, sim_time_ns);
@@ -604,6 +637,7 @@ fn poll_devices(
 /// tracks.
 fn drive_probe(mut teleop: ResMut<Teleop>, sim: Res<Sim>, mut operator: ResMut<OperatorCommand>) {
     if !teleop.enabled {
+        teleop.rest = None;
         return;
     }
     // The mode goes to Control, which picks the gains for it (assist: every stiffness and damping zero
@@ -613,6 +647,11 @@ fn drive_probe(mut teleop: ResMut<Teleop>, sim: Res<Sim>, mut operator: ResMut<O
     teleop.motion.update(s.time_s, &s.world_from_probe, dt);
     let mut input = teleop.operator_input(&s.world_from_probe);
     if teleop.mode == DriveMode::Assist && !input.clutch {
+        let pushing = input.hand_wrench_world.force_n.norm() > 0.0
+            || input.hand_wrench_world.torque_nm.norm() > 0.0;
+        let hold = resting_hand(&mut teleop.rest, &s.world_from_probe, pushing);
+        input.hand_wrench_world.force_n += hold.force_n;
+        input.hand_wrench_world.torque_nm += hold.torque_nm;
         let omega_world = s.world_from_probe.rotation * teleop.motion.omega_probe;
         input.hand_wrench_world.force_n -= HAND_DAMPING_N_S_PER_M * teleop.motion.velocity_world;
         input.hand_wrench_world.torque_nm -= HAND_ANGULAR_DAMPING_NM_S_PER_RAD * omega_world;
@@ -620,7 +659,45 @@ fn drive_probe(mut teleop: ResMut<Teleop>, sim: Res<Sim>, mut operator: ResMut<O
         let z = s.world_from_probe.rotation * Vector3::z();
         let f = input.hand_wrench_world.force_n;
         input.hand_wrench_world.force_n = f - z * z.dot(&f);
+    } else {
+        teleop.rest = None;
     }
     operator.mode = teleop.mode;
     operator.input = input;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Translation3, UnitQuaternion};
+
+    #[test]
+    fn the_resting_hand_pulls_back_to_where_it_came_to_rest_and_lets_go_to_a_push() {
+        let mut rest = None;
+        let at = |x: f64, yaw: f64| {
+            Isometry3::from_parts(
+                Translation3::new(x, 0.2, 0.1),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, yaw),
+            )
+        };
+        // Coming to rest: no pull where it rests.
+        let w = resting_hand(&mut rest, &at(0.0, 0.0), false);
+        assert!(w.force_n.norm() < 1e-12 && w.torque_nm.norm() < 1e-12);
+        // Slid 2 mm along x and turned 0.1 rad about z: pulled back along -x and about -z.
+        let w = resting_hand(&mut rest, &at(0.002, 0.1), false);
+        assert!(
+            (w.force_n - Vector3::new(-1.0, 0.0, 0.0)).norm() < 1e-9,
+            "{w:?}"
+        );
+        assert!(
+            (w.torque_nm - Vector3::new(0.0, 0.0, -0.2)).norm() < 1e-9,
+            "{w:?}"
+        );
+        // A push: no pull, and the rest forgotten; the next rest is where the push left it.
+        assert_eq!(resting_hand(&mut rest, &at(0.01, 0.0), true), Wrench::ZERO);
+        assert!(rest.is_none());
+        let w = resting_hand(&mut rest, &at(0.02, 0.0), false);
+        assert!(w.force_n.norm() < 1e-12);
+        assert!((rest.unwrap().translation.x - 0.02).abs() < 1e-12);
+    }
 }

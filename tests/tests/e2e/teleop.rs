@@ -1,5 +1,6 @@
 //! Teleoperation through the plugin in the scan app: keys held in the window move the probe in assist
-//! mode (hand wrench, the force loop keeps the contact) and in teleop mode (probe twist).
+//! mode (hand wrench, the force loop keeps the contact) and in teleop mode (probe twist); with no key
+//! held, the resting hand keeps the probe where it was left.
 
 use sono_control::routine::Phase;
 use sono_control::target::DriveMode;
@@ -12,6 +13,11 @@ use sono_teleop::plugin::{KeyboardKeys, Teleop, TeleopPlugin};
 fn app_in_contact() -> ScanApp {
     let scenario = Scenario::find("carotid_demo").unwrap();
     let subject = scenario.subject.resolve().unwrap();
+    app_on(scenario, subject)
+}
+
+/// `scenario` on `subject` with the keyboard, in contact, the operator behind the door.
+fn app_on(scenario: Scenario, subject: sono_sim::subject::Subject) -> ScanApp {
     let id = subject.id.clone();
     let mut scan = ScanApp::with_extras(&scenario, subject, None, |app| {
         app.add_plugins(TeleopPlugin::keyboard_only());
@@ -130,4 +136,52 @@ fn a_device_lost_mid_push_holds_the_pose_with_a_safety_event() {
     let force = scan.sim().state().true_pressing_force_n();
     assert!(speed < 0.005 && force < 20.0, "{speed} m/s, {force} N");
     println!("device lost: {}", log[0].message);
+}
+
+/// A resting hand: in assist mode with no key held the probe stays where the operator left it, in
+/// place and in orientation. On the first carotid exercise's subject the neck slopes under the probe:
+/// with the hand's damping alone, the pressing force slid the probe off the neck (11 cm in 10 s, out of
+/// the workspace) while the trainee did nothing. A push moves it still, and at rest it holds again.
+#[test]
+fn a_resting_hand_holds_the_probe_in_assist_mode() {
+    let exercise = sono_scan::exercise::Exercise::find("carotid-1-normal").unwrap();
+    let (subject, _) = exercise.subject.resolve().unwrap();
+    let scenario =
+        sono_scan::task::demo_scenario(Task::Carotid, &subject, exercise.setup.seed).unwrap();
+    let mut scan = app_on(scenario, subject);
+    {
+        let mut t = scan.app.world_mut().resource_mut::<Teleop>();
+        t.enabled = true;
+        t.mode = DriveMode::Assist;
+    }
+    let still = |scan: &mut ScanApp, seconds: f64| {
+        let p0 = scan.sim().state().world_from_probe;
+        let (force_error, _) = hold_keys(scan, &[], seconds);
+        let moved = p0.inverse() * scan.sim().state().world_from_probe;
+        (moved, force_error)
+    };
+    let (moved, force_error) = still(&mut scan, 8.0);
+    eprintln!(
+        "at rest 8 s: moved {:.2} mm, turned {:.2} deg; force within {force_error:.2} N of 5 N",
+        moved.translation.vector.norm() * 1e3,
+        moved.rotation.angle().to_degrees()
+    );
+    assert!(
+        moved.translation.vector.norm() < 0.002,
+        "{:?}",
+        moved.translation
+    );
+    assert!(moved.rotation.angle() < 2f64.to_radians(), "{moved}");
+    assert!(force_error < 1.0, "{force_error}");
+    let p0 = scan.sim().state().world_from_probe;
+    hold_keys(&mut scan, &["KeyD"], 1.0);
+    let pushed = p0.inverse() * scan.sim().state().world_from_probe;
+    assert!(pushed.translation.x > 0.005, "{:?}", pushed.translation);
+    hold_keys(&mut scan, &[], 0.5);
+    let (moved, _) = still(&mut scan, 4.0);
+    assert!(
+        moved.translation.vector.norm() < 0.002,
+        "after the push: {:?}",
+        moved.translation
+    );
 }
