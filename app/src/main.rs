@@ -13,7 +13,10 @@ use sonodojo_app::cloud::CloudPlugin;
 use sonodojo_app::link::SimLink;
 use sonodojo_app::panels::{Link, PanelsPlugin, ReplayState, UiState};
 use sonodojo_app::replay::{Playback, Replay};
-use sonodojo_app::scene::{RenderScale, SOFTWARE_SCENE_RATE_HZ, ScenePlugin, SceneRate};
+use sonodojo_app::scene::{
+    CameraPreset, OrbitCamera, RenderScale, SOFTWARE_SCENE_RATE_HZ, ScenePlugin, SceneRate,
+    WorldCamera,
+};
 use sonodojo_app::smoke::{Smoke, SmokePlugin};
 use sonodojo_app::ui_state::{EpisodeChoice, Pickers, SessionSettings, SubjectPick, options_for};
 
@@ -82,6 +85,21 @@ struct Cli {
     /// `--ghost policy:NAME`), as the trainer panel's box does.
     #[arg(long, value_name = "EXPERT", num_args = 0..=1, default_missing_value = "scripted", requires = "exercise")]
     ghost: Option<sono_scan::exercise::trainee::Trainee>,
+    /// The 3-D view's camera to start with: overview, shoulder or close-up (the top bar's presets).
+    #[arg(long, default_value = "overview", value_parser = parse_camera)]
+    camera: CameraPreset,
+}
+
+fn parse_camera(s: &str) -> Result<CameraPreset, String> {
+    let short = |p: CameraPreset| match p {
+        CameraPreset::Overview => "overview",
+        CameraPreset::OverTheShoulder => "shoulder",
+        CameraPreset::ProbeCloseUp => "close-up",
+    };
+    CameraPreset::ALL
+        .into_iter()
+        .find(|p| short(*p) == s)
+        .ok_or_else(|| format!("`{s}` is not a camera: overview, shoulder or close-up"))
 }
 
 fn parse_scale(s: &str) -> Result<f32, String> {
@@ -176,7 +194,9 @@ fn main() -> Result<()> {
     .insert_resource(SceneCli {
         render_scale: cli.render_scale,
         scene_rate_hz: cli.scene_rate_hz,
+        camera: cli.camera,
     })
+    .add_systems(PostStartup, choose_camera)
     .add_systems(Startup, (egui_camera, choose_render_scale));
     if let Some(frames) = cli.frames {
         app.add_plugins(SmokePlugin(Smoke {
@@ -225,4 +245,12 @@ fn choose_render_scale(
 struct SceneCli {
     render_scale: Option<f32>,
     scene_rate_hz: Option<f64>,
+    camera: CameraPreset,
+}
+
+/// The camera preset the command line asked for (the scene spawns the overview).
+fn choose_camera(cli: Res<SceneCli>, mut cams: Query<&mut OrbitCamera, With<WorldCamera>>) {
+    for mut orbit in &mut cams {
+        *orbit = OrbitCamera::preset(cli.camera);
+    }
 }
