@@ -35,6 +35,20 @@ fn wait_for(link: &SimLink, what: &str, limit_s: f64, ok: impl Fn(&View) -> bool
     }
 }
 
+/// A trainer with `name` picked, its histories (and ghosts) under `dir/trainees`.
+fn trainer_on(dir: &std::path::Path, name: &str) -> sonodojo_app::trainer::Trainer {
+    let mut trainer = sonodojo_app::trainer::Trainer::new("test", dir.join("trainees"));
+    let i = trainer
+        .exercises
+        .as_ref()
+        .unwrap()
+        .iter()
+        .position(|e| e.name == name);
+    assert!(i.is_some(), "no exercise {name}");
+    trainer.select(i);
+    trainer
+}
+
 /// Polls the trainer's workers while `busy` holds (a guard against a hang, not a timing expectation).
 fn poll_while(
     trainer: &mut sonodojo_app::trainer::Trainer,
@@ -125,14 +139,7 @@ fn keys_record_pause_step_reset_and_replay() {
         .clone()
         .expect("the saved episode's path");
     assert!(saved.is_file(), "{}", saved.display());
-    let mut trainer = sonodojo_app::trainer::Trainer::new("test", dir.path().join("trainees"));
-    let i = trainer
-        .exercises
-        .as_ref()
-        .unwrap()
-        .iter()
-        .position(|e| e.name == "carotid-1-normal");
-    trainer.select(i);
+    let mut trainer = trainer_on(dir.path(), "carotid-1-normal");
     trainer.judge(saved.clone());
     poll_while(&mut trainer, "the verdict", |t| t.is_judging());
     let err = trainer.last.as_ref().unwrap().as_ref().unwrap_err();
@@ -441,14 +448,7 @@ fn an_exercise_is_coached_live_with_the_experts_ghost_beside_it() {
     let link = SimLink::start(options_for(&choice, &settings).unwrap(), true);
     link.send(SimCommand::SetSpeed(8.0));
     link.send(SimCommand::Coach(Some(Box::new(exercise.clone()))));
-    let mut trainer = sonodojo_app::trainer::Trainer::new("test", dir.path().join("trainees"));
-    let i = trainer
-        .exercises
-        .as_ref()
-        .unwrap()
-        .iter()
-        .position(|e| *e == exercise);
-    trainer.select(i);
+    let mut trainer = trainer_on(dir.path(), &exercise.name);
     trainer.ghost.show = true;
     trainer.want_ghost();
     assert!(trainer.ghost.is_running());
