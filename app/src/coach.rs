@@ -164,6 +164,8 @@ fn publish(out: &Mutex<Published>, p: Published) {
 /// The worker's loop: waits for a start, then coaches that attempt until the next start or stop.
 fn work(jobs: Receiver<Job>, out: Arc<Mutex<Published>>) {
     let period = Duration::from_secs_f64(PUBLISH_PERIOD_S);
+    // The liver's classifier, loaded at the first liver attempt and kept for the next.
+    let mut perception: Option<Result<sono_policies::liver::LiverPerception, String>> = None;
     let mut next = jobs.recv().ok();
     while let Some(job) = next.take() {
         let (epoch, exercise) = match job {
@@ -185,13 +187,19 @@ fn work(jobs: Receiver<Job>, out: Arc<Mutex<Published>>) {
             }
         };
         let (reader, error) = match exercise.task {
-            Task::Liver => match sono_policies::liver::LiverPerception::shipped() {
-                Ok(r) => (Some(r), None),
-                Err(e) => (None, Some(format!("the plane classifier: {e:#}"))),
-            },
+            Task::Liver => {
+                let loaded = perception.get_or_insert_with(|| {
+                    sono_policies::liver::LiverPerception::shipped()
+                        .map_err(|e| format!("the plane classifier: {e:#}"))
+                });
+                match loaded {
+                    Ok(r) => (Some(&*r as &dyn PlaneReader), None),
+                    Err(e) => (None, Some(e.clone())),
+                }
+            }
             Task::Carotid => (None, None),
         };
-        let mut coach = Coach::new(&exercise, reader.as_ref().map(|r| r as &dyn PlaneReader));
+        let mut coach = Coach::new(&exercise, reader);
         let mut last = Instant::now();
         let mut fresh = true;
         loop {
@@ -271,6 +279,19 @@ mod tests {
         let v = wait_for_view(&w, |v| v.elapsed_s > 0.4);
         assert!((v.elapsed_s - 0.5).abs() < 1e-9, "{}", v.elapsed_s);
         assert!(v.hints.is_empty(), "{:?}", v.hints);
+        // A liver exercise: the shipped plane classifier loads on the worker.
+        w.set_exercise(Some(Exercise::find("liver-1-breath-hold").unwrap()));
+        w.push(CoachSample::Force(1.0, 5.0));
+        w.push(CoachSample::Force(1.5, 5.0));
+        let v = wait_for_view(&w, |v| v.elapsed_s > 0.4);
+        assert_eq!(v.exercise, "liver-1-breath-hold");
+        assert_eq!(w.latest().1, None);
+        assert!(
+            v.verdicts.iter().any(|l| l.key == "planes_found_min"
+                && l.standing == sono_scan::exercise::coach::Standing::NotYet),
+            "{:?}",
+            v.verdicts
+        );
         w.set_exercise(None);
         assert!(w.latest().0.is_none());
     }
