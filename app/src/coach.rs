@@ -242,18 +242,18 @@ fn work(jobs: Receiver<Job>, out: Arc<Mutex<Published>>) {
 mod tests {
     use super::*;
 
+    /// Waits for a view that is `ok`, looking at most 6 000 times 10 ms apart (a guard against a
+    /// hang, not a timing expectation).
     fn wait_for_view(w: &CoachWorker, ok: impl Fn(&CoachView) -> bool) -> Arc<CoachView> {
-        let t0 = Instant::now();
-        loop {
+        for _ in 0..6_000 {
             if let (Some(v), _) = w.latest()
                 && ok(&v)
             {
                 return v;
             }
-            // A guard against a hang, not a timing expectation.
-            assert!(t0.elapsed().as_secs_f64() < 60.0, "no coaching view");
             std::thread::sleep(Duration::from_millis(10));
         }
+        panic!("no coaching view");
     }
 
     #[test]

@@ -49,18 +49,21 @@ fn trainer_on(dir: &std::path::Path, name: &str) -> sonodojo_app::trainer::Train
     trainer
 }
 
-/// Polls the trainer's workers while `busy` holds (a guard against a hang, not a timing expectation).
+/// Polls the trainer's workers while `busy` holds, at most 15 000 times 20 ms apart (a guard against
+/// a hang, not a timing expectation).
 fn poll_while(
     trainer: &mut sonodojo_app::trainer::Trainer,
     what: &str,
     busy: impl Fn(&sonodojo_app::trainer::Trainer) -> bool,
 ) {
-    let asked = Instant::now();
-    while busy(trainer) {
-        assert!(asked.elapsed().as_secs() < 300, "{what}: nothing came");
+    for _ in 0..15_000 {
+        if !busy(trainer) {
+            return;
+        }
         std::thread::sleep(Duration::from_millis(20));
         trainer.poll();
     }
+    panic!("{what}: nothing came");
 }
 
 /// A session's settings recording into `dir/demos`, with the keyboard only.
