@@ -186,19 +186,20 @@ fn ghost_controls(ui: &mut egui::Ui, t: &mut crate::trainer::Trainer, task: sono
     ui.horizontal(|ui| {
         ui.checkbox(&mut t.ghost.show, "expert's ghost")
             .on_hover_text("the expert's probe and path in the 3-D view, its image beside yours");
-        let mut experts = vec![Trainee::Scripted];
-        if task == sono_scan::task::Task::Carotid {
-            experts.extend(
-                sono_scan::policies::PolicyRegistry::builtin()
-                    .names()
-                    .into_iter()
-                    .filter(|n| *n != "hold")
-                    .map(|n| Trainee::Policy(n.to_string())),
-            );
-        }
         egui::ComboBox::from_id_salt("ghost-expert")
             .selected_text(t.ghost.expert.as_str())
             .show_ui(ui, |ui| {
+                // Listed when the box opens, not every frame.
+                let mut experts = vec![Trainee::Scripted];
+                if task == sono_scan::task::Task::Carotid {
+                    experts.extend(
+                        sono_scan::policies::PolicyRegistry::builtin()
+                            .names()
+                            .into_iter()
+                            .filter(|n| *n != "hold")
+                            .map(|n| Trainee::Policy(n.to_string())),
+                    );
+                }
                 for e in experts {
                     let label = e.as_str();
                     ui.selectable_value(&mut t.ghost.expert, e, label);
